@@ -1,0 +1,8 @@
+//! quadmark host library: the f64 reference model and estimator, synthetic
+//! frames, PGM input and the JSON-lines output contract (MARKER.md).
+
+pub mod gray;
+pub mod output;
+pub mod pgm;
+pub mod reference;
+pub mod synth;

@@ -1,0 +1,441 @@
+//! Synthetic frames made the way MARKER.md §3 says a camera makes them:
+//! area-sampled reflectance, a per-marker contrast curve applied to reflectance
+//! plus Gaussian noise, 8-bit quantisation; plus what real scenes add (clutter,
+//! look-alike X crossings and ringless sector disks, uneven light, optical blur,
+//! markers cut by the frame border). Deterministic by seed.
+
+use crate::gray::Gray8;
+use crate::reference::model::{Contrast, MarkerFrame, Params, Pose, R_MASK};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+/// Uniform ranges the contrast points are drawn from, per marker.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContrastRange {
+    /// Range of `Xb`.
+    pub xb: (f64, f64),
+    /// Range of `Yb`.
+    pub yb: (f64, f64),
+    /// Range of `Xw`.
+    pub xw: (f64, f64),
+    /// Range of `Yw`.
+    pub yw: (f64, f64),
+}
+
+impl ContrastRange {
+    /// The Monte Carlo default: black and white points within 0.1 of the ends on
+    /// the input side, within 0.2 on the output side (a camera that clips a
+    /// little and does not use its full range).
+    pub const PROTOCOL: ContrastRange = ContrastRange {
+        xb: (0.0, 0.1),
+        yb: (0.0, 0.2),
+        xw: (0.9, 1.0),
+        yw: (0.8, 1.0),
+    };
+
+    /// Draw one contrast curve.
+    pub fn sample<R: Rng>(&self, rng: &mut R) -> Contrast {
+        let u = |rng: &mut R, (a, b): (f64, f64)| if b > a { rng.gen_range(a..b) } else { a };
+        Contrast {
+            xb: u(rng, self.xb),
+            yb: u(rng, self.yb),
+            xw: u(rng, self.xw),
+            yw: u(rng, self.yw),
+        }
+    }
+}
+
+/// What to draw in a synthetic frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneConfig {
+    /// Columns.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// Markers to place (fewer if they do not fit without overlapping).
+    pub markers: usize,
+    /// Smallest diameter `sx + sy`, pixels.
+    pub d_min: f64,
+    /// Largest diameter, pixels.
+    pub d_max: f64,
+    /// Largest foreshortening: `sy / sx` is drawn from `[1 - aniso, 1]`.
+    pub aniso: f64,
+    /// Noise standard deviation, before the contrast curve (MARKER.md §3).
+    pub sigma: f64,
+    /// Contrast point ranges.
+    pub contrast: ContrastRange,
+    /// Clutter objects in the background (rectangles and bars).
+    pub clutter: usize,
+    /// Look-alikes: checkerboard X crossings and sector disks without ring.
+    pub lookalikes: usize,
+    /// Gaussian optical blur, pixels (0: none, the exact area-sampled model).
+    pub blur: f64,
+    /// Illumination falls off by this fraction from one corner to the other.
+    pub light_gradient: f64,
+    /// Let markers be cut by the frame border.
+    pub border_cut: bool,
+    /// Random seed: the same seed gives the same frame, bit for bit.
+    pub seed: u64,
+}
+
+impl Default for SceneConfig {
+    fn default() -> Self {
+        SceneConfig {
+            width: 640,
+            height: 480,
+            markers: 8,
+            d_min: 24.0,
+            d_max: 48.0,
+            aniso: 0.0,
+            sigma: 0.05,
+            contrast: ContrastRange::PROTOCOL,
+            clutter: 0,
+            lookalikes: 0,
+            blur: 0.0,
+            light_gradient: 0.0,
+            border_cut: false,
+            seed: 1,
+        }
+    }
+}
+
+/// A rendered frame with its ground truth.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    /// The 8-bit frame.
+    pub image: Gray8,
+    /// The markers drawn, in placement order.
+    pub truth: Vec<Params>,
+}
+
+/// Draw a random marker pose and contrast per the configuration, centred at `(x, y)`.
+pub fn random_marker<R: Rng>(rng: &mut R, cfg: &SceneConfig, x: f64, y: f64) -> Params {
+    let d = if cfg.d_max > cfg.d_min {
+        rng.gen_range(cfg.d_min..cfg.d_max)
+    } else {
+        cfg.d_min
+    };
+    let ratio = if cfg.aniso > 0.0 {
+        rng.gen_range(1.0 - cfg.aniso..=1.0)
+    } else {
+        1.0
+    };
+    let sx = d / (1.0 + ratio);
+    Params {
+        pose: Pose {
+            x,
+            y,
+            theta: rng.gen_range(0.0..std::f64::consts::PI),
+            sx,
+            sy: d - sx,
+        },
+        contrast: cfg.contrast.sample(rng),
+    }
+}
+
+/// Render a scene.
+pub fn render(cfg: &SceneConfig) -> Scene {
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let (w, h) = (cfg.width, cfg.height);
+    let truth = place_markers(&mut rng, cfg);
+    let mut refl = background(&mut rng, cfg, &truth);
+    // Owner of each pixel: the marker whose contrast curve the camera applies there.
+    let mut owner: Vec<Option<usize>> = vec![None; w * h];
+    for (k, p) in truth.iter().enumerate() {
+        paint_marker(&mut refl, &mut owner, w, h, &p.pose, k);
+    }
+    if cfg.blur > 0.0 {
+        refl = gaussian_blur(&refl, w, h, cfg.blur);
+    }
+    if cfg.light_gradient != 0.0 {
+        let diag = ((w * w + h * h) as f64).sqrt();
+        for j in 0..h {
+            for i in 0..w {
+                let t = (i as f64 * w as f64 + j as f64 * h as f64) / (diag * diag);
+                refl[j * w + i] *= 1.0 - cfg.light_gradient * t;
+            }
+        }
+    }
+    let mut data = vec![0u8; w * h];
+    for (k, v) in data.iter_mut().enumerate() {
+        let n: f64 = StandardNormal.sample(&mut rng);
+        let c = owner[k].map_or(Contrast::IDENTITY, |o| truth[o].contrast);
+        *v = quantise(c.apply(refl[k] + cfg.sigma * n));
+    }
+    Scene {
+        image: Gray8 {
+            width: w,
+            height: h,
+            data,
+        },
+        truth,
+    }
+}
+
+/// Render one marker with the given parameters on a white background, the
+/// Monte Carlo case: `I = C(m + n)` on every pixel, 8-bit.
+pub fn render_single<R: Rng>(rng: &mut R, params: &Params, width: usize, height: usize, sigma: f64) -> Gray8 {
+    let mut refl = vec![1.0; width * height];
+    let mut owner = vec![None; width * height];
+    paint_marker(&mut refl, &mut owner, width, height, &params.pose, 0);
+    let data = refl
+        .iter()
+        .map(|&m| {
+            let n: f64 = StandardNormal.sample(rng);
+            quantise(params.contrast.apply(m + sigma * n))
+        })
+        .collect();
+    Gray8 {
+        width,
+        height,
+        data,
+    }
+}
+
+/// `round(255 v)` clamped to `0..=255` (MARKER.md §3).
+pub fn quantise(v: f64) -> u8 {
+    (255.0 * v).round().clamp(0.0, 255.0) as u8
+}
+
+fn paint_marker(refl: &mut [f64], owner: &mut [Option<usize>], w: usize, h: usize, pose: &Pose, k: usize) {
+    let f = MarkerFrame::new(pose);
+    let (i0, i1, j0, j1) = crate::reference::model::pixel_bounds(pose, R_MASK, w, h);
+    for j in j0..=j1 {
+        for i in i0..=i1 {
+            let c = f.coverage(i as f64, j as f64);
+            if c.mask > 0.0 {
+                let at = j as usize * w + i as usize;
+                refl[at] = c.white + (1.0 - c.mask) * refl[at];
+                owner[at] = Some(k);
+            }
+        }
+    }
+}
+
+fn place_markers<R: Rng>(rng: &mut R, cfg: &SceneConfig) -> Vec<Params> {
+    let mut out: Vec<Params> = Vec::new();
+    let (w, h) = (cfg.width as f64, cfg.height as f64);
+    for _ in 0..cfg.markers * 200 {
+        if out.len() >= cfg.markers {
+            break;
+        }
+        let (x, y) = (rng.gen_range(-0.5..w - 0.5), rng.gen_range(-0.5..h - 0.5));
+        let p = random_marker(rng, cfg, x, y);
+        let r = R_MASK * p.pose.sx.max(p.pose.sy);
+        let inside = x - r > 1.0 && y - r > 1.0 && x + r < w - 2.0 && y + r < h - 2.0;
+        if !cfg.border_cut && !inside {
+            continue;
+        }
+        let clear = out.iter().all(|q| {
+            let rq = R_MASK * q.pose.sx.max(q.pose.sy);
+            (q.pose.x - x).hypot(q.pose.y - y) > r + rq + 2.0
+        });
+        if clear {
+            out.push(p);
+        }
+    }
+    out
+}
+
+/// Background reflectance: a grey level, clutter rectangles and bars, and
+/// look-alikes kept clear of the markers. Supersampled 4x4 per pixel.
+fn background<R: Rng>(rng: &mut R, cfg: &SceneConfig, markers: &[Params]) -> Vec<f64> {
+    #[derive(Clone, Copy)]
+    enum Shape {
+        Rect { cx: f64, cy: f64, hw: f64, hh: f64, c: f64, s: f64, v: f64 },
+        Checker { cx: f64, cy: f64, r: f64, c: f64, s: f64, lo: f64, hi: f64 },
+        SectorDisk { cx: f64, cy: f64, r: f64, c: f64, s: f64, lo: f64, hi: f64 },
+    }
+    let (w, h) = (cfg.width, cfg.height);
+    let base = rng.gen_range(0.35..0.75);
+    let mut shapes = Vec::new();
+    for _ in 0..cfg.clutter {
+        let ang: f64 = rng.gen_range(0.0..std::f64::consts::PI);
+        let bar = rng.gen_bool(0.4);
+        let (hw, hh) = if bar {
+            (rng.gen_range(20.0..200.0), rng.gen_range(1.0..4.0))
+        } else {
+            (rng.gen_range(5.0..60.0), rng.gen_range(5.0..60.0))
+        };
+        shapes.push(Shape::Rect {
+            cx: rng.gen_range(0.0..w as f64),
+            cy: rng.gen_range(0.0..h as f64),
+            hw,
+            hh,
+            c: ang.cos(),
+            s: ang.sin(),
+            v: rng.gen_range(0.0..1.0),
+        });
+    }
+    let mut placed = 0;
+    for _ in 0..cfg.lookalikes * 200 {
+        if placed >= cfg.lookalikes {
+            break;
+        }
+        let r = rng.gen_range(cfg.d_min * 0.5..cfg.d_max * 0.6);
+        let (cx, cy) = (rng.gen_range(r..w as f64 - r), rng.gen_range(r..h as f64 - r));
+        let clear = markers.iter().all(|m| {
+            (m.pose.x - cx).hypot(m.pose.y - cy) > r + R_MASK * m.pose.sx.max(m.pose.sy) + 2.0
+        });
+        if !clear {
+            continue;
+        }
+        let ang: f64 = rng.gen_range(0.0..std::f64::consts::PI);
+        let (lo, hi) = (rng.gen_range(0.0..0.3), rng.gen_range(0.7..1.0));
+        let shape = if placed % 2 == 0 {
+            Shape::Checker { cx, cy, r, c: ang.cos(), s: ang.sin(), lo, hi }
+        } else {
+            Shape::SectorDisk { cx, cy, r, c: ang.cos(), s: ang.sin(), lo, hi }
+        };
+        shapes.push(shape);
+        placed += 1;
+    }
+    let value = |px: f64, py: f64| -> f64 {
+        let mut v = base;
+        for s in &shapes {
+            match *s {
+                Shape::Rect { cx, cy, hw, hh, c, s, v: val } => {
+                    let (dx, dy) = (px - cx, py - cy);
+                    let (u, t) = (c * dx + s * dy, -s * dx + c * dy);
+                    if u.abs() < hw && t.abs() < hh {
+                        v = val;
+                    }
+                }
+                Shape::Checker { cx, cy, r, c, s, lo, hi } => {
+                    // A 2x2 checkerboard square: an X crossing with no ring.
+                    let (dx, dy) = (px - cx, py - cy);
+                    let (u, t) = (c * dx + s * dy, -s * dx + c * dy);
+                    if u.abs() < r && t.abs() < r {
+                        v = if u * t > 0.0 { hi } else { lo };
+                    }
+                }
+                Shape::SectorDisk { cx, cy, r, c, s, lo, hi } => {
+                    let (dx, dy) = (px - cx, py - cy);
+                    let (u, t) = (c * dx + s * dy, -s * dx + c * dy);
+                    if u * u + t * t < r * r {
+                        v = if u * t > 0.0 { hi } else { lo };
+                    }
+                }
+            }
+        }
+        v
+    };
+    let mut out = vec![0.0; w * h];
+    const SS: usize = 4;
+    for j in 0..h {
+        for i in 0..w {
+            let mut acc = 0.0;
+            for a in 0..SS {
+                for b in 0..SS {
+                    let px = i as f64 - 0.5 + (a as f64 + 0.5) / SS as f64;
+                    let py = j as f64 - 0.5 + (b as f64 + 0.5) / SS as f64;
+                    acc += value(px, py);
+                }
+            }
+            out[j * w + i] = acc / (SS * SS) as f64;
+        }
+    }
+    out
+}
+
+/// Separable Gaussian blur with clamped edges.
+pub fn gaussian_blur(src: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
+    let rad = (3.0 * sigma).ceil() as i64;
+    let mut k: Vec<f64> = (-rad..=rad)
+        .map(|t| (-(t * t) as f64 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let sum: f64 = k.iter().sum();
+    k.iter_mut().for_each(|v| *v /= sum);
+    let mut tmp = vec![0.0; w * h];
+    for j in 0..h {
+        for i in 0..w {
+            let mut acc = 0.0;
+            for (t, kv) in (-rad..=rad).zip(&k) {
+                let ii = (i as i64 + t).clamp(0, w as i64 - 1) as usize;
+                acc += kv * src[j * w + ii];
+            }
+            tmp[j * w + i] = acc;
+        }
+    }
+    let mut out = vec![0.0; w * h];
+    for j in 0..h {
+        for i in 0..w {
+            let mut acc = 0.0;
+            for (t, kv) in (-rad..=rad).zip(&k) {
+                let jj = (j as i64 + t).clamp(0, h as i64 - 1) as usize;
+                acc += kv * tmp[jj * w + i];
+            }
+            out[j * w + i] = acc;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn same_seed_same_bits() {
+        let cfg = SceneConfig {
+            width: 160,
+            height: 120,
+            markers: 3,
+            clutter: 5,
+            lookalikes: 2,
+            ..SceneConfig::default()
+        };
+        let a = render(&cfg);
+        let b = render(&cfg);
+        assert_eq!(a.image, b.image);
+        assert_eq!(a.truth, b.truth);
+        let c = render(&SceneConfig { seed: 2, ..cfg });
+        assert_ne!(a.image, c.image);
+    }
+
+    #[test]
+    fn noise_free_marker_pixels_follow_the_contrast_curve() {
+        let cfg = SceneConfig {
+            width: 100,
+            height: 100,
+            markers: 1,
+            sigma: 0.0,
+            ..SceneConfig::default()
+        };
+        let s = render(&cfg);
+        let p = s.truth[0];
+        let f = MarkerFrame::new(&p.pose);
+        // Every pixel fully inside the mask is exactly C(white coverage), 8-bit.
+        let mut checked = 0;
+        for j in 0..100 {
+            for i in 0..100 {
+                let c = f.coverage(i as f64, j as f64);
+                if c.inside {
+                    let want = quantise(p.contrast.apply(c.white));
+                    assert_eq!(s.image.data[j * 100 + i], want);
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 300);
+    }
+
+    #[test]
+    fn markers_do_not_overlap_and_stay_inside_without_border_cut() {
+        let cfg = SceneConfig {
+            markers: 12,
+            ..SceneConfig::default()
+        };
+        let s = render(&cfg);
+        assert!(s.truth.len() >= 8);
+        for (a, p) in s.truth.iter().enumerate() {
+            let r = R_MASK * p.pose.sx.max(p.pose.sy);
+            assert!(p.pose.x - r > 0.0 && p.pose.x + r < 640.0);
+            for q in &s.truth[a + 1..] {
+                let rq = R_MASK * q.pose.sx.max(q.pose.sy);
+                assert!((p.pose.x - q.pose.x).hypot(p.pose.y - q.pose.y) > r + rq);
+            }
+        }
+    }
+}
