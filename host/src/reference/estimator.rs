@@ -1,0 +1,202 @@
+//! The whole reference estimator for a frame: detect, then per candidate the
+//! grid search (phase 1), the scale search, and the interleaved gradient and
+//! evolutionary refinement (phase 2), then acceptance and de-duplication.
+
+use super::crlb::{self, PoseStd};
+use super::detect::{self, DetectConfig};
+use super::grid::{self, GridConfig};
+use super::model::Params;
+use super::refine::{self, RefineConfig};
+use crate::gray::Gray8;
+
+/// Everything the reference estimator can be told.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimatorConfig {
+    /// Smallest marker diameter to look for, pixels.
+    pub d_min: f64,
+    /// Largest marker diameter to look for, pixels.
+    pub d_max: f64,
+    /// Stage 1: candidate detection.
+    pub detect: DetectConfig,
+    /// Phase 1: grid search.
+    pub grid: GridConfig,
+    /// Phase 2: refinement.
+    pub refine: RefineConfig,
+    /// Acceptance: what makes a fit a marker.
+    pub accept: AcceptConfig,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        Self::for_diameters(16.0, 96.0)
+    }
+}
+
+impl EstimatorConfig {
+    /// The defaults for markers of diameter `d_min..=d_max` pixels.
+    pub fn for_diameters(d_min: f64, d_max: f64) -> Self {
+        EstimatorConfig {
+            d_min,
+            d_max,
+            detect: DetectConfig::for_diameters(d_min, d_max),
+            grid: GridConfig::for_diameters(d_min, d_max),
+            refine: RefineConfig::default(),
+            accept: AcceptConfig::default(),
+        }
+    }
+}
+
+/// What a fit must show to be reported as a marker.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AcceptConfig {
+    /// Smallest fitted contrast `Yw - Yb`.
+    pub min_contrast: f64,
+    /// Smallest share of the mask pixels' variance the model explains (R^2).
+    pub min_r2: f64,
+    /// Smallest share of the mask pixels (at the fitted pose) that lie in the frame.
+    pub min_visible: f64,
+}
+
+impl Default for AcceptConfig {
+    fn default() -> Self {
+        AcceptConfig {
+            min_contrast: 0.15,
+            min_r2: 0.5,
+            min_visible: 0.6,
+        }
+    }
+}
+
+/// One estimated marker.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// The 9 fitted parameters.
+    pub params: Params,
+    /// `sqrt(sum (model - observed)^2)` over the fit pixels, intensities `0..1`.
+    pub l2: f64,
+    /// One-sigma errors from the Fisher information of the final fit.
+    pub std: Option<PoseStd>,
+    /// Pixels the fit used.
+    pub n_pixels: usize,
+    /// Share of the variance of the fit pixels the model explains.
+    pub r2: f64,
+}
+
+/// The parameters after one optimisation step, for step-by-step statistics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepSnapshot {
+    /// `"grid"`, `"scale"`, `"gradient k"` or `"evolve k"` (k from 1).
+    pub step: String,
+    /// Parameters after the step.
+    pub params: Params,
+    /// `l2` after the step.
+    pub l2: f64,
+}
+
+/// Run the estimator on a whole frame: every accepted marker, strongest first
+/// is not promised; the order is by detector response.
+pub fn estimate_frame(img: &Gray8, cfg: &EstimatorConfig) -> Vec<Estimate> {
+    let pix = img.to_f64();
+    let cands = detect::detect(&pix, img.width, img.height, &cfg.detect);
+    let mut out: Vec<Estimate> = Vec::new();
+    for c in &cands {
+        // A candidate inside an accepted marker's sector disk is the same marker.
+        if out.iter().any(|e| {
+            let p = &e.params.pose;
+            (p.x - c.x).hypot(p.y - c.y) < 0.7 * p.sx.min(p.sy)
+        }) {
+            continue;
+        }
+        if let Some(e) = estimate_at(&pix, img.width, img.height, c.x, c.y, cfg, None) {
+            if out.iter().all(|o| {
+                let p = &o.params.pose;
+                (p.x - e.params.pose.x).hypot(p.y - e.params.pose.y) > 0.7 * p.sx.min(p.sy)
+            }) {
+                out.push(e);
+            }
+        }
+    }
+    out
+}
+
+/// Estimate one marker near `(x0, y0)` in an intensity image (`0..1`,
+/// row-major). `trace`, when given, receives the parameters after each step.
+/// `None` when no marker fit is accepted there.
+pub fn estimate_at(
+    pix: &[f64],
+    width: usize,
+    height: usize,
+    x0: f64,
+    y0: f64,
+    cfg: &EstimatorConfig,
+    mut trace: Option<&mut Vec<StepSnapshot>>,
+) -> Option<Estimate> {
+    let img = refine::ImageView { pix, width, height };
+    let g = grid::search(&img, x0, y0, &cfg.grid)?;
+    let start = grid::search_scale(&img, &g, cfg.d_min, cfg.d_max, &cfg.grid)?;
+    if let Some(t) = trace.as_deref_mut() {
+        t.push(StepSnapshot {
+            step: "grid".into(),
+            params: start.params,
+            l2: start.l2,
+        });
+    }
+    let fit = refine::refine(&img, start.params, &cfg.refine, trace)?;
+    let std = crlb::fit_std(&img, &fit.params);
+    let accept = &cfg.accept;
+    let contrast = fit.params.contrast.yw - fit.params.contrast.yb;
+    if contrast < accept.min_contrast || fit.r2 < accept.min_r2 || fit.visible < accept.min_visible {
+        return None;
+    }
+    if (fit.params.pose.x - x0).hypot(fit.params.pose.y - y0) > cfg.grid.max_shift {
+        return None;
+    }
+    Some(Estimate {
+        params: fit.params,
+        l2: fit.l2,
+        std,
+        n_pixels: fit.n_pixels,
+        r2: fit.r2,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reference::model::{rotation_error_deg, Contrast, Pose};
+    use crate::synth::render_single;
+    use rand::SeedableRng;
+
+    fn one(x: f64, y: f64, deg: f64, d: f64, sigma: f64, seed: u64) -> (Params, Option<Estimate>) {
+        let truth = Params {
+            pose: Pose {
+                x,
+                y,
+                theta: deg.to_radians(),
+                sx: 0.5 * d,
+                sy: 0.5 * d,
+            },
+            contrast: Contrast {
+                xb: 0.05,
+                yb: 0.1,
+                xw: 0.95,
+                yw: 0.9,
+            },
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let img = render_single(&mut rng, &truth, 80, 80, sigma);
+        let cfg = EstimatorConfig::for_diameters(24.0, 48.0);
+        let found = estimate_frame(&img, &cfg);
+        (truth, found.first().copied())
+    }
+
+    #[test]
+    fn recovers_a_noise_free_marker() {
+        let (t, e) = one(40.23, 39.61, 37.0, 33.0, 0.0, 1);
+        let e = e.expect("found");
+        let p = e.params.pose;
+        eprintln!("{:?}\n{:?}", t, e);
+        assert!((p.x - t.pose.x).hypot(p.y - t.pose.y) < 0.01);
+        assert!(rotation_error_deg(p.theta_deg(), t.pose.theta_deg()) < 0.05);
+    }
+}

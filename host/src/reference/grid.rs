@@ -1,0 +1,309 @@
+//! Phase 1, grid: the seed paper's bounded exhaustive search, then a bounded
+//! exhaustive scale search.
+//!
+//! Around a candidate, every position on a sub-pixel grid (default 0.1 px over
+//! ±1 px: 21 x 21) and every orientation on a 20 degree grid over `[0, 180)`
+//! (9 angles) is scored against the pixels of a small disk that lies inside the
+//! sector disk of the smallest marker. There the marker is two crossing lines
+//! and looks the same at every scale, so scale need not be searched (paper §6).
+//! Contrast is fixed from the window: black and white levels are the means of
+//! the window pixels below and above its median. The work is
+//! `positions x angles x window pixels` whatever the pixels hold.
+//!
+//! The scale search then scores the full model (ring and quiet zone included)
+//! on a geometric ladder of diameters with the grid's position and angle, with
+//! the contrast fitted by linear least squares per rung. The seed paper left
+//! scale to the gradient step and lost a third of its trials to 20 % scale
+//! errors; an exhaustive ladder at 2 % spacing puts the start inside the
+//! gradient method's basin.
+
+use super::model::{idx, Contrast, MarkerFrame, Params, Pose, R_MASK, R_SECTOR};
+use super::refine::ImageView;
+
+/// Grid search settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridConfig {
+    /// Positions are searched over `±half_range` pixels around the candidate.
+    pub half_range: f64,
+    /// Position step, pixels (the paper: 0.1).
+    pub step: f64,
+    /// Orientation step, degrees (the paper: 20).
+    pub angle_step_deg: f64,
+    /// Radius of the scoring window, pixels.
+    pub window: f64,
+    /// Ratio between rungs of the scale ladder.
+    pub scale_ratio: f64,
+    /// A fit that ends farther than this from its candidate is rejected, pixels.
+    pub max_shift: f64,
+}
+
+impl GridConfig {
+    /// Defaults for markers of diameter `d_min..=d_max`: the window stays inside
+    /// the smallest sector disk for every searched position.
+    pub fn for_diameters(d_min: f64, _d_max: f64) -> Self {
+        let half_range = 1.0;
+        GridConfig {
+            half_range,
+            step: 0.1,
+            angle_step_deg: 20.0,
+            window: (0.9 * R_SECTOR * 0.5 * d_min - half_range - 0.75).max(2.0),
+            scale_ratio: 1.02,
+            max_shift: 3.0,
+        }
+    }
+
+    /// Positions per axis.
+    pub fn positions_per_axis(&self) -> usize {
+        (2.0 * self.half_range / self.step).round() as usize + 1
+    }
+
+    /// Orientations searched.
+    pub fn angles(&self) -> usize {
+        (180.0 / self.angle_step_deg).round().max(1.0) as usize
+    }
+}
+
+/// The winner of the position/orientation grid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridResult {
+    /// Centre column.
+    pub x: f64,
+    /// Centre row.
+    pub y: f64,
+    /// Orientation, radians.
+    pub theta: f64,
+    /// Black level from the window.
+    pub lo: f64,
+    /// White level from the window.
+    pub hi: f64,
+    /// Sum of squared residuals over the window.
+    pub score: f64,
+}
+
+/// A start for the refinement: all 9 parameters and their `l2`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Start {
+    /// Parameters.
+    pub params: Params,
+    /// `l2` of the full model at these parameters.
+    pub l2: f64,
+}
+
+/// Area of the unit pixel square on the positive side of a line whose unit
+/// normal is `(nx, ny)`, the pixel centre lying at signed distance `d` from it.
+/// Exact (the trapezoidal profile of a square swept across a line).
+pub fn halfplane_coverage(d: f64, nx: f64, ny: f64) -> f64 {
+    let a = nx.abs().max(ny.abs());
+    let b = nx.abs().min(ny.abs());
+    let t = d + 0.5 * (a + b);
+    if t <= 0.0 {
+        0.0
+    } else if t >= a + b {
+        1.0
+    } else if b < 1e-12 {
+        t / a
+    } else if t < b {
+        t * t / (2.0 * a * b)
+    } else if t <= a {
+        (t - 0.5 * b) / a
+    } else {
+        let s = a + b - t;
+        1.0 - s * s / (2.0 * a * b)
+    }
+}
+
+/// White share of a pixel of the scale-free sector pattern (two perpendicular
+/// lines through `(x, y)` at angle `theta`), with the quadrant coverage taken as
+/// the product of the two half-plane coverages.
+fn sector_white(px: f64, py: f64, x: f64, y: f64, c: f64, s: f64) -> f64 {
+    let (dx, dy) = (px - x, py - y);
+    let du = c * dx + s * dy;
+    let dv = -s * dx + c * dy;
+    let a = halfplane_coverage(du, c, s);
+    let b = halfplane_coverage(dv, -s, c);
+    a * b + (1.0 - a) * (1.0 - b)
+}
+
+/// The position/orientation grid around `(x0, y0)`. `None` when the window
+/// does not lie in the frame or holds no contrast.
+///
+/// # Work bound
+/// Exactly `positions_per_axis()^2 * angles()` window evaluations.
+pub fn search(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Option<GridResult> {
+    let r = cfg.window;
+    let (ci, cj) = (x0.round() as i64, y0.round() as i64);
+    let ri = r.ceil() as i64 + 1;
+    let mut win: Vec<(f64, f64, f64)> = Vec::new();
+    for dj in -ri..=ri {
+        for di in -ri..=ri {
+            let (i, j) = (ci + di, cj + dj);
+            if ((i as f64 - x0).powi(2) + (j as f64 - y0).powi(2)).sqrt() <= r {
+                win.push((i as f64, j as f64, img.get(i, j)?));
+            }
+        }
+    }
+    let mut vals: Vec<f64> = win.iter().map(|w| w.2).collect();
+    vals.sort_by(f64::total_cmp);
+    let med = vals[vals.len() / 2];
+    let mean = |it: &mut dyn Iterator<Item = f64>| {
+        let (s, n) = it.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+        if n == 0 {
+            None
+        } else {
+            Some(s / n as f64)
+        }
+    };
+    let lo = mean(&mut vals.iter().copied().filter(|&v| v < med))?;
+    let hi = mean(&mut vals.iter().copied().filter(|&v| v >= med))?;
+    if hi - lo < 1e-3 {
+        return None;
+    }
+    let n = cfg.positions_per_axis();
+    let na = cfg.angles();
+    let mut best = GridResult {
+        x: x0,
+        y: y0,
+        theta: 0.0,
+        lo,
+        hi,
+        score: f64::INFINITY,
+    };
+    for ka in 0..na {
+        let theta = (ka as f64 * cfg.angle_step_deg).to_radians();
+        let (s, c) = theta.sin_cos();
+        for ky in 0..n {
+            let y = y0 - cfg.half_range + ky as f64 * cfg.step;
+            for kx in 0..n {
+                let x = x0 - cfg.half_range + kx as f64 * cfg.step;
+                let mut score = 0.0;
+                for &(px, py, o) in &win {
+                    let m = lo + (hi - lo) * sector_white(px, py, x, y, c, s);
+                    score += (m - o) * (m - o);
+                }
+                if score < best.score {
+                    best = GridResult {
+                        x,
+                        y,
+                        theta,
+                        lo,
+                        hi,
+                        score,
+                    };
+                }
+            }
+        }
+    }
+    Some(best)
+}
+
+/// The scale ladder from `0.9 d_min` to `1.1 d_max` with the grid's position and
+/// angle; the rung with the least mean squared residual wins, its contrast from
+/// a least-squares line through (coverage, observed).
+///
+/// # Work bound
+/// `ceil(ln(1.1 d_max / 0.9 d_min) / ln(scale_ratio)) + 1` full-model evaluations.
+pub fn search_scale(img: &ImageView, g: &GridResult, d_min: f64, d_max: f64, cfg: &GridConfig) -> Option<Start> {
+    let (d0, d1) = (0.9 * d_min, 1.1 * d_max);
+    let rungs = ((d1 / d0).ln() / cfg.scale_ratio.ln()).ceil() as usize + 1;
+    let mut best: Option<(f64, Start)> = None;
+    for k in 0..rungs {
+        let d = d0 * cfg.scale_ratio.powi(k as i32);
+        let pose = Pose {
+            x: g.x,
+            y: g.y,
+            theta: g.theta,
+            sx: 0.5 * d,
+            sy: 0.5 * d,
+        };
+        let f = MarkerFrame::new(&pose);
+        let (i0, i1, j0, j1) = super::model::pixel_bounds(&pose, R_MASK, img.width, img.height);
+        let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                let c = f.coverage(i as f64, j as f64);
+                if !c.inside {
+                    continue;
+                }
+                let Some(o) = img.get(i, j) else { continue };
+                n += 1.0;
+                sw += c.white;
+                so += o;
+                sww += c.white * c.white;
+                swo += c.white * o;
+                soo += o * o;
+            }
+        }
+        if n < 20.0 {
+            continue;
+        }
+        let var_w = sww - sw * sw / n;
+        if var_w <= 1e-9 {
+            continue;
+        }
+        let gain = (swo - sw * so / n) / var_w;
+        let off = (so - gain * sw) / n;
+        let ss = (soo - 2.0 * off * so - 2.0 * gain * swo + n * off * off + 2.0 * off * gain * sw + gain * gain * sww).max(0.0);
+        let mse = ss / n;
+        if gain <= 0.0 {
+            continue;
+        }
+        let contrast = Contrast {
+            xb: 0.0,
+            yb: off.clamp(0.0, 1.0),
+            xw: 1.0,
+            yw: (off + gain).clamp(0.0, 1.0),
+        };
+        let params = Params { pose, contrast };
+        if best.as_ref().is_none_or(|(b, _)| mse < *b) {
+            best = Some((mse, Start { params, l2: ss.sqrt() }));
+        }
+    }
+    let (_, mut s) = best?;
+    if s.params.contrast.yw - s.params.contrast.yb < 1e-3 {
+        return None;
+    }
+    debug_assert!(s.params.to_array()[idx::SX] > 0.0);
+    s.params.pose.theta = s.params.pose.theta.rem_euclid(std::f64::consts::PI);
+    Some(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn halfplane_coverage_is_exact_for_axis_and_diagonal_lines() {
+        assert!((halfplane_coverage(0.0, 1.0, 0.0) - 0.5).abs() < 1e-15);
+        assert!((halfplane_coverage(0.25, 1.0, 0.0) - 0.75).abs() < 1e-15);
+        assert_eq!(halfplane_coverage(0.6, 1.0, 0.0), 1.0);
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        // Diagonal line through the centre: half; through a corner: none.
+        assert!((halfplane_coverage(0.0, h, h) - 0.5).abs() < 1e-12);
+        assert!(halfplane_coverage(-h, h, h).abs() < 1e-12);
+        // Against dense point sampling at an odd angle.
+        let (nx, ny) = (0.3f64.cos(), 0.3f64.sin());
+        for d in [-0.6, -0.3, -0.1, 0.0, 0.2, 0.45] {
+            let n = 400;
+            let mut inside = 0;
+            for a in 0..n {
+                for b in 0..n {
+                    let sx = -0.5 + (a as f64 + 0.5) / n as f64;
+                    let sy = -0.5 + (b as f64 + 0.5) / n as f64;
+                    if nx * sx + ny * sy > -d {
+                        inside += 1;
+                    }
+                }
+            }
+            let want = inside as f64 / (n * n) as f64;
+            assert!((halfplane_coverage(d, nx, ny) - want).abs() < 3e-3, "d={d}");
+        }
+    }
+
+    #[test]
+    fn work_counts_follow_the_configuration() {
+        let g = GridConfig::for_diameters(24.0, 48.0);
+        assert_eq!(g.positions_per_axis(), 21);
+        assert_eq!(g.angles(), 9);
+        assert!(g.window + g.half_range < 0.35 * 24.0);
+    }
+}
