@@ -3,6 +3,8 @@
 
 pub mod gray;
 pub mod output;
+pub mod overlay;
 pub mod pgm;
 pub mod reference;
+pub mod report;
 pub mod synth;

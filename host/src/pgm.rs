@@ -25,7 +25,9 @@ pub enum PgmError {
         why: String,
     },
     /// Fewer pixel bytes than the header promises.
-    #[error("{path}: truncated: header says {width}x{height} = {want} bytes of pixels, file has {have}")]
+    #[error(
+        "{path}: truncated: header says {width}x{height} = {want} bytes of pixels, file has {have}"
+    )]
     Truncated {
         /// The file.
         path: PathBuf,
@@ -93,10 +95,14 @@ pub fn parse(bytes: &[u8], path: &Path) -> Result<Gray8, PgmError> {
     }
     let [width, height, maxval] = fields;
     if maxval != 255 {
-        return Err(bad(&format!("maxval {maxval}, only 255 (8-bit) is supported")));
+        return Err(bad(&format!(
+            "maxval {maxval}, only 255 (8-bit) is supported"
+        )));
     }
     if width == 0 || height == 0 || width > MAX_SIDE || height > MAX_SIDE {
-        return Err(bad(&format!("size {width}x{height} outside 1..={MAX_SIDE}")));
+        return Err(bad(&format!(
+            "size {width}x{height} outside 1..={MAX_SIDE}"
+        )));
     }
     let want = width * height;
     let have = bytes.len() - pos;
@@ -175,7 +181,10 @@ mod tests {
         let b = b"P5\n4 4\n255\n0123";
         let e = parse(b, Path::new("t.pgm")).unwrap_err();
         let msg = e.to_string();
-        assert!(msg.contains("t.pgm") && msg.contains("16") && msg.contains("4"), "{msg}");
+        assert!(
+            msg.contains("t.pgm") && msg.contains("16") && msg.contains("4"),
+            "{msg}"
+        );
     }
 
     #[test]
@@ -195,7 +204,9 @@ mod tests {
 
     #[test]
     fn missing_file_names_the_file() {
-        let e = read(Path::new("/nonexistent/q.pgm")).unwrap_err().to_string();
+        let e = read(Path::new("/nonexistent/q.pgm"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("/nonexistent/q.pgm"), "{e}");
     }
 }

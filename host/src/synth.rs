@@ -175,7 +175,13 @@ pub fn render(cfg: &SceneConfig) -> Scene {
 
 /// Render one marker with the given parameters on a white background, the
 /// Monte Carlo case: `I = C(m + n)` on every pixel, 8-bit.
-pub fn render_single<R: Rng>(rng: &mut R, params: &Params, width: usize, height: usize, sigma: f64) -> Gray8 {
+pub fn render_single<R: Rng>(
+    rng: &mut R,
+    params: &Params,
+    width: usize,
+    height: usize,
+    sigma: f64,
+) -> Gray8 {
     let mut refl = vec![1.0; width * height];
     let mut owner = vec![None; width * height];
     paint_marker(&mut refl, &mut owner, width, height, &params.pose, 0);
@@ -198,7 +204,14 @@ pub fn quantise(v: f64) -> u8 {
     (255.0 * v).round().clamp(0.0, 255.0) as u8
 }
 
-fn paint_marker(refl: &mut [f64], owner: &mut [Option<usize>], w: usize, h: usize, pose: &Pose, k: usize) {
+fn paint_marker(
+    refl: &mut [f64],
+    owner: &mut [Option<usize>],
+    w: usize,
+    h: usize,
+    pose: &Pose,
+    k: usize,
+) {
     let f = MarkerFrame::new(pose);
     let (i0, i1, j0, j1) = crate::reference::model::pixel_bounds(pose, R_MASK, w, h);
     for j in j0..=j1 {
@@ -243,9 +256,33 @@ fn place_markers<R: Rng>(rng: &mut R, cfg: &SceneConfig) -> Vec<Params> {
 fn background<R: Rng>(rng: &mut R, cfg: &SceneConfig, markers: &[Params]) -> Vec<f64> {
     #[derive(Clone, Copy)]
     enum Shape {
-        Rect { cx: f64, cy: f64, hw: f64, hh: f64, c: f64, s: f64, v: f64 },
-        Checker { cx: f64, cy: f64, r: f64, c: f64, s: f64, lo: f64, hi: f64 },
-        SectorDisk { cx: f64, cy: f64, r: f64, c: f64, s: f64, lo: f64, hi: f64 },
+        Rect {
+            cx: f64,
+            cy: f64,
+            hw: f64,
+            hh: f64,
+            c: f64,
+            s: f64,
+            v: f64,
+        },
+        Checker {
+            cx: f64,
+            cy: f64,
+            r: f64,
+            c: f64,
+            s: f64,
+            lo: f64,
+            hi: f64,
+        },
+        SectorDisk {
+            cx: f64,
+            cy: f64,
+            r: f64,
+            c: f64,
+            s: f64,
+            lo: f64,
+            hi: f64,
+        },
     }
     let (w, h) = (cfg.width, cfg.height);
     let base = rng.gen_range(0.35..0.75);
@@ -274,7 +311,10 @@ fn background<R: Rng>(rng: &mut R, cfg: &SceneConfig, markers: &[Params]) -> Vec
             break;
         }
         let r = rng.gen_range(cfg.d_min * 0.5..cfg.d_max * 0.6);
-        let (cx, cy) = (rng.gen_range(r..w as f64 - r), rng.gen_range(r..h as f64 - r));
+        let (cx, cy) = (
+            rng.gen_range(r..w as f64 - r),
+            rng.gen_range(r..h as f64 - r),
+        );
         let clear = markers.iter().all(|m| {
             (m.pose.x - cx).hypot(m.pose.y - cy) > r + R_MASK * m.pose.sx.max(m.pose.sy) + 2.0
         });
@@ -284,9 +324,25 @@ fn background<R: Rng>(rng: &mut R, cfg: &SceneConfig, markers: &[Params]) -> Vec
         let ang: f64 = rng.gen_range(0.0..std::f64::consts::PI);
         let (lo, hi) = (rng.gen_range(0.0..0.3), rng.gen_range(0.7..1.0));
         let shape = if placed % 2 == 0 {
-            Shape::Checker { cx, cy, r, c: ang.cos(), s: ang.sin(), lo, hi }
+            Shape::Checker {
+                cx,
+                cy,
+                r,
+                c: ang.cos(),
+                s: ang.sin(),
+                lo,
+                hi,
+            }
         } else {
-            Shape::SectorDisk { cx, cy, r, c: ang.cos(), s: ang.sin(), lo, hi }
+            Shape::SectorDisk {
+                cx,
+                cy,
+                r,
+                c: ang.cos(),
+                s: ang.sin(),
+                lo,
+                hi,
+            }
         };
         shapes.push(shape);
         placed += 1;
@@ -295,14 +351,30 @@ fn background<R: Rng>(rng: &mut R, cfg: &SceneConfig, markers: &[Params]) -> Vec
         let mut v = base;
         for s in &shapes {
             match *s {
-                Shape::Rect { cx, cy, hw, hh, c, s, v: val } => {
+                Shape::Rect {
+                    cx,
+                    cy,
+                    hw,
+                    hh,
+                    c,
+                    s,
+                    v: val,
+                } => {
                     let (dx, dy) = (px - cx, py - cy);
                     let (u, t) = (c * dx + s * dy, -s * dx + c * dy);
                     if u.abs() < hw && t.abs() < hh {
                         v = val;
                     }
                 }
-                Shape::Checker { cx, cy, r, c, s, lo, hi } => {
+                Shape::Checker {
+                    cx,
+                    cy,
+                    r,
+                    c,
+                    s,
+                    lo,
+                    hi,
+                } => {
                     // A 2x2 checkerboard square: an X crossing with no ring.
                     let (dx, dy) = (px - cx, py - cy);
                     let (u, t) = (c * dx + s * dy, -s * dx + c * dy);
@@ -310,7 +382,15 @@ fn background<R: Rng>(rng: &mut R, cfg: &SceneConfig, markers: &[Params]) -> Vec
                         v = if u * t > 0.0 { hi } else { lo };
                     }
                 }
-                Shape::SectorDisk { cx, cy, r, c, s, lo, hi } => {
+                Shape::SectorDisk {
+                    cx,
+                    cy,
+                    r,
+                    c,
+                    s,
+                    lo,
+                    hi,
+                } => {
                     let (dx, dy) = (px - cx, py - cy);
                     let (u, t) = (c * dx + s * dy, -s * dx + c * dy);
                     if u * u + t * t < r * r {

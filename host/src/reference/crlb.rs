@@ -46,7 +46,10 @@ fn std_from_cov(cov: &nalgebra::SMatrix<f64, { idx::N_POSE }, { idx::N_POSE }>) 
         theta_deg: cov[(2, 2)].sqrt().to_degrees(),
         d: var_d.max(0.0).sqrt(),
     };
-    [s.x, s.y, s.theta_deg, s.d].iter().all(|v| v.is_finite()).then_some(s)
+    [s.x, s.y, s.theta_deg, s.d]
+        .iter()
+        .all(|v| v.is_finite())
+        .then_some(s)
 }
 
 /// `E|e|` for a 2-D Gaussian error with covariance `[[a, b], [b, c]]`.
@@ -77,13 +80,20 @@ pub fn crlb(truth: &Params, sigma: f64) -> Option<Crlb> {
         // Shift into positive coordinates; the bound is translation invariant
         // up to the pixel phase, which we keep.
         let mut t = *truth;
-        let (ox, oy) = ((hx + 2.0 - pose.x).max(0.0).ceil(), (hy + 2.0 - pose.y).max(0.0).ceil());
+        let (ox, oy) = (
+            (hx + 2.0 - pose.x).max(0.0).ceil(),
+            (hy + 2.0 - pose.y).max(0.0).ceil(),
+        );
         t.pose.x += ox;
         t.pose.y += oy;
         return crlb(&t, sigma);
     }
     let blank = vec![0.0; w * h];
-    let img = ImageView { pix: &blank, width: w, height: h };
+    let img = ImageView {
+        pix: &blank,
+        width: w,
+        height: h,
+    };
     let set = fit_set(&img, pose);
     let info = information(truth, &set)? / (truth.contrast.slope() * sigma).powi(2);
     let cov = pose_covariance(&info)?;
@@ -116,7 +126,8 @@ pub fn erfc(x: f64) -> f64 {
                 + t * (0.096_784_18
                     + t * (-0.186_288_06
                         + t * (0.278_868_07
-                            + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+                            + t * (-1.135_203_98
+                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
     let r = t * poly.exp();
     if x >= 0.0 {
         r
@@ -148,7 +159,11 @@ pub fn clipped_mse(m: f64, sigma: f64, a: f64, b: f64) -> f64 {
     let ez = pa - pb;
     let ez2 = (p + al * pa - be * pb).max(0.0);
     let dm = m - c;
-    (a - c).powi(2) * fa + (b - c).powi(2) * (1.0 - fb) + dm * dm * p + 2.0 * dm * sigma * ez + sigma * sigma * ez2
+    (a - c).powi(2) * fa
+        + (b - c).powi(2) * (1.0 - fb)
+        + dm * dm * p
+        + 2.0 * dm * sigma * ez
+        + sigma * sigma * ez2
 }
 
 /// The noise `sigma` (input units, before the contrast curve) that explains a
@@ -159,15 +174,31 @@ pub fn noise_sigma(params: &Params, set: &FitSet, ss: f64) -> Option<f64> {
     let c = &params.contrast;
     let slope2 = c.slope().powi(2);
     let f = super::model::MarkerFrame::new(&params.pose);
-    let ms: Vec<f64> = set.pixels.iter().map(|&(i, j, _)| f.coverage(i as f64, j as f64).white).collect();
-    let dof = (ms.len().saturating_sub(idx::N)) as f64 / ms.len().max(1) as f64;
+    // Pixels of one colour share their expected residual: count them once.
+    let (mut n0, mut n1, mut edge) = (0.0, 0.0, Vec::new());
+    for &(i, j, _) in &set.pixels {
+        let m = f.coverage(i as f64, j as f64).white;
+        if m <= 0.0 {
+            n0 += 1.0;
+        } else if m >= 1.0 {
+            n1 += 1.0;
+        } else {
+            edge.push(m);
+        }
+    }
+    let n = set.pixels.len();
+    let dof = (n.saturating_sub(idx::N)) as f64 / n.max(1) as f64;
     let want = ss / dof.max(1e-9);
-    let total = |s: f64| slope2 * ms.iter().map(|&m| clipped_mse(m, s, c.xb, c.xw)).sum::<f64>();
-    let (mut lo, mut hi) = (1e-6, 2.0);
-    if !(total(hi) > want) || slope2 <= 0.0 {
+    let total = |s: f64| {
+        let e: f64 = edge.iter().map(|&m| clipped_mse(m, s, c.xb, c.xw)).sum();
+        slope2 * (e + n0 * clipped_mse(0.0, s, c.xb, c.xw) + n1 * clipped_mse(1.0, s, c.xb, c.xw))
+    };
+    let (mut lo, mut hi) = (1e-5, 2.0);
+    if slope2 <= 0.0 || total(hi).partial_cmp(&want) != Some(std::cmp::Ordering::Greater) {
         return None;
     }
-    for _ in 0..60 {
+    // Bisection in log sigma to a relative 1e-5.
+    for _ in 0..32 {
         let mid = (lo * hi).sqrt();
         if total(mid) < want {
             lo = mid;
@@ -259,7 +290,10 @@ mod tests {
         // The order of magnitude the protocol calibration quotes (0.027 px,
         // 0.21 deg, 0.09 % on average over diameters 24..48 at sigma 0.2).
         assert!(a.mean_pos_err > 0.015 && a.mean_pos_err < 0.04, "{a:?}");
-        assert!(a.mean_rot_err_deg > 0.1 && a.mean_rot_err_deg < 0.35, "{a:?}");
+        assert!(
+            a.mean_rot_err_deg > 0.1 && a.mean_rot_err_deg < 0.35,
+            "{a:?}"
+        );
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //!
 //! `R = SR - DR - 16 MR`, with the sum response `SR = sum_{n<4} |I_n + I_{n+8} -
 //! I_{n+4} - I_{n+12}|` (the alternation), the diff response `DR = sum_{n<8} |I_n
-//! - I_{n+8}|` (high on plain edges, which are not saddles) and the mean
+//! \- I_{n+8}|` (high on plain edges, which are not saddles) and the mean
 //! response `MR` (ring mean against centre mean, high on blobs and line ends).
 //! It is rotation invariant, integer-friendly and needs `2r + 3` line buffers,
 //! which is why the firmware and the FPGA use it too. Any X-shaped crossing of
@@ -203,7 +203,12 @@ mod tests {
                 .iter()
                 .map(|c| (c.x - t.pose.x).hypot(c.y - t.pose.y))
                 .fold(f64::INFINITY, f64::min);
-            assert!(best < 1.0, "marker at ({}, {}) missed: {best}", t.pose.x, t.pose.y);
+            assert!(
+                best < 1.0,
+                "marker at ({}, {}) missed: {best}",
+                t.pose.x,
+                t.pose.y
+            );
         }
     }
 

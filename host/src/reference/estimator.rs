@@ -133,7 +133,16 @@ pub fn estimate_at(
 ) -> Option<Estimate> {
     let img = refine::ImageView { pix, width, height };
     let g = grid::search(&img, x0, y0, &cfg.grid)?;
+    // Early exits, each at half the final threshold so that they only drop
+    // what refinement could not rescue: no saddle in the window, then no
+    // ring and quiet zone around it.
+    if g.r2 < 0.5 * cfg.accept.min_r2 {
+        return None;
+    }
     let start = grid::search_scale(&img, &g, cfg.d_min, cfg.d_max, &cfg.grid)?;
+    if start.r2 < 0.5 * cfg.accept.min_r2 {
+        return None;
+    }
     if let Some(t) = trace.as_deref_mut() {
         t.push(StepSnapshot {
             step: "grid".into(),
@@ -145,7 +154,8 @@ pub fn estimate_at(
     let std = crlb::fit_std(&img, &fit.params);
     let accept = &cfg.accept;
     let contrast = fit.params.contrast.yw - fit.params.contrast.yb;
-    if contrast < accept.min_contrast || fit.r2 < accept.min_r2 || fit.visible < accept.min_visible {
+    if contrast < accept.min_contrast || fit.r2 < accept.min_r2 || fit.visible < accept.min_visible
+    {
         return None;
     }
     if (fit.params.pose.x - x0).hypot(fit.params.pose.y - y0) > cfg.grid.max_shift {

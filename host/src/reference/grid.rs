@@ -17,7 +17,7 @@
 //! errors; an exhaustive ladder at 2 % spacing puts the start inside the
 //! gradient method's basin.
 
-use super::model::{idx, Contrast, MarkerFrame, Params, Pose, R_MASK, R_SECTOR};
+use super::model::{Contrast, MarkerFrame, Params, Pose, R_MASK, R_SECTOR};
 use super::refine::ImageView;
 
 /// Grid search settings.
@@ -78,6 +78,8 @@ pub struct GridResult {
     pub hi: f64,
     /// Sum of squared residuals over the window.
     pub score: f64,
+    /// Share of the window's variance the best grid point explains.
+    pub r2: f64,
 }
 
 /// A start for the refinement: all 9 parameters and their `l2`.
@@ -87,6 +89,8 @@ pub struct Start {
     pub params: Params,
     /// `l2` of the full model at these parameters.
     pub l2: f64,
+    /// Share of the mask pixels' variance the start explains.
+    pub r2: f64,
 }
 
 /// Area of the unit pixel square on the positive side of a line whose unit
@@ -167,6 +171,7 @@ pub fn search(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Option<Gri
         lo,
         hi,
         score: f64::INFINITY,
+        r2: 0.0,
     };
     for ka in 0..na {
         let theta = (ka as f64 * cfg.angle_step_deg).to_radians();
@@ -188,83 +193,165 @@ pub fn search(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Option<Gri
                         lo,
                         hi,
                         score,
+                        r2: 0.0,
                     };
                 }
             }
         }
     }
+    let n = vals.len() as f64;
+    let mean = vals.iter().sum::<f64>() / n;
+    let sst: f64 = vals.iter().map(|v| (v - mean) * (v - mean)).sum();
+    best.r2 = if sst > 0.0 {
+        1.0 - best.score / sst
+    } else {
+        0.0
+    };
     Some(best)
 }
 
+/// Which pixels a scale rung is scored on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Wedge {
+    /// Within `WEDGE_DEG` of the marker `u` axis: the ring edge there is at `sx`.
+    U,
+    /// Within `WEDGE_DEG` of the marker `v` axis: the ring edge there is at `sy`.
+    V,
+    /// The whole mask.
+    All,
+}
+
+/// Half-angle of the scoring wedges, degrees. At 25 degrees the ring edge in a
+/// wedge of a marker foreshortened to `sy = 0.6 sx` stays within 12 % of `sx`.
+const WEDGE_DEG: f64 = 25.0;
+
 /// The scale ladder from `0.9 d_min` to `1.1 d_max` with the grid's position and
-/// angle; the rung with the least mean squared residual wins, its contrast from
-/// a least-squares line through (coverage, observed).
+/// angle, searched twice: on the pixels of a wedge around the marker `u` axis
+/// (which fixes `sx`) and around the `v` axis (which fixes `sy`), so that a
+/// foreshortened marker (`sx != sy`) starts near its true shape. Each search is
+/// coarse to fine: rungs `scale_ratio^3` apart over the whole range, then rungs
+/// `scale_ratio` apart around the best coarse rung; the rung with the least
+/// mean squared residual, contrast fitted by least squares, wins.
 ///
 /// # Work bound
-/// `ceil(ln(1.1 d_max / 0.9 d_min) / ln(scale_ratio)) + 1` full-model evaluations.
-pub fn search_scale(img: &ImageView, g: &GridResult, d_min: f64, d_max: f64, cfg: &GridConfig) -> Option<Start> {
+/// `2 (ceil(ln(1.1 d_max / 0.9 d_min) / (3 ln(scale_ratio))) + 1 + 4) + 1`
+/// model evaluations, each over at most the mask's pixels.
+pub fn search_scale(
+    img: &ImageView,
+    g: &GridResult,
+    d_min: f64,
+    d_max: f64,
+    cfg: &GridConfig,
+) -> Option<Start> {
     let (d0, d1) = (0.9 * d_min, 1.1 * d_max);
-    let rungs = ((d1 / d0).ln() / cfg.scale_ratio.ln()).ceil() as usize + 1;
-    let mut best: Option<(f64, Start)> = None;
-    for k in 0..rungs {
-        let d = d0 * cfg.scale_ratio.powi(k as i32);
-        let pose = Pose {
-            x: g.x,
-            y: g.y,
-            theta: g.theta,
-            sx: 0.5 * d,
-            sy: 0.5 * d,
-        };
-        let f = MarkerFrame::new(&pose);
-        let (i0, i1, j0, j1) = super::model::pixel_bounds(&pose, R_MASK, img.width, img.height);
-        let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-        for j in j0..=j1 {
-            for i in i0..=i1 {
-                let c = f.coverage(i as f64, j as f64);
-                if !c.inside {
-                    continue;
-                }
-                let Some(o) = img.get(i, j) else { continue };
-                n += 1.0;
-                sw += c.white;
-                so += o;
-                sww += c.white * c.white;
-                swo += c.white * o;
-                soo += o * o;
-            }
+    let coarse = cfg.scale_ratio.powi(3);
+    let rungs = ((d1 / d0).ln() / coarse.ln()).ceil() as i32 + 1;
+    let axis = |wedge: Wedge| -> Option<f64> {
+        // (mean squared residual, diameter) of the best rung so far.
+        let better =
+            |best: Option<(f64, f64)>, d: f64| match score_rung(img, g, 0.5 * d, 0.5 * d, wedge) {
+                Some((mse, _)) if best.is_none_or(|(b, _)| mse < b) => Some((mse, d)),
+                _ => best,
+            };
+        let mut best = None;
+        for k in 0..rungs {
+            best = better(best, d0 * coarse.powi(k));
         }
-        if n < 20.0 {
-            continue;
+        let (_, dc) = best?;
+        for k in [-2, -1, 1, 2] {
+            best = better(best, dc * cfg.scale_ratio.powi(k));
         }
-        let var_w = sww - sw * sw / n;
-        if var_w <= 1e-9 {
-            continue;
-        }
-        let gain = (swo - sw * so / n) / var_w;
-        let off = (so - gain * sw) / n;
-        let ss = (soo - 2.0 * off * so - 2.0 * gain * swo + n * off * off + 2.0 * off * gain * sw + gain * gain * sww).max(0.0);
-        let mse = ss / n;
-        if gain <= 0.0 {
-            continue;
-        }
-        let contrast = Contrast {
-            xb: 0.0,
-            yb: off.clamp(0.0, 1.0),
-            xw: 1.0,
-            yw: (off + gain).clamp(0.0, 1.0),
-        };
-        let params = Params { pose, contrast };
-        if best.as_ref().is_none_or(|(b, _)| mse < *b) {
-            best = Some((mse, Start { params, l2: ss.sqrt() }));
-        }
-    }
-    let (_, mut s) = best?;
+        best.map(|(_, d)| 0.5 * d)
+    };
+    let sx = axis(Wedge::U)?;
+    let sy = axis(Wedge::V)?;
+    let (_, mut s) = score_rung(img, g, sx, sy, Wedge::All)?;
     if s.params.contrast.yw - s.params.contrast.yb < 1e-3 {
         return None;
     }
-    debug_assert!(s.params.to_array()[idx::SX] > 0.0);
     s.params.pose.theta = s.params.pose.theta.rem_euclid(std::f64::consts::PI);
     Some(s)
+}
+
+/// Mean squared residual of a marker with semi-axes `(sx, sy)` at the grid's
+/// position and angle over the pixels of `wedge`, with the best linear
+/// contrast; `None` if too few pixels or no positive contrast.
+fn score_rung(
+    img: &ImageView,
+    g: &GridResult,
+    sx: f64,
+    sy: f64,
+    wedge: Wedge,
+) -> Option<(f64, Start)> {
+    let pose = Pose {
+        x: g.x,
+        y: g.y,
+        theta: g.theta,
+        sx,
+        sy,
+    };
+    let f = MarkerFrame::new(&pose);
+    let (sn, cs) = g.theta.sin_cos();
+    let tan_w = WEDGE_DEG.to_radians().tan();
+    let (i0, i1, j0, j1) = super::model::pixel_bounds(&pose, R_MASK, img.width, img.height);
+    let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for j in j0..=j1 {
+        for i in i0..=i1 {
+            let (dx, dy) = (i as f64 - g.x, j as f64 - g.y);
+            let (du, dv) = ((cs * dx + sn * dy).abs(), (-sn * dx + cs * dy).abs());
+            let keep = match wedge {
+                Wedge::U => dv <= tan_w * du,
+                Wedge::V => du <= tan_w * dv,
+                Wedge::All => true,
+            };
+            if !keep {
+                continue;
+            }
+            let c = f.coverage(i as f64, j as f64);
+            if !c.inside {
+                continue;
+            }
+            let Some(o) = img.get(i, j) else { continue };
+            n += 1.0;
+            sw += c.white;
+            so += o;
+            sww += c.white * c.white;
+            swo += c.white * o;
+            soo += o * o;
+        }
+    }
+    if n < 20.0 {
+        return None;
+    }
+    let var_w = sww - sw * sw / n;
+    if var_w <= 1e-9 {
+        return None;
+    }
+    let gain = (swo - sw * so / n) / var_w;
+    if gain <= 0.0 {
+        return None;
+    }
+    let off = (so - gain * sw) / n;
+    // Residual of the regression: SS_tot(o) - gain^2 var(w).
+    let ss = (soo - so * so / n - gain * gain * var_w).max(0.0);
+    let contrast = Contrast {
+        xb: 0.0,
+        yb: off.clamp(0.0, 1.0),
+        xw: 1.0,
+        yw: (off + gain).clamp(0.0, 1.0),
+    };
+    Some((
+        ss / n,
+        Start {
+            params: Params { pose, contrast },
+            l2: ss.sqrt(),
+            r2: if soo - so * so / n > 0.0 {
+                1.0 - ss / (soo - so * so / n)
+            } else {
+                0.0
+            },
+        },
+    ))
 }
 
 #[cfg(test)]

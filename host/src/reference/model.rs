@@ -217,7 +217,7 @@ pub struct MarkerFrame {
 }
 
 /// Half the diagonal of a unit pixel square, with a margin for rounding.
-const HALF_DIAG: f64 = 0.707_106_781_186_548 * (1.0 + 1e-9);
+const HALF_DIAG: f64 = std::f64::consts::FRAC_1_SQRT_2 * (1.0 + 1e-9);
 
 impl MarkerFrame {
     /// Prepare `pose`.
@@ -453,7 +453,9 @@ mod tests {
             for i in 5..38 {
                 let a = f.coverage(i as f64, j as f64);
                 let b = coverage_supersampled(&f, i as f64, j as f64, 64);
-                worst = worst.max((a.white - b.white).abs()).max((a.mask - b.mask).abs());
+                worst = worst
+                    .max((a.white - b.white).abs())
+                    .max((a.mask - b.mask).abs());
             }
         }
         assert!(worst < 2.0 / 64.0, "worst {worst}");

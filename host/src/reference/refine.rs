@@ -62,7 +62,7 @@ impl Default for RefineConfig {
         RefineConfig {
             passes: 2,
             gradient_iters: 15,
-            evolve_iters: 100,
+            evolve_iters: 40,
             mutation_prob: 0.3,
             mutation_scale: 2.0,
             seed: 0x5eed,
@@ -127,6 +127,10 @@ pub fn cost(params: &Params, set: &FitSet) -> f64 {
         .sum()
 }
 
+/// LM stops when the largest pose update is below this, pixels: a hundredth of
+/// the smallest bound we care about (about 0.003 px at `sigma = 0.02`).
+const CONVERGED: f64 = 2e-5;
+
 /// Central-difference steps for the pose parameters (px, px, rad, px, px).
 const POSE_STEP: [f64; idx::N_POSE] = [1e-4, 1e-4, 1e-5, 1e-4, 1e-4];
 
@@ -142,7 +146,10 @@ pub fn jacobian(params: &Params, set: &FitSet) -> (Vec<[f64; idx::N]>, Vec<f64>)
             let mut m = base;
             p[k] += POSE_STEP[k];
             m[k] -= POSE_STEP[k];
-            (MarkerFrame::new(&Pose::from_array_pose(&p)), MarkerFrame::new(&Pose::from_array_pose(&m)))
+            (
+                MarkerFrame::new(&Pose::from_array_pose(&p)),
+                MarkerFrame::new(&Pose::from_array_pose(&m)),
+            )
         })
         .collect();
     let c = &params.contrast;
@@ -158,7 +165,8 @@ pub fn jacobian(params: &Params, set: &FitSet) -> (Vec<[f64; idx::N]>, Vec<f64>)
         let pure = m == 0.0 || m == 1.0;
         if slope != 0.0 || !pure {
             for (k, (fp, fm)) in frames.iter().enumerate() {
-                let d = (fp.coverage(fi, fj).white - fm.coverage(fi, fj).white) / (2.0 * POSE_STEP[k]);
+                let d =
+                    (fp.coverage(fi, fj).white - fm.coverage(fi, fj).white) / (2.0 * POSE_STEP[k]);
                 row[k] = slope * d;
             }
         }
@@ -206,13 +214,33 @@ impl Bounds {
         let d = p.diameter();
         let shift = 3.0;
         Bounds {
-            lo: [p.x - shift, p.y - shift, f64::NEG_INFINITY, 0.25 * d, 0.25 * d, 0.0, 0.0, 0.55, 0.0],
-            hi: [p.x + shift, p.y + shift, f64::INFINITY, 1.5 * d, 1.5 * d, 0.45, 1.0, 1.0, 1.0],
+            lo: [
+                p.x - shift,
+                p.y - shift,
+                f64::NEG_INFINITY,
+                0.25 * d,
+                0.25 * d,
+                0.0,
+                0.0,
+                0.55,
+                0.0,
+            ],
+            hi: [
+                p.x + shift,
+                p.y + shift,
+                f64::INFINITY,
+                1.5 * d,
+                1.5 * d,
+                0.45,
+                1.0,
+                1.0,
+                1.0,
+            ],
         }
     }
     fn project(&self, a: &mut [f64; idx::N]) {
-        for k in 0..idx::N {
-            a[k] = a[k].clamp(self.lo[k], self.hi[k]);
+        for ((v, lo), hi) in a.iter_mut().zip(&self.lo).zip(&self.hi) {
+            *v = v.clamp(*lo, *hi);
         }
     }
 }
@@ -222,9 +250,15 @@ impl Bounds {
 /// (a contrast curve that never saturates is only an affine map, two of its
 /// four points free) are dropped by a pseudo-inverse.
 pub fn pose_covariance(info: &Mat9) -> Option<SMatrix<f64, { idx::N_POSE }, { idx::N_POSE }>> {
-    let a = info.fixed_view::<{ idx::N_POSE }, { idx::N_POSE }>(0, 0).into_owned();
-    let b = info.fixed_view::<{ idx::N_POSE }, 4>(0, idx::N_POSE).into_owned();
-    let d = info.fixed_view::<4, 4>(idx::N_POSE, idx::N_POSE).into_owned();
+    let a = info
+        .fixed_view::<{ idx::N_POSE }, { idx::N_POSE }>(0, 0)
+        .into_owned();
+    let b = info
+        .fixed_view::<{ idx::N_POSE }, 4>(0, idx::N_POSE)
+        .into_owned();
+    let d = info
+        .fixed_view::<4, 4>(idx::N_POSE, idx::N_POSE)
+        .into_owned();
     let dmax = d.diagonal().max();
     let dp = d.pseudo_inverse(1e-9 * dmax.max(1e-300)).ok()?;
     let schur = a - b * dp * b.transpose();
@@ -286,10 +320,15 @@ pub fn refine(
                 bounds.project(&mut trial);
                 let c1 = cost(&Params::from_array(&trial), &set);
                 if c1 < c0 {
-                    let step: f64 = (0..idx::N_POSE).map(|k| (trial[k] - p[k]).abs()).fold(0.0, f64::max);
+                    // Converged when no pose parameter moves by more than
+                    // CONVERGED (px, or rad times the radius for theta).
+                    let r = 0.5 * Params::from_array(&p).pose.diameter();
+                    let step = (0..idx::N_POSE)
+                        .map(|k| (trial[k] - p[k]).abs() * if k == idx::THETA { r } else { 1.0 })
+                        .fold(0.0, f64::max);
                     p = trial;
                     lambda = (lambda * 0.3).max(1e-7);
-                    improved = step > 1e-7;
+                    improved = step > CONVERGED;
                     break;
                 }
                 lambda *= 10.0;
@@ -308,7 +347,9 @@ pub fn refine(
             });
         }
         if cfg.evolve_iters > 0 {
-            seed = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(pass as u64);
+            seed = seed
+                .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+                .wrapping_add(pass as u64);
             p = evolve(img, p, &bounds, &std_est, cfg, seed);
             if let Some(t) = trace.as_deref_mut() {
                 let params = Params::from_array(&p);

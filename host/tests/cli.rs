@@ -1,0 +1,247 @@
+//! The `quadmark` binary, run as a user runs it: JSON lines on stdout, errors
+//! naming each bad file on stderr, the exit status, the demo's files.
+
+use quadmark_host::output::{FrameRecord, TruthRecord};
+use quadmark_host::reference::model::rotation_error_deg;
+use quadmark_host::{pgm, synth};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// Position tolerance against the truth, pixels. At sigma 0.05 and diameters
+/// of 24 px and more the one-sigma error is below 0.01 px (the estimator's
+/// own Fisher-information `std`), so 0.3 px only fails on a wrong fit.
+const POSITION_TOL_PX: f64 = 0.3;
+
+/// A folder under the system temp dir, unique to this process and test,
+/// removed when dropped.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(test: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("quadmark-cli-{}-{test}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        TempDir(dir)
+    }
+    fn path(&self, name: &str) -> PathBuf {
+        self.0.join(name)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn quadmark(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_quadmark"))
+        .args(args)
+        .output()
+        .expect("cannot run the quadmark binary")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// A small synthetic frame with a few markers, written as PGM.
+fn write_scene(path: &Path, seed: u64) -> synth::Scene {
+    let cfg = synth::SceneConfig {
+        width: 220,
+        height: 160,
+        markers: 3,
+        d_min: 24.0,
+        d_max: 36.0,
+        seed,
+        ..synth::SceneConfig::default()
+    };
+    let scene = synth::render(&cfg);
+    pgm::write(path, &scene.image).unwrap();
+    scene
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn detect_finds_the_markers_of_a_synthetic_frame() {
+    let dir = TempDir::new("detect");
+    let file = dir.path("scene.pgm");
+    let scene = write_scene(&file, 7);
+    assert!(
+        scene.truth.len() >= 2,
+        "scene too small: {} markers",
+        scene.truth.len()
+    );
+    let out = quadmark(&[
+        "detect",
+        "--json",
+        "--d-min",
+        "20",
+        "--d-max",
+        "40",
+        s(&file),
+    ]);
+    assert!(
+        out.status.success(),
+        "status {:?}, stderr: {}",
+        out.status,
+        text(&out.stderr)
+    );
+    let stdout = text(&out.stdout);
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines.len(), 1, "{stdout}");
+    let rec: FrameRecord = serde_json::from_str(lines[0]).unwrap();
+    assert_eq!(rec.image, s(&file));
+    assert_eq!((rec.width, rec.height), (220, 160));
+    assert_eq!(rec.markers.len(), scene.truth.len(), "{stdout}");
+    for t in &scene.truth {
+        let p = &t.pose;
+        let m = rec
+            .markers
+            .iter()
+            .min_by(|a, b| {
+                (a.x - p.x)
+                    .hypot(a.y - p.y)
+                    .total_cmp(&(b.x - p.x).hypot(b.y - p.y))
+            })
+            .unwrap();
+        let err = (m.x - p.x).hypot(m.y - p.y);
+        assert!(
+            err < POSITION_TOL_PX,
+            "marker at ({:.3}, {:.3}) found {err:.3} px off",
+            p.x,
+            p.y
+        );
+        assert!(
+            rotation_error_deg(m.theta_deg, p.theta_deg()) < 1.0,
+            "{m:?} vs {p:?}"
+        );
+        assert!((0.0..180.0).contains(&m.theta_deg));
+        assert!(m.std.is_some(), "no std in {m:?}");
+    }
+
+    // The text form: a header naming the file, then one line per marker.
+    let out = quadmark(&["detect", "--d-min", "20", "--d-max", "40", s(&file)]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    assert!(
+        stdout.starts_with(&format!(
+            "{}: 220x160, {} markers",
+            s(&file),
+            scene.truth.len()
+        )),
+        "{stdout}"
+    );
+    assert_eq!(stdout.lines().count(), 2 + scene.truth.len(), "{stdout}");
+}
+
+#[test]
+fn bad_files_are_named_and_skipped() {
+    let dir = TempDir::new("bad");
+    let good = dir.path("good.pgm");
+    write_scene(&good, 11);
+    let missing = dir.path("missing.pgm");
+    let truncated = dir.path("truncated.pgm");
+    std::fs::write(&truncated, b"P5\n100 80\n255\n\x01\x02\x03").unwrap();
+    let not_pgm = dir.path("not-a-pgm.png");
+    std::fs::write(&not_pgm, b"\x89PNG\r\n\x1a\n not really").unwrap();
+    let overlays = dir.path("overlays");
+
+    let out = quadmark(&[
+        "detect",
+        "--json",
+        "--d-min",
+        "20",
+        "--d-max",
+        "40",
+        "--overlay",
+        s(&overlays),
+        s(&missing),
+        s(&truncated),
+        s(&good),
+        s(&not_pgm),
+    ]);
+    let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
+    assert_eq!(out.status.code(), Some(2), "stderr: {stderr}");
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines.len(), 1, "only the good file has a line: {stdout}");
+    let rec: FrameRecord = serde_json::from_str(lines[0]).unwrap();
+    assert_eq!(rec.image, s(&good));
+    assert!(!rec.markers.is_empty());
+    for bad in [&missing, &truncated, &not_pgm] {
+        assert!(
+            stderr.contains(s(bad)),
+            "stderr does not name {}: {stderr}",
+            bad.display()
+        );
+    }
+    // The truncated file's message says how short it is.
+    assert!(
+        stderr.contains("8000") && stderr.contains("100x80"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("3 of 4 inputs"), "{stderr}");
+    // Only the good file gets an overlay.
+    let pngs: Vec<_> = std::fs::read_dir(&overlays)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(pngs, vec![std::ffi::OsString::from("good.overlay.png")]);
+}
+
+#[test]
+fn bad_command_lines_are_refused() {
+    for args in [
+        &["detect"][..],
+        &["detect", "--engine", "nope", "x.pgm"][..],
+        &["detect", "--d-min", "50", "--d-max", "20", "x.pgm"][..],
+        &["detect", "--d-min", "-3", "x.pgm"][..],
+        &["detect", "--d-min", "NaN", "x.pgm"][..],
+    ] {
+        let out = quadmark(args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        assert!(out.stdout.is_empty(), "{args:?}");
+        assert!(!out.stderr.is_empty(), "{args:?}");
+    }
+}
+
+#[test]
+fn demo_writes_its_files_and_finds_the_markers() {
+    let dir = TempDir::new("demo");
+    let out_dir = dir.path("out");
+    let out = quadmark(&["demo", "--seed", "2", "--out", s(&out_dir)]);
+    let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
+    assert!(out.status.success(), "stderr: {stderr}");
+    let rec: FrameRecord = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!((rec.width, rec.height), (640, 480));
+
+    let frame = pgm::read(&out_dir.join("demo.pgm")).unwrap();
+    assert_eq!((frame.width, frame.height), (640, 480));
+    let truth: TruthRecord = serde_json::from_str(
+        std::fs::read_to_string(out_dir.join("demo.truth.json"))
+            .unwrap()
+            .trim(),
+    )
+    .unwrap();
+    assert_eq!(truth.markers.len(), 8);
+    let saved: FrameRecord = serde_json::from_str(
+        std::fs::read_to_string(out_dir.join("demo.json"))
+            .unwrap()
+            .trim(),
+    )
+    .unwrap();
+    assert_eq!(saved, rec);
+    let png = std::fs::read(out_dir.join("demo.overlay.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG"));
+
+    assert!(stderr.contains("found"), "{stderr}");
+    assert!(stderr.contains("position"), "{stderr}");
+    // The clean demo scene: every marker found, none invented.
+    assert!(
+        stderr.contains("8 matched, 0 missed, 0 false positives"),
+        "{stderr}"
+    );
+}
