@@ -24,3 +24,8 @@
         clippy::arithmetic_side_effects
     )
 )]
+
+pub mod capture;
+pub mod error;
+pub mod format;
+mod trig_table;
