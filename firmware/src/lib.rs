@@ -28,4 +28,5 @@
 pub mod capture;
 pub mod error;
 pub mod format;
+pub mod selftest;
 mod trig_table;
