@@ -150,3 +150,22 @@ fn markers_cut_by_the_border() {
         assert!(found.len() <= 1);
     }
 }
+
+/// A rotated checkerboard is nothing but look-alike X crossings (hundreds of
+/// candidates): the ring and quiet-zone test rejects every one.
+#[test]
+fn a_checkerboard_gives_candidates_but_no_marker() {
+    let (w, h) = (200, 150);
+    let mut img = flat(w, h, 0);
+    for j in 0..h {
+        for i in 0..w {
+            let a = ((i as f64 * 0.96 + j as f64 * 0.28) / 14.0).floor() as i64;
+            let b = ((-(i as f64) * 0.28 + j as f64 * 0.96) / 14.0).floor() as i64;
+            img.data[j * w + i] = if (a + b).rem_euclid(2) == 0 { 40 } else { 215 };
+        }
+    }
+    let cfg = EstimatorConfig::for_diameters(16.0, 96.0);
+    let cands = quadmark_host::reference::detect::detect(&img.to_f64(), w, h, &cfg.detect);
+    assert!(cands.len() > 50, "{} candidates", cands.len());
+    assert!(estimate_frame(&img, &cfg).is_empty());
+}
