@@ -19,6 +19,9 @@ pub enum Error {
     BadConfig,
     /// A region of rows was asked for that is no longer (or not yet) buffered.
     NotBuffered,
+    /// The marker model could not be fitted: too few of its pixels lie in
+    /// the frame, or they show no contrast.
+    NoFit,
 }
 
 impl Error {
@@ -29,6 +32,7 @@ impl Error {
             Error::TooManyRows => "too many rows",
             Error::BadConfig => "bad configuration",
             Error::NotBuffered => "rows not buffered",
+            Error::NoFit => "no fit",
         }
     }
 }

@@ -26,7 +26,14 @@
 )]
 
 pub mod capture;
+pub mod detect;
 pub mod error;
 pub mod format;
+pub mod grid;
+pub mod model;
+pub mod pipeline;
+pub mod refine;
+pub mod rng;
+pub mod scale;
 pub mod selftest;
 mod trig_table;

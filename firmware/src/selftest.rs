@@ -2,7 +2,9 @@
 //! target: the host tests pin them, and the emulated Cortex-M program
 //! (`firmware/mcu`) recomputes them and compares bit for bit.
 
-use crate::format::{sin_cos, Angle};
+use crate::error::Error;
+use crate::format::{sin_cos, Angle, Length};
+use crate::pipeline::{Pipeline, PipelineConfig};
 
 /// FNV-1a offset basis.
 pub const FNV_START: u32 = 0x811c_9dc5;
@@ -33,6 +35,69 @@ pub fn trig_digest() -> u32 {
 
 /// [`trig_digest`] as computed on x86-64 (pinned by a test).
 pub const TRIG_DIGEST: u32 = 0x155e_900f;
+
+/// Width of [`VECTOR`].
+pub const VECTOR_WIDTH: u16 = 96;
+/// Height of [`VECTOR`].
+pub const VECTOR_HEIGHT: u16 = 96;
+/// A 96x96 synthetic frame with one marker (diameter 28–40 px, sigma 0.05),
+/// made by `quadmark_host::synth` (the test `vectors.rs` regenerates it with
+/// `REGENERATE=1`).
+pub const VECTOR: &[u8] = include_bytes!("../vectors/marker96.raw");
+
+/// The pipeline type of the self-test: 96 wide, a 136-row ring, 9 detector
+/// lines, 8 candidates, a 200-pixel grid window (about 20 KiB of state).
+pub type SelftestPipeline = Pipeline<96, 136, 9, 8, 200>;
+
+/// Run the pipeline on [`VECTOR`] (diameters 24–48 px) and digest every
+/// reported marker's raw bits (pose, contrast, `l2`, `r2`, emission row).
+/// Returns the digest and the number of markers.
+///
+/// # Errors
+/// As [`Pipeline::new`] and [`Pipeline::push_row`] (none for the built-in
+/// vector).
+///
+/// # Work bound
+/// One frame of 96 rows: the detector's fixed work plus at most 8 estimates.
+pub fn pipeline_digest() -> Result<(u32, u32), Error> {
+    let cfg = PipelineConfig::new(
+        VECTOR_WIDTH,
+        VECTOR_HEIGHT,
+        Length::lit("24"),
+        Length::lit("48"),
+        8,
+    );
+    let mut p = SelftestPipeline::new(cfg)?;
+    let mut h = FNV_START;
+    let mut n = 0u32;
+    for row in VECTOR.chunks_exact(usize::from(VECTOR_WIDTH)) {
+        p.push_row(row, |m| {
+            let f = &m.fit;
+            let q = &f.params;
+            for w in [
+                q.pose.x.to_bits() as u32,
+                q.pose.y.to_bits() as u32,
+                q.pose.theta.0,
+                q.pose.sx.to_bits() as u32,
+                q.pose.sy.to_bits() as u32,
+                q.contrast.xb.to_bits() as u32,
+                q.contrast.yb.to_bits() as u32,
+                q.contrast.xw.to_bits() as u32,
+                q.contrast.yw.to_bits() as u32,
+                f.l2.to_bits(),
+                f.r2.to_bits() as u32,
+                u32::from(m.emitted_at_row),
+            ] {
+                h = fnv(h, w);
+            }
+            n = n.saturating_add(1);
+        })?;
+    }
+    Ok((h, n))
+}
+
+/// [`pipeline_digest`] as computed on x86-64 (pinned by a test).
+pub const PIPELINE_DIGEST: u32 = 0xa739_acdc;
 
 #[cfg(test)]
 mod tests {

@@ -1,6 +1,7 @@
 //! quadmark host library: the f64 reference model and estimator, synthetic
 //! frames, PGM input and the JSON-lines output contract (MARKER.md).
 
+pub mod fixed_engine;
 pub mod gray;
 pub mod output;
 pub mod overlay;

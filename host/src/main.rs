@@ -7,6 +7,7 @@
 use anyhow::{Context, Result};
 use clap::{Args, CommandFactory, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
+use quadmark_host::fixed_engine;
 use quadmark_host::gray::Gray8;
 use quadmark_host::output::{FrameRecord, MarkerRecord, TruthMarker, TruthRecord};
 use quadmark_host::reference::estimator::{estimate_frame, EstimatorConfig};
@@ -58,18 +59,34 @@ enum Command {
 enum Engine {
     /// The f64 reference estimator (grid search, gradient and evolutionary refinement).
     Float,
+    /// The fixed-point firmware pipeline (`quadmark-firmware`), fed row by row.
+    Fixed,
 }
 
 impl Engine {
     /// Estimate every marker of `img` with diameters in `d_min..=d_max` pixels.
-    fn run(self, img: &Gray8, d_min: f64, d_max: f64) -> Vec<MarkerRecord> {
+    ///
+    /// # Errors
+    /// The fixed-point engine refuses frames or diameter ranges its buffers
+    /// do not cover; the message says which.
+    fn run(self, img: &Gray8, d_min: f64, d_max: f64) -> Result<Vec<MarkerRecord>, String> {
         match self {
             Engine::Float => {
                 let cfg = EstimatorConfig::for_diameters(d_min, d_max);
-                estimate_frame(img, &cfg)
+                Ok(estimate_frame(img, &cfg)
                     .iter()
                     .map(report::marker_record)
-                    .collect()
+                    .collect())
+            }
+            Engine::Fixed => {
+                let (est, _) = fixed_engine::estimate_frame_fixed(
+                    img,
+                    d_min,
+                    d_max,
+                    fixed_engine::CANDIDATES as u16,
+                )
+                .map_err(|e| format!("fixed-point engine, diameters {d_min}..{d_max} px: {e}"))?;
+                Ok(est.iter().map(report::marker_record).collect())
             }
         }
     }
@@ -219,7 +236,15 @@ fn detect(args: &DetectArgs) -> Result<ExitCode> {
                 continue;
             }
         };
-        let markers = args.engine.run(&img, args.d_min, args.d_max);
+        let markers = match args.engine.run(&img, args.d_min, args.d_max) {
+            Ok(m) => m,
+            Err(e) => {
+                msg.error(&format!("{}: {e}", path.display()));
+                failed += 1;
+                msg.done_one();
+                continue;
+            }
+        };
         if let Some(dir) = &args.overlay {
             let file = overlay_path(dir, path, &mut used_names);
             let poses: Vec<Pose> = markers.iter().map(report::record_pose).collect();

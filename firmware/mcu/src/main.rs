@@ -13,7 +13,20 @@ use quadmark_firmware::selftest;
 
 #[entry]
 fn main() -> ! {
-    let checks = [("sin_cos", selftest::trig_digest(), selftest::TRIG_DIGEST)];
+    let pipeline = match selftest::pipeline_digest() {
+        Ok((digest, markers)) => {
+            hprintln!("pipeline: {} marker(s) in the 96x96 vector", markers);
+            digest
+        }
+        Err(e) => {
+            hprintln!("pipeline: error {}", e.kind());
+            0
+        }
+    };
+    let checks = [
+        ("sin_cos", selftest::trig_digest(), selftest::TRIG_DIGEST),
+        ("pipeline", pipeline, selftest::PIPELINE_DIGEST),
+    ];
     let mut ok = true;
     for (name, got, want) in checks {
         let pass = got == want;

@@ -1,0 +1,1457 @@
+//! Model: the marker's image in fixed point (MARKER.md §1–§3), the
+//! counterpart of the f64 `host::reference::model`.
+//!
+//! A pixel's value is `C(m)`, `m` the white share of its square (area
+//! sampling, exact up to fixed-point rounding) and `C` the contrast curve.
+//! The pixel's four corners are mapped to marker-local coordinates by the
+//! inverse affine map `q = diag(1/sx, 1/sy) R(-theta) (p - c)`; the square
+//! becomes a parallelogram there and the marker's edges are the circles
+//! `rho = 0.7, 1.0, 1.3` and the axes `u = 0`, `v = 0`. A pixel clear of
+//! every edge (a bound on how far its corners reach from its centre says so)
+//! takes a closed-form fast path; the others are clipped exactly:
+//!
+//! - the quadrants `u >= 0, v >= 0` and `u <= 0, v <= 0` by Sutherland–Hodgman
+//!   on a fixed-capacity vertex array;
+//! - each polygon intersected with a disk by the triangle fan from the origin
+//!   (each edge splits where it crosses the circle: inner pieces give their
+//!   triangle, outer pieces the circular sector they subtend);
+//! - sector angles by a 16-step CORDIC and one division for the residual
+//!   ([`atan2`]), square roots by a bitwise integer square root with a fixed
+//!   number of steps.
+//!
+//! [`MarkerFrame::white_grad_raw`] also gives the derivatives of `m` with
+//! respect to the pose, analytically: the polygons carry their vertices'
+//! velocities and the derivative of each area is the flux of the moving
+//! pixel boundary through the part of it inside the region.
+//!
+//! # Accuracy
+//! Local coordinates carry 30 fraction bits ([`Local`], 9.3e-10 of an outer
+//! radius), areas 60 ([`LocalArea`](crate::format::LocalArea)); a sector
+//! angle errs by less than `1e-15` rad ([`atan2`]). The largest error left
+//! is that of [`sin_cos_fine`] (3e-7), which shears the marker by at most
+//! `6e-7` of its radius: on the paper's markers (`d <= 48`) an edge moves by
+//! less than `2e-5` px, so a coverage errs by less than `3e-5` of full scale
+//! (measured against the f64 reference: at most `1.5e-5`, rms `3.5e-6` over
+//! edge pixels).
+//!
+//! # Work bound
+//! Fast path: one affine map and a few compares. Exact path: 4 corner maps,
+//! at most 3 polygons of at most [`MAX_VERTS`] edges, each edge at most one
+//! square root (32 steps), 2 divisions and 2 [`atan2`] (16 steps and a
+//! division each) per disk.
+
+use crate::error::Error;
+use crate::format::{sin_cos_fine, Coord, Cover, FineAngle, Length, Level, Local};
+
+/// `1.0` in [`Local`] and [`Cover`] raw units (30 fraction bits).
+pub const ONE_Q30: i64 = 1 << 30;
+/// Radius of the four-sector disk (0.70) in [`Local`] raw units, rounded.
+pub const R_SECTOR_Q30: i64 = 751_619_277;
+/// Outer radius of the black ring (1.00) in [`Local`] raw units.
+pub const R_RING_Q30: i64 = ONE_Q30;
+/// Outer radius of the quiet zone (1.30, the fit mask) in [`Local`] raw units.
+pub const R_MASK_Q30: i64 = 1_395_864_371;
+/// `0.70^2` with 30 fraction bits, rounded: the sector disk in the area formulas.
+pub const R2_SECTOR_Q30: i64 = 526_133_494;
+/// `1.00^2` with 30 fraction bits.
+pub const R2_RING_Q30: i64 = ONE_Q30;
+/// `1.30^2` with 30 fraction bits, rounded.
+pub const R2_MASK_Q30: i64 = 1_814_623_683;
+
+/// Smallest semi-axis the model accepts, pixels. It keeps the reach of a pixel
+/// square below 0.36 outer radii, so that every corner the exact path maps
+/// lies within `|q| < 1.3 + 2 * 0.36 < 2`, inside the [`Local`] range, and a
+/// pixel-sized arc subtends less than 90 degrees.
+pub const S_MIN: Length = Length::lit("2");
+/// Largest semi-axis the model accepts, pixels: keeps the entries of the
+/// inverse map ([`InvScale`](crate::format::InvScale)) above `2^-10`, so their
+/// relative rounding (below `2^-23`) stays under the error of [`sin_cos_fine`].
+pub const S_MAX: Length = Length::lit("1024");
+
+/// Half the diagonal of a unit pixel square, `sqrt(2) / 2`, Q2.30 rounded up.
+const HALF_DIAG_Q30: i64 = 759_250_125;
+/// LSBs of [`Local`] added to the reach bound: covers the rounding of the
+/// corner maps (one half LSB each) and of the bound itself.
+const REACH_MARGIN: i64 = 8;
+/// A centre farther than this along either axis (1.9 outer radii) is clear
+/// of the ring (`1.0 + reach < 1.9`) without squaring.
+const FAR_Q30: i64 = 2_040_109_466;
+
+/// Largest vertex count of a clipped quadrilateral (4, plus one per half-plane,
+/// plus slack).
+pub const MAX_VERTS: usize = 8;
+/// CORDIC steps in [`atan2`] before the residual division: the residual
+/// angle after 16 steps is at most `atan(2^-15)`.
+pub const CORDIC_STEPS: usize = 16;
+
+/// `atan(2^-i)` in [`ArcAngle`](crate::format::ArcAngle) raw units (Q4.60), rounded (mpmath, 200 bits).
+const ATAN_Q60: [i64; CORDIC_STEPS] = [
+    905_502_432_259_640_355,
+    534_549_298_976_576_474,
+    282_441_168_888_798_124,
+    143_371_547_418_228_444,
+    71_963_988_336_308_046,
+    36_017_075_762_092_179,
+    18_012_932_708_689_205,
+    9_007_016_009_513_623,
+    4_503_576_721_087_964,
+    2_251_796_950_380_271,
+    1_125_899_548_928_887,
+    562_949_908_682_076,
+    281_474_971_118_251,
+    140_737_487_656_277,
+    70_368_744_090_283,
+    35_184_372_077_909,
+];
+/// `pi / 2` in [`ArcAngle`](crate::format::ArcAngle) raw units.
+const HALF_PI_Q60: i64 = 1_811_004_864_519_280_711;
+
+// ---------------------------------------------------------------------------
+// Integer helpers shared by the numerics stages (model, scale, refine).
+// ---------------------------------------------------------------------------
+
+/// `x` saturated into `i64`.
+pub(crate) fn sat64(x: i128) -> i64 {
+    i64::try_from(x).unwrap_or(if x < 0 { i64::MIN } else { i64::MAX })
+}
+
+/// `n / d` rounded to nearest (ties away from zero); 0 when `d == 0`.
+pub(crate) fn div_round(n: i128, d: i128) -> i128 {
+    if d == 0 {
+        return 0;
+    }
+    let (n, d) = if d < 0 {
+        (n.saturating_neg(), d.saturating_neg())
+    } else {
+        (n, d)
+    };
+    let half = d >> 1;
+    if n >= 0 {
+        n.saturating_add(half).checked_div(d).unwrap_or(0)
+    } else {
+        n.saturating_neg()
+            .saturating_add(half)
+            .checked_div(d)
+            .unwrap_or(0)
+            .saturating_neg()
+    }
+}
+
+/// `(a * b) >> sh` rounded to nearest, in `i128`, saturated into `i64`.
+pub(crate) fn mul_shr(a: i64, b: i64, sh: u32) -> i64 {
+    let p = i128::from(a).saturating_mul(i128::from(b));
+    sat64(shr_round(p, sh))
+}
+
+/// `x >> sh` rounded to nearest (ties toward +infinity); `sh < 127`.
+pub(crate) fn shr_round(x: i128, sh: u32) -> i128 {
+    if sh == 0 {
+        return x;
+    }
+    x.saturating_add(1i128 << (sh.min(126).saturating_sub(1))) >> sh.min(126)
+}
+
+/// `floor(sqrt(x))` by the bitwise (digit-by-digit) method.
+///
+/// # Work bound
+/// Exactly 32 steps of a compare, a subtraction and two shifts, no
+/// data-dependent branch.
+pub fn isqrt_u64(x: u64) -> u64 {
+    let mut rem = x;
+    let mut root: u64 = 0;
+    let mut bit: u64 = 1 << 62;
+    for _ in 0..32 {
+        let trial = root.saturating_add(bit);
+        // take = all ones when rem >= trial, else 0: no data-dependent branch.
+        let take = u64::from(rem >= trial).wrapping_neg();
+        rem = rem.wrapping_sub(trial & take);
+        root = (root >> 1).wrapping_add(bit & take);
+        bit >>= 2;
+    }
+    root
+}
+
+/// `floor(sqrt(x))` for 128-bit `x`.
+///
+/// # Work bound
+/// Exactly 64 steps, no data-dependent branch.
+pub fn isqrt_u128(x: u128) -> u128 {
+    let mut rem = x;
+    let mut root: u128 = 0;
+    let mut bit: u128 = 1 << 126;
+    for _ in 0..64 {
+        let trial = root.saturating_add(bit);
+        let take = u128::from(rem >= trial).wrapping_neg();
+        rem = rem.wrapping_sub(trial & take);
+        root = (root >> 1).wrapping_add(bit & take);
+        bit >>= 2;
+    }
+    root
+}
+
+/// `atan2(y, x)` in [`ArcAngle`](crate::format::ArcAngle) raw units
+/// (radians, Q4.60), in `[-pi, pi]`: a quarter-turn pre-rotation, then
+/// [`CORDIC_STEPS`] CORDIC vectoring steps, then the residual angle taken as
+/// `y / x` (one division). `x` and `y` share any scale, with
+/// `|x|, |y| < 2^62`; `(0, 0)` gives 0.
+///
+/// # Accuracy
+/// After 16 steps the residual angle `phi` is at most `atan(2^-15)`;
+/// replacing `atan(y / x)` by `y / x` errs by `phi^3 / 3 < 1.1e-14` rad, the
+/// table and the shifts add at most `20 * 2^-56` (relative to the input
+/// length, which every use here keeps above `2^56`): below `1e-15` rad in
+/// all, far below the `3e-7` of [`sin_cos_fine`].
+///
+/// # Work bound
+/// Exactly [`CORDIC_STEPS`] steps of two shifts and three additions, no
+/// data-dependent branch, and one `i128` division.
+pub fn atan2(y: i64, x: i64) -> i64 {
+    if x == 0 && y == 0 {
+        return 0;
+    }
+    // Four bits of headroom: the CORDIC gain (1.647) times sqrt(2).
+    let (mut x, mut y) = (x >> 4, y >> 4);
+    let mut z: i64 = 0;
+    if x < 0 {
+        if y >= 0 {
+            (x, y) = (y, x.saturating_neg());
+            z = HALF_PI_Q60;
+        } else {
+            (x, y) = (y.saturating_neg(), x);
+            z = HALF_PI_Q60.saturating_neg();
+        }
+    }
+    for (i, t) in ATAN_Q60.iter().take(CORDIC_STEPS).enumerate() {
+        // neg = -1 when y <= 0 (rotate the other way), else 0; v ^ neg - neg
+        // is v or -v without a branch.
+        let neg = i64::from(y <= 0).wrapping_neg();
+        let flip = |v: i64| (v ^ neg).wrapping_sub(neg);
+        let (dx, dy) = (y >> i, x >> i);
+        x = x.saturating_add(flip(dx));
+        y = y.saturating_sub(flip(dy));
+        z = z.saturating_add(flip(*t));
+    }
+    // x > 0 here (the pre-rotation and the CORDIC gain keep it positive).
+    z.saturating_add(sat64(div_round(
+        i128::from(y).saturating_mul(1i128 << 60),
+        i128::from(x),
+    )))
+}
+
+// ---------------------------------------------------------------------------
+// Pose and contrast.
+// ---------------------------------------------------------------------------
+
+/// Marker-to-image pose (MARKER.md §2): `p = c + R(theta) diag(sx, sy) q`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Pose {
+    /// Centre column, pixels.
+    pub x: Coord,
+    /// Centre row, pixels (y grows down).
+    pub y: Coord,
+    /// Angle of the marker `u` axis from image `+x` toward `+y`.
+    pub theta: FineAngle,
+    /// Outer-ring semi-axis along `u`, pixels.
+    pub sx: Length,
+    /// Outer-ring semi-axis along `v`, pixels.
+    pub sy: Length,
+}
+
+impl Pose {
+    /// Diameter `d = sx + sy`, pixels (saturating).
+    ///
+    /// # Work bound
+    /// Constant: one saturating addition.
+    pub fn diameter(&self) -> Length {
+        self.sx.saturating_add(self.sy)
+    }
+}
+
+/// The contrast curve through the black point `(xb, yb)` and the white point
+/// `(xw, yw)` (MARKER.md §3): input side in coverage units `0..1`
+/// ([`Cover`]), output side in grey levels `0..255` ([`Level`], so that an
+/// 8-bit sample is exact).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Contrast {
+    /// Black point, input side.
+    pub xb: Cover,
+    /// Black point, output side, grey levels.
+    pub yb: Level,
+    /// White point, input side.
+    pub xw: Cover,
+    /// White point, output side, grey levels.
+    pub yw: Level,
+}
+
+/// All 9 estimated parameters of one marker (MARKER.md §4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Params {
+    /// Geometry.
+    pub pose: Pose,
+    /// Contrast curve.
+    pub contrast: Contrast,
+}
+
+/// Narrowest linear part `xw - xb` a curve may have (`2^-10`): keeps its
+/// slope, `1 / (xw - xb)`, within 11 integer bits.
+pub const MIN_CURVE_WIDTH_Q30: i64 = 1 << 20;
+
+/// A contrast curve prepared for evaluation: raw values and `1 / (xw - xb)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Curve {
+    xb: i64,
+    xw: i64,
+    yb: i64,
+    dy: i64,
+    /// `1 / (xw - xb)`, 30 fraction bits.
+    inv_w: i64,
+}
+
+/// Shift from a [`Cover`] ratio (30 fraction bits) to [`Level`] (22).
+const COVER_TO_LEVEL: u32 = 8;
+
+impl Curve {
+    /// Prepare `c`.
+    ///
+    /// # Errors
+    /// [`Error::BadConfig`] when `xw - xb` is below [`MIN_CURVE_WIDTH_Q30`].
+    ///
+    /// # Work bound
+    /// Constant: one division.
+    pub fn new(c: &Contrast) -> Result<Self, Error> {
+        let (xb, xw) = (i64::from(c.xb.to_bits()), i64::from(c.xw.to_bits()));
+        let w = xw.saturating_sub(xb);
+        if w < MIN_CURVE_WIDTH_Q30 {
+            return Err(Error::BadConfig);
+        }
+        let (yb, yw) = (i64::from(c.yb.to_bits()), i64::from(c.yw.to_bits()));
+        Ok(Curve {
+            xb,
+            xw,
+            yb,
+            dy: yw.saturating_sub(yb),
+            inv_w: sat64(div_round(1i128 << 60, i128::from(w))),
+        })
+    }
+
+    /// `(s, state)`: the position `s = (m - xb) / (xw - xb)` of coverage `m`
+    /// (raw [`Cover`]) on the linear part, 30 fraction bits, and whether the
+    /// curve saturates (`-1` black, `1` white, `0` linear).
+    fn locate(&self, m: i64) -> (i64, i8) {
+        if m <= self.xb {
+            (0, -1)
+        } else if m >= self.xw {
+            (ONE_Q30, 1)
+        } else {
+            (mul_shr(m.saturating_sub(self.xb), self.inv_w, 30), 0)
+        }
+    }
+
+    /// `C(m)` in raw [`Level`] units for a raw [`Cover`] `m`.
+    ///
+    /// # Work bound
+    /// Two compares, two multiplications.
+    pub fn apply_raw(&self, m: i64) -> i64 {
+        let (s, _) = self.locate(m);
+        self.yb.saturating_add(mul_shr(self.dy, s, 30))
+    }
+
+    /// `C'(m)`: grey levels per unit of coverage (raw [`Level`], 22 fraction
+    /// bits), zero where the curve saturates (`m <= xb` or `m >= xw`).
+    ///
+    /// # Work bound
+    /// Constant: two compares and a multiplication.
+    pub fn slope_at(&self, m: i64) -> i64 {
+        match self.locate(m).1 {
+            0 => mul_shr(self.dy, self.inv_w, 30),
+            _ => 0,
+        }
+    }
+
+    /// `C(m)`.
+    ///
+    /// # Work bound
+    /// Constant: as [`Curve::apply_raw`].
+    pub fn apply(&self, m: Cover) -> Level {
+        Level::from_bits(
+            self.apply_raw(i64::from(m.to_bits()))
+                .clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32,
+        )
+    }
+
+    /// `C(m)` and its derivatives with respect to `(xb, yb, xw, yw)`, each
+    /// times that parameter's unit (`2^-8` of coverage for `xb`, `xw`; one
+    /// grey level for `yb`, `yw`), all in raw [`Level`] units.
+    ///
+    /// # Work bound
+    /// At most six multiplications.
+    pub fn value_and_gradient(&self, m: i64) -> (i64, [i64; 4]) {
+        let (s, state) = self.locate(m);
+        let value = self.yb.saturating_add(mul_shr(self.dy, s, 30));
+        let level = 1i64 << 22;
+        let g = match state {
+            -1 => [0, level, 0, 0],
+            1 => [0, 0, 0, level],
+            _ => {
+                // dC/dxb = dy (s - 1) / w, dC/dxw = -dy s / w; times 2^-8.
+                let dyw = mul_shr(self.dy, self.inv_w, 30);
+                [
+                    mul_shr(dyw, s.saturating_sub(ONE_Q30), 30 + COVER_TO_LEVEL),
+                    ONE_Q30.saturating_sub(s) >> COVER_TO_LEVEL,
+                    mul_shr(dyw, s, 30 + COVER_TO_LEVEL).saturating_neg(),
+                    s >> COVER_TO_LEVEL,
+                ]
+            }
+        };
+        (value, g)
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Geometry on marker-local coordinates.
+// ---------------------------------------------------------------------------
+
+/// A point in marker-local coordinates, raw [`Local`] (30 fraction bits).
+type P2 = (i64, i64);
+
+/// `a x b` in raw [`LocalArea`](crate::format::LocalArea) units. `|a|, |b| < 2` so each product and
+/// the difference stay below 4 (Cauchy–Schwarz): no overflow.
+fn cross(a: P2, b: P2) -> i64 {
+    a.0.saturating_mul(b.1)
+        .saturating_sub(a.1.saturating_mul(b.0))
+}
+
+/// `a . b` in raw [`LocalArea`](crate::format::LocalArea) units.
+fn dot(a: P2, b: P2) -> i64 {
+    a.0.saturating_mul(b.0)
+        .saturating_add(a.1.saturating_mul(b.1))
+}
+
+fn norm2(a: P2) -> i64 {
+    dot(a, a)
+}
+
+/// A small convex polygon with inline storage.
+#[derive(Debug, Clone, Copy)]
+struct Poly {
+    v: [P2; MAX_VERTS],
+    n: usize,
+}
+
+/// Which half-plane a clip keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Half {
+    UPos,
+    VPos,
+    UNeg,
+    VNeg,
+}
+
+impl Poly {
+    fn quad(c: [P2; 4]) -> Self {
+        let mut v = [(0, 0); MAX_VERTS];
+        for (d, s) in v.iter_mut().zip(c) {
+            *d = s;
+        }
+        Poly { v, n: 4 }
+    }
+
+    fn vert(&self, k: usize) -> P2 {
+        self.v.get(k).copied().unwrap_or((0, 0))
+    }
+
+    /// The vertex after `k` (cyclic).
+    fn next(&self, k: usize) -> P2 {
+        let k1 = k.saturating_add(1);
+        self.vert(if k1 < self.n { k1 } else { 0 })
+    }
+
+    fn push(&mut self, p: P2) {
+        if let Some(slot) = self.v.get_mut(self.n) {
+            *slot = p;
+            self.n = self.n.saturating_add(1);
+        }
+    }
+
+    /// Twice the signed area (shoelace), raw [`LocalArea`](crate::format::LocalArea).
+    fn area2(&self) -> i64 {
+        let mut a: i64 = 0;
+        for k in 0..MAX_VERTS {
+            if k < self.n {
+                a = a.saturating_add(cross(self.vert(k), self.next(k)));
+            }
+        }
+        a
+    }
+
+    /// Largest squared vertex distance from the origin.
+    fn max_norm2(&self) -> i64 {
+        let mut m: i64 = 0;
+        for k in 0..MAX_VERTS {
+            if k < self.n {
+                m = m.max(norm2(self.vert(k)));
+            }
+        }
+        m
+    }
+
+    /// Clip by a half-plane through the origin (Sutherland–Hodgman, one edge).
+    /// The crossing point lies exactly on the axis.
+    fn clip(&self, half: Half) -> Poly {
+        let mut out = Poly {
+            v: [(0, 0); MAX_VERTS],
+            n: 0,
+        };
+        for k in 0..MAX_VERTS {
+            if k >= self.n {
+                continue;
+            }
+            let (a, b) = (self.vert(k), self.next(k));
+            let (da, db) = (half_dist(a, half), half_dist(b, half));
+            if da >= 0 {
+                out.push(a);
+            }
+            if (da >= 0) != (db >= 0) {
+                out.push(axis_crossing(a, b, half).0);
+            }
+        }
+        out
+    }
+
+    /// Twice the signed area of the intersection with the disk `|q|^2 < r2`
+    /// (`r2` with 30 fraction bits), raw [`LocalArea`](crate::format::LocalArea).
+    fn disk_area2(&self, r2: i64) -> i64 {
+        if self.n < 3 {
+            return 0;
+        }
+        if self.max_norm2() <= r2 << 30 {
+            // Convex and every vertex inside: wholly inside.
+            return self.area2();
+        }
+        let mut a: i64 = 0;
+        for k in 0..MAX_VERTS {
+            if k < self.n {
+                a = a.saturating_add(edge_disk_area2(self.vert(k), self.next(k), r2));
+            }
+        }
+        a
+    }
+}
+
+/// Twice the circular sector `r2 * angle(p, q)`, raw [`LocalArea`](crate::format::LocalArea).
+fn sector2(p: P2, q: P2, r2: i64) -> i64 {
+    if p == q {
+        return 0;
+    }
+    mul_shr(r2, atan2(cross(p, q), dot(p, q)), 30)
+}
+
+/// Twice the signed area of triangle `(0, a, b)` intersected with the disk
+/// `|q|^2 < r2`, raw [`LocalArea`](crate::format::LocalArea).
+///
+/// The line `a + t (b - a)` meets the circle at
+/// `t = (-(a.d) -+ sqrt(disc)) / |d|^2`, `disc = |d|^2 r^2 - (a x d)^2`
+/// (Lagrange's identity, free of cancellation). With `s1 <= s2` those roots
+/// clamped to `[0, 1]`, the pieces `[0, s1]` and `[s2, 1]` lie outside and
+/// give sectors, `[s1, s2]` lies inside and gives its triangle. A crossing
+/// point rounded along the segment changes the sum only to second order
+/// (the triangle and the sector it trades have equal derivatives there).
+fn edge_disk_area2(a: P2, b: P2, r2: i64) -> i64 {
+    edge_disk_pieces(a, b, r2).0
+}
+
+/// [`edge_disk_area2`] and the inside piece `[s1, s2]` of the segment (30
+/// fraction bits; `s1 == s2` when none of it is inside).
+fn edge_disk_pieces(a: P2, b: P2, r2: i64) -> (i64, i64, i64) {
+    let r2_q60 = r2 << 30;
+    let (a_in, b_in) = (norm2(a) <= r2_q60, norm2(b) <= r2_q60);
+    if a_in && b_in {
+        // The disk is convex: the whole segment lies inside.
+        return (cross(a, b), 0, ONE_Q30);
+    }
+    let d = (b.0.saturating_sub(a.0), b.1.saturating_sub(a.1));
+    let qa = norm2(d);
+    if qa == 0 {
+        return (0, 0, 0);
+    }
+    let hb = dot(a, d);
+    let cr = cross(a, d);
+    // disc with 60 fraction bits: qa r2 (90) >> 30, cr^2 (120) >> 60.
+    let disc = shr_round(i128::from(qa).saturating_mul(i128::from(r2)), 30)
+        .saturating_sub(shr_round(i128::from(cr).saturating_mul(i128::from(cr)), 60));
+    if disc <= 0 {
+        // The line misses the disk: the whole segment lies outside.
+        return (sector2(a, b, r2), 0, 0);
+    }
+    let sq = i128::from(isqrt_u64(u64::try_from(disc).unwrap_or(u64::MAX))) << 30;
+    let nhb = i128::from(hb).saturating_neg();
+    let root = |num: i128| {
+        sat64(
+            div_round(num.saturating_mul(1i128 << 30), i128::from(qa))
+                .clamp(0, i128::from(ONE_Q30)),
+        )
+    };
+    // An endpoint inside the disk is its own crossing (its root lies beyond it).
+    let s1 = if a_in {
+        0
+    } else {
+        root(nhb.saturating_sub(sq))
+    };
+    let s2 = if b_in {
+        ONE_Q30
+    } else {
+        root(nhb.saturating_add(sq))
+    };
+    let at = |s: i64| -> P2 {
+        (
+            a.0.saturating_add(mul_shr(d.0, s, 30)),
+            a.1.saturating_add(mul_shr(d.1, s, 30)),
+        )
+    };
+    let (p1, p2) = (at(s1), at(s2));
+    let area = sector2(a, p1, r2)
+        .saturating_add(cross(p1, p2))
+        .saturating_add(sector2(p2, b, r2));
+    (area, s1, s2)
+}
+
+// ---------------------------------------------------------------------------
+// Pose derivatives: polygons whose vertices carry their velocities.
+// ---------------------------------------------------------------------------
+
+/// Pose parameters the model differentiates: `x, y, theta, sx, sy`.
+pub const N_POSE: usize = 5;
+
+/// log2 of the unit of each pose parameter in which [`MarkerFrame::white_grad_raw`]
+/// gives its derivatives, in raw LSB of the parameter's format: `2^7` LSB of
+/// [`Coord`] / [`Length`] (`2^-9` px) for `x, y, sx, sy`, `2^17` LSB of
+/// [`FineAngle`] (`pi 2^-15` rad) for `theta`.
+pub const POSE_UNIT_SHIFT: [u32; N_POSE] = [7, 7, 17, 7, 7];
+
+/// The velocity of a local point per unit of each pose parameter, raw Q.40
+/// local units (`|v| <= 2^-9 / S_MIN * 2` for positions and scales, below
+/// `2^31` raw).
+type Vel = [P2; N_POSE];
+
+/// A [`Poly`] whose vertices carry their velocities, and whose edges know
+/// whether they are pieces of the pixel square's edges (they move with the
+/// pose) or of a clip axis (they do not).
+#[derive(Debug, Clone, Copy)]
+struct PolyV {
+    p: Poly,
+    vel: [Vel; MAX_VERTS],
+    moving: [bool; MAX_VERTS],
+}
+
+/// The point where segment `a -> b` crosses the line of `half`, exactly on it,
+/// and the signed distances of `a` and `b` to the line (`da >= 0 > db` or the
+/// reverse). Shared by [`Poly::clip`] and [`PolyV::clip`].
+fn axis_crossing(a: P2, b: P2, half: Half) -> (P2, i64, i64) {
+    let split = |p: P2| -> (i64, i64) {
+        match half {
+            Half::UPos => (p.0, p.1),
+            Half::UNeg => (p.0.saturating_neg(), p.1),
+            Half::VPos => (p.1, p.0),
+            Half::VNeg => (p.1.saturating_neg(), p.0),
+        }
+    };
+    let ((da, ta), (db, tb)) = (split(a), split(b));
+    // t = da / (da - db) in (0, 1]; da - db != 0 where the signs differ.
+    let along = ta.saturating_add(sat64(div_round(
+        i128::from(tb.saturating_sub(ta)).saturating_mul(i128::from(da)),
+        i128::from(da.saturating_sub(db)),
+    )));
+    let p = match half {
+        Half::UPos | Half::UNeg => (0, along),
+        Half::VPos | Half::VNeg => (along, 0),
+    };
+    (p, da, db)
+}
+
+/// The signed distance of `p` to the line of `half` (inside when `>= 0`).
+fn half_dist(p: P2, half: Half) -> i64 {
+    match half {
+        Half::UPos => p.0,
+        Half::UNeg => p.0.saturating_neg(),
+        Half::VPos => p.1,
+        Half::VNeg => p.1.saturating_neg(),
+    }
+}
+
+impl PolyV {
+    fn quad(c: [P2; 4], vel: [Vel; 4]) -> Self {
+        let mut v = [[(0, 0); N_POSE]; MAX_VERTS];
+        for (d, s) in v.iter_mut().zip(vel) {
+            *d = s;
+        }
+        let mut moving = [false; MAX_VERTS];
+        for m in moving.iter_mut().take(4) {
+            *m = true;
+        }
+        PolyV {
+            p: Poly::quad(c),
+            vel: v,
+            moving,
+        }
+    }
+
+    fn vel_at(&self, k: usize) -> Vel {
+        self.vel.get(k).copied().unwrap_or([(0, 0); N_POSE])
+    }
+
+    fn next_vel(&self, k: usize) -> Vel {
+        let k1 = k.saturating_add(1);
+        self.vel_at(if k1 < self.p.n { k1 } else { 0 })
+    }
+
+    fn push(&mut self, p: P2, v: Vel, moving: bool) {
+        let n = self.p.n;
+        if let (Some(vs), Some(ms)) = (self.vel.get_mut(n), self.moving.get_mut(n)) {
+            *vs = v;
+            *ms = moving;
+            self.p.push(p);
+        }
+    }
+
+    /// Clip as [`Poly::clip`] (the same vertices, bit for bit), carrying the
+    /// velocities (interpolated along the edge at a crossing) and the moving
+    /// flags (a crossing that leaves the half-plane starts an axis edge).
+    fn clip(&self, half: Half) -> PolyV {
+        let mut out = PolyV {
+            p: Poly {
+                v: [(0, 0); MAX_VERTS],
+                n: 0,
+            },
+            vel: [[(0, 0); N_POSE]; MAX_VERTS],
+            moving: [false; MAX_VERTS],
+        };
+        for k in 0..MAX_VERTS {
+            if k >= self.p.n {
+                continue;
+            }
+            let (a, b) = (self.p.vert(k), self.p.next(k));
+            let (da, db) = (half_dist(a, half), half_dist(b, half));
+            let mov = self.moving.get(k).copied().unwrap_or(false);
+            if da >= 0 {
+                out.push(a, self.vel_at(k), mov);
+            }
+            if (da >= 0) != (db >= 0) {
+                let (p, da, db) = axis_crossing(a, b, half);
+                let tau = sat64(div_round(
+                    i128::from(da) << 30,
+                    i128::from(da.saturating_sub(db)),
+                ));
+                let (va, vb) = (self.vel_at(k), self.next_vel(k));
+                let mut v = va;
+                for ((w, x), y) in v.iter_mut().zip(va).zip(vb) {
+                    *w = (
+                        x.0.saturating_add(mul_shr(y.0.saturating_sub(x.0), tau, 30)),
+                        x.1.saturating_add(mul_shr(y.1.saturating_sub(x.1), tau, 30)),
+                    );
+                }
+                out.push(p, v, da < 0 && mov);
+            }
+        }
+        out
+    }
+
+    /// Twice the area of the intersection with the disk `|q|^2 < r2` (as
+    /// [`Poly::disk_area2`], bit for bit; `r2 = None` for the whole polygon)
+    /// and its derivatives per pose unit, Q.70: the moving boundary inside the
+    /// disk swept along its velocity, `2 sum over edges of the integral of
+    /// v . n ds` over the inside piece `[s1, s2]` (`v` linear along an edge,
+    /// `n |d| = (d.y, -d.x)` outward for the counter-clockwise polygon).
+    fn disk_area2_grad(&self, r2: Option<i64>) -> (i64, [i128; N_POSE]) {
+        let mut g = [0i128; N_POSE];
+        if self.p.n < 3 {
+            return (0, g);
+        }
+        let inside = r2.is_none_or(|r2| self.p.max_norm2() <= r2 << 30);
+        let mut area: i64 = 0;
+        for k in 0..MAX_VERTS {
+            if k >= self.p.n {
+                continue;
+            }
+            let (a, b) = (self.p.vert(k), self.p.next(k));
+            let (ak, s1, s2) = match r2 {
+                Some(r2) if !inside => edge_disk_pieces(a, b, r2),
+                _ => (cross(a, b), 0, ONE_Q30),
+            };
+            area = area.saturating_add(ak);
+            if !self.moving.get(k).copied().unwrap_or(false) || s2 <= s1 {
+                continue;
+            }
+            let d = (b.0.saturating_sub(a.0), b.1.saturating_sub(a.1));
+            let nrm = (i128::from(d.1), i128::from(d.0).saturating_neg());
+            let ds = i128::from(s2.saturating_sub(s1));
+            let ds2 = i128::from(s2.saturating_mul(s2).saturating_sub(s1.saturating_mul(s1)) >> 30);
+            let (va, vb) = (self.vel_at(k), self.next_vel(k));
+            for ((gj, x), y) in g.iter_mut().zip(va).zip(vb) {
+                let dot_n = |v: P2| {
+                    i128::from(v.0)
+                        .saturating_mul(nrm.0)
+                        .saturating_add(i128::from(v.1).saturating_mul(nrm.1))
+                };
+                let (an, dn) = (
+                    dot_n(x),
+                    dot_n((y.0.saturating_sub(x.0), y.1.saturating_sub(x.1))),
+                );
+                *gj = gj
+                    .saturating_add(an.saturating_mul(ds).saturating_mul(2) >> 30)
+                    .saturating_add(dn.saturating_mul(ds2) >> 30);
+            }
+        }
+        let area = if inside && r2.is_some() {
+            self.p.area2()
+        } else {
+            area
+        };
+        (area, g)
+    }
+}
+
+// ---------------------------------------------------------------------------
+// The marker frame: a pose prepared for pixel coverage.
+// ---------------------------------------------------------------------------
+
+/// How one pixel square meets a marker (as `host::reference::model::Coverage`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Coverage {
+    /// Share of the pixel area inside the mask disk `rho < 1.3`.
+    pub mask: Cover,
+    /// Share of the pixel area that is inside the mask and white.
+    pub white: Cover,
+    /// The whole pixel square lies inside the mask (the fit uses only these).
+    pub inside: bool,
+}
+
+/// A pose prepared for mapping pixels to marker-local coordinates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MarkerFrame {
+    /// Centre, raw [`Coord`].
+    cx: i64,
+    cy: i64,
+    /// Rows of `diag(1/sx, 1/sy) R(-theta)`, raw [`InvScale`](crate::format::InvScale) (Q32.32).
+    a: [i64; 4],
+    /// Bound on how far a pixel corner lies from the pixel centre, raw [`Local`].
+    reach: i64,
+    /// Squared thresholds of the fast paths, raw [`LocalArea`](crate::format::LocalArea):
+    /// `(1 + h)^2`, `(1 - h)^2`, `(0.7 + h)^2`, `(0.7 - h)^2`, `(1.3 - h)^2`,
+    /// `(1.3 + h)^2` (`h` the reach; a negative value disables a test).
+    t_ring_out: i64,
+    t_ring_in: i64,
+    t_sec_out: i64,
+    t_sec_in: i64,
+    t_mask_in: i64,
+    t_mask_out: i64,
+    /// Velocity factors of the pose derivatives, raw Q.40: `-2^-9 A e_x`,
+    /// `-2^-9 A e_y` (constant velocities of `x`, `y`), `pi 2^-15 sy / sx`
+    /// and `pi 2^-15 sx / sy` (theta), `2^-9 / sx`, `2^-9 / sy` (scales).
+    k_x: P2,
+    k_y: P2,
+    k_tu: i64,
+    k_tv: i64,
+    k_sx: i64,
+    k_sy: i64,
+}
+
+/// `pi` with 30 fraction bits, rounded.
+const PI_Q30: i128 = 3_373_259_426;
+
+/// Fraction bits of [`Coord`].
+const COORD_FRAC: u32 = 16;
+/// Shift from `InvScale * Coord` (48 fraction bits) to [`Local`] (30).
+const LOCAL_SHIFT: u32 = 32 + COORD_FRAC - 30;
+
+fn sq_q60(x: i64) -> i64 {
+    if x < 0 {
+        -1
+    } else {
+        x.saturating_mul(x)
+    }
+}
+
+impl MarkerFrame {
+    /// Prepare `pose`.
+    ///
+    /// # Errors
+    /// [`Error::BadConfig`] when a semi-axis lies outside [`S_MIN`]..=[`S_MAX`].
+    ///
+    /// # Work bound
+    /// One `sin_cos_fine`, six divisions.
+    pub fn new(pose: &Pose) -> Result<Self, Error> {
+        if pose.sx < S_MIN || pose.sy < S_MIN || pose.sx > S_MAX || pose.sy > S_MAX {
+            return Err(Error::BadConfig);
+        }
+        let (sx, sy) = (i128::from(pose.sx.to_bits()), i128::from(pose.sy.to_bits()));
+        let (s, c) = sin_cos_fine(pose.theta);
+        let (s, c) = (i128::from(s.to_bits()), i128::from(c.to_bits()));
+        // Trig (30 fraction bits) / Length (16) -> 32 fraction bits: << 18.
+        let e = |t: i128, l: i128| sat64(div_round(t << 18, l));
+        let a = [e(c, sx), e(s, sx), e(s.saturating_neg(), sy), e(c, sy)];
+        // max(1/sx, 1/sy) with 30 fraction bits, rounded up.
+        let inv = |l: i128| sat64(div_round(1i128 << 46, l)).saturating_add(1);
+        let inv_max = inv(sx).max(inv(sy));
+        let reach = sat64(
+            i128::from(inv_max)
+                .saturating_mul(i128::from(HALF_DIAG_Q30))
+                .saturating_add((1i128 << 30).saturating_sub(1))
+                >> 30,
+        )
+        .saturating_add(REACH_MARGIN);
+        Ok(MarkerFrame {
+            cx: i64::from(pose.x.to_bits()),
+            cy: i64::from(pose.y.to_bits()),
+            a,
+            reach: 0,
+            t_ring_out: 0,
+            t_ring_in: 0,
+            t_sec_out: 0,
+            t_sec_in: 0,
+            t_mask_in: 0,
+            t_mask_out: 0,
+            // A (32 fraction bits) 2^-9 with 40: A >> 1.
+            k_x: (
+                (a[0].saturating_add(1) >> 1).saturating_neg(),
+                (a[2].saturating_add(1) >> 1).saturating_neg(),
+            ),
+            k_y: (
+                (a[1].saturating_add(1) >> 1).saturating_neg(),
+                (a[3].saturating_add(1) >> 1).saturating_neg(),
+            ),
+            // s_a / s_b pi 2^-15 with 40 fraction bits: s_a (pi 2^30) / (s_b 2^5).
+            k_tu: sat64(div_round(sy.saturating_mul(PI_Q30), sx.saturating_mul(32))),
+            k_tv: sat64(div_round(sx.saturating_mul(PI_Q30), sy.saturating_mul(32))),
+            // 2^-9 / s px with 40 fraction bits: 2^47 / s raw.
+            k_sx: sat64(div_round(1i128 << 47, sx)),
+            k_sy: sat64(div_round(1i128 << 47, sy)),
+        }
+        .with_reach(reach))
+    }
+
+    /// The velocity of local point `q` per unit of each pose parameter
+    /// ([`POSE_UNIT_SHIFT`]), raw Q.40: `dq/dx = -A e_x`, `dq/dy = -A e_y`,
+    /// `dq/dtheta = (q_v sy / sx, -q_u sx / sy)`, `dq/dsx = (-q_u / sx, 0)`,
+    /// `dq/dsy = (0, -q_v / sy)`.
+    fn velocity(&self, q: P2) -> Vel {
+        let m = |a: i64, k: i64| mul_shr(a, k, 30);
+        [
+            self.k_x,
+            self.k_y,
+            (m(q.1, self.k_tu), m(q.0, self.k_tv).saturating_neg()),
+            (m(q.0, self.k_sx).saturating_neg(), 0),
+            (0, m(q.1, self.k_sy).saturating_neg()),
+        ]
+    }
+
+    /// This frame with the fast-path thresholds of reach `reach` (raw [`Local`]).
+    fn with_reach(self, reach: i64) -> Self {
+        let plus = |r: i64| sq_q60(r.saturating_add(reach));
+        let minus = |r: i64| sq_q60(r.saturating_sub(reach));
+        MarkerFrame {
+            reach,
+            t_ring_out: plus(R_RING_Q30),
+            t_ring_in: minus(R_RING_Q30),
+            t_sec_out: plus(R_SECTOR_Q30),
+            t_sec_in: minus(R_SECTOR_Q30),
+            t_mask_in: minus(R_MASK_Q30),
+            t_mask_out: plus(R_MASK_Q30),
+            ..self
+        }
+    }
+
+    /// The white share of pixel `(i, j)` (raw [`Cover`], quiet zone
+    /// unbounded) when a fast path decides it, else `None`.
+    ///
+    /// # Work bound
+    /// One affine map and at most six compares.
+    pub fn white_fast_raw(&self, i: i32, j: i32) -> Option<i64> {
+        let Some((q, r2)) = self.centre_r2(i, j) else {
+            return Some(ONE_Q30);
+        };
+        self.white_fast(q, r2)
+    }
+
+    /// The reach bound: no corner of a pixel square lies farther than this
+    /// from the square's centre, in marker-local units.
+    ///
+    /// # Work bound
+    /// Constant.
+    pub fn reach(&self) -> Local {
+        Local::from_bits(self.reach.clamp(0, i64::from(i32::MAX)) as i32)
+    }
+
+    /// Local coordinates of the image point with raw [`Coord`] coordinates,
+    /// raw [`Local`] (saturated far outside the marker).
+    fn local_raw(&self, px: i64, py: i64) -> P2 {
+        // Offsets clamped to 2^14 px (beyond S_MAX * 1.3 + S_MAX: still far
+        // outside): |entry| <= 2^31, |offset| <= 2^30, two terms < 2^62.
+        let lim = 1i64 << (14 + COORD_FRAC);
+        let dx = px.saturating_sub(self.cx).clamp(lim.saturating_neg(), lim);
+        let dy = py.saturating_sub(self.cy).clamp(lim.saturating_neg(), lim);
+        let [a0, a1, a2, a3] = self.a;
+        let u = a0.saturating_mul(dx).saturating_add(a1.saturating_mul(dy));
+        let v = a2.saturating_mul(dx).saturating_add(a3.saturating_mul(dy));
+        let half = 1i64 << (LOCAL_SHIFT - 1);
+        (
+            u.saturating_add(half) >> LOCAL_SHIFT,
+            v.saturating_add(half) >> LOCAL_SHIFT,
+        )
+    }
+
+    /// Marker-local coordinates of image point `(px, py)`.
+    ///
+    /// # Work bound
+    /// Constant: one affine map (four multiplications).
+    pub fn to_local(&self, px: Coord, py: Coord) -> (Local, Local) {
+        let (u, v) = self.local_raw(i64::from(px.to_bits()), i64::from(py.to_bits()));
+        let c = |t: i64| Local::from_bits(t.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32);
+        (c(u), c(v))
+    }
+
+    fn centre(&self, i: i32, j: i32) -> P2 {
+        self.local_raw(i64::from(i) << COORD_FRAC, i64::from(j) << COORD_FRAC)
+    }
+
+    /// The four corners of pixel `(i, j)` in local coordinates, in the order
+    /// `(-,-), (+,-), (+,+), (-,+)` of image offsets (counter-clockwise with
+    /// positive area, as `det A > 0`).
+    fn corners(&self, i: i32, j: i32) -> [P2; 4] {
+        let h = 1i64 << (COORD_FRAC - 1);
+        let (x, y) = (i64::from(i) << COORD_FRAC, i64::from(j) << COORD_FRAC);
+        let (x0, x1, y0, y1) = (
+            x.saturating_sub(h),
+            x.saturating_add(h),
+            y.saturating_sub(h),
+            y.saturating_add(h),
+        );
+        [
+            self.local_raw(x0, y0),
+            self.local_raw(x1, y0),
+            self.local_raw(x1, y1),
+            self.local_raw(x0, y1),
+        ]
+    }
+
+    /// The fast-path white share (raw [`Cover`]) of a pixel whose centre maps
+    /// to `q` with `|q|^2 = r2`, or `None` when an edge may cross it.
+    fn white_fast(&self, q: P2, r2: i64) -> Option<i64> {
+        if r2 >= self.t_ring_out {
+            return Some(ONE_Q30);
+        }
+        if r2 <= self.t_ring_in && r2 >= self.t_sec_out {
+            return Some(0);
+        }
+        if r2 <= self.t_sec_in && q.0.abs() >= self.reach && q.1.abs() >= self.reach {
+            return Some(if (q.0 > 0) == (q.1 > 0) { ONE_Q30 } else { 0 });
+        }
+        None
+    }
+
+    /// `(centre, |centre|^2)`, or `None` when the centre lies so far out that
+    /// the pixel is plain quiet zone (saves the squares).
+    fn centre_r2(&self, i: i32, j: i32) -> Option<(P2, i64)> {
+        let q = self.centre(i, j);
+        if q.0.abs() >= FAR_Q30 || q.1.abs() >= FAR_Q30 {
+            return None;
+        }
+        Some((q, norm2(q)))
+    }
+
+    /// Twice the area of the white part of the square given by `corners`
+    /// (the quiet zone continuing beyond the mask), twice the square's area,
+    /// and twice the area of the black ring disk (`rho < 1`).
+    fn exact_parts(&self, corners: [P2; 4], r2: i64) -> (i64, i64, i64) {
+        let quad = Poly::quad(corners);
+        let area = quad.area2();
+        let ring = quad.disk_area2(R2_RING_Q30);
+        let sectors = if r2 >= self.t_sec_out {
+            0
+        } else {
+            let q1 = quad.clip(Half::UPos).clip(Half::VPos);
+            let q3 = quad.clip(Half::UNeg).clip(Half::VNeg);
+            q1.disk_area2(R2_SECTOR_Q30)
+                .saturating_add(q3.disk_area2(R2_SECTOR_Q30))
+        };
+        (
+            area.saturating_sub(ring).saturating_add(sectors),
+            area,
+            ring,
+        )
+    }
+
+    fn ratio(num: i64, den: i64) -> i64 {
+        if den <= 0 {
+            return 0;
+        }
+        sat64(div_round(i128::from(num) << 30, i128::from(den))).clamp(0, ONE_Q30)
+    }
+
+    /// White share of pixel `(i, j)` with the quiet zone continuing beyond the
+    /// mask, raw [`Cover`]; equal to [`Coverage::white`] on every pixel whose
+    /// square lies inside the mask. This is the value the fit compares.
+    ///
+    /// # Work bound
+    /// See the module: fast path or exact path, no loop beyond constant bounds.
+    pub fn white_raw(&self, i: i32, j: i32) -> i64 {
+        let Some((q, r2)) = self.centre_r2(i, j) else {
+            return ONE_Q30;
+        };
+        if let Some(w) = self.white_fast(q, r2) {
+            return w;
+        }
+        let (white, area, _) = self.exact_parts(self.corners(i, j), r2);
+        Self::ratio(white, area)
+    }
+
+    /// [`MarkerFrame::white_raw`] as a [`Cover`].
+    ///
+    /// # Work bound
+    /// As [`MarkerFrame::white_raw`].
+    pub fn white(&self, i: i32, j: i32) -> Cover {
+        Cover::from_bits(self.white_raw(i, j) as i32)
+    }
+
+    /// Whether the square of pixel `(i, j)` lies wholly inside the mask.
+    fn inside_at(&self, i: i32, j: i32, r2: i64) -> bool {
+        if r2 < self.t_mask_in {
+            return true;
+        }
+        if r2 >= self.t_mask_out {
+            return false;
+        }
+        self.corners(i, j)
+            .iter()
+            .all(|c| norm2(*c) < R2_MASK_Q30 << 30)
+    }
+
+    /// [`MarkerFrame::white_inside_raw`] and the derivatives of the white
+    /// share with respect to `x, y, theta, sx, sy`, each per unit of
+    /// [`POSE_UNIT_SHIFT`], raw [`Cover`] (30 fraction bits). The value is
+    /// bit for bit that of [`MarkerFrame::white_raw`].
+    ///
+    /// The derivative of the area of (pixel square ∩ region) is the flux of
+    /// the square's boundary velocity through the part of its boundary inside
+    /// the region (the region's own boundary, circles and axes, does not
+    /// move); then `dm = (dW - m dA) / A` for `m = W / A`. A pixel a fast path
+    /// decides has zero derivatives (it lies clear of every edge).
+    ///
+    /// # Work bound
+    /// The exact path of [`MarkerFrame::white_raw`] plus, per edge piece
+    /// inside a disk, `N_POSE` times six `i128` multiplications.
+    pub fn white_grad_raw(&self, i: i32, j: i32) -> (i64, bool, [i64; N_POSE]) {
+        let Some((q, r2)) = self.centre_r2(i, j) else {
+            return (ONE_Q30, false, [0; N_POSE]);
+        };
+        let inside = self.inside_at(i, j, r2);
+        if let Some(w) = self.white_fast(q, r2) {
+            return (w, inside, [0; N_POSE]);
+        }
+        let corners = self.corners(i, j);
+        let quad = PolyV::quad(corners, corners.map(|c| self.velocity(c)));
+        let (area, d_area) = quad.disk_area2_grad(None);
+        let (ring, d_ring) = quad.disk_area2_grad(Some(R2_RING_Q30));
+        let (sectors, d_sec) = if r2 >= self.t_sec_out {
+            (0, [0i128; N_POSE])
+        } else {
+            let q1 = quad.clip(Half::UPos).clip(Half::VPos);
+            let q3 = quad.clip(Half::UNeg).clip(Half::VNeg);
+            let (a1, g1) = q1.disk_area2_grad(Some(R2_SECTOR_Q30));
+            let (a3, g3) = q3.disk_area2_grad(Some(R2_SECTOR_Q30));
+            let mut g = g1;
+            for (x, y) in g.iter_mut().zip(g3) {
+                *x = x.saturating_add(y);
+            }
+            (a1.saturating_add(a3), g)
+        };
+        let white = area.saturating_sub(ring).saturating_add(sectors);
+        let m = Self::ratio(white, area);
+        let mut dm = [0i64; N_POSE];
+        for (k, d) in dm.iter_mut().enumerate() {
+            let (da, dr, ds) = (
+                d_area.get(k).copied().unwrap_or(0),
+                d_ring.get(k).copied().unwrap_or(0),
+                d_sec.get(k).copied().unwrap_or(0),
+            );
+            // (dW - m dA) with 70 fraction bits, / A (60) -> 30: * 2^20.
+            let num = da
+                .saturating_sub(dr)
+                .saturating_add(ds)
+                .saturating_sub(da.saturating_mul(i128::from(m)) >> 30);
+            *d = if area > 0 {
+                sat64(div_round(num.saturating_mul(1 << 20), i128::from(area)))
+            } else {
+                0
+            };
+        }
+        (m, inside, dm)
+    }
+
+    /// [`MarkerFrame::white_raw`] and whether the pixel square lies wholly
+    /// inside the mask (the fit's pixel set).
+    ///
+    /// # Work bound
+    /// [`MarkerFrame::white_raw`] plus at most 4 corner maps.
+    pub fn white_inside_raw(&self, i: i32, j: i32) -> (i64, bool) {
+        let Some((q, r2)) = self.centre_r2(i, j) else {
+            return (ONE_Q30, false);
+        };
+        let inside = self.inside_at(i, j, r2);
+        if let Some(w) = self.white_fast(q, r2) {
+            return (w, inside);
+        }
+        let (white, area, _) = self.exact_parts(self.corners(i, j), r2);
+        (Self::ratio(white, area), inside)
+    }
+
+    /// Exact area coverage of pixel `(i, j)`, with the mask (as the f64
+    /// reference's `MarkerFrame::coverage`). `exact` forces the exact path
+    /// (for the tests of the fast path).
+    ///
+    /// # Work bound
+    /// As [`MarkerFrame::white_raw`] plus one disk intersection.
+    pub fn coverage_with(&self, i: i32, j: i32, exact: bool) -> Coverage {
+        let q = self.centre(i, j);
+        let far = q.0.abs() >= FAR_Q30 || q.1.abs() >= FAR_Q30;
+        let r2 = if far { i64::MAX } else { norm2(q) };
+        let full = |m: i64, w: i64, inside: bool| Coverage {
+            mask: Cover::from_bits(m as i32),
+            white: Cover::from_bits(w as i32),
+            inside,
+        };
+        if !exact {
+            if r2 >= self.t_mask_out {
+                return full(0, 0, false);
+            }
+            if r2 < self.t_mask_in {
+                if let Some(w) = self.white_fast(q, r2) {
+                    return full(ONE_Q30, w, true);
+                }
+            }
+        }
+        if far {
+            return full(0, 0, false);
+        }
+        let corners = self.corners(i, j);
+        let inside = corners.iter().all(|c| norm2(*c) < R2_MASK_Q30 << 30);
+        let quad = Poly::quad(corners);
+        let (white, area, _) = self.exact_parts(corners, if exact { 0 } else { r2 });
+        let mask = if inside {
+            area
+        } else {
+            quad.disk_area2(R2_MASK_Q30)
+        };
+        // White inside the mask: the quiet zone beyond the mask removed.
+        let white_in = white.saturating_sub(area.saturating_sub(mask));
+        full(Self::ratio(mask, area), Self::ratio(white_in, area), inside)
+    }
+
+    /// [`MarkerFrame::coverage_with`] with the fast paths.
+    ///
+    /// # Work bound
+    /// As [`MarkerFrame::coverage_with`].
+    pub fn coverage(&self, i: i32, j: i32) -> Coverage {
+        self.coverage_with(i, j, false)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    extern crate std;
+
+    fn pose(x: f64, y: f64, deg: f64, sx: f64, sy: f64) -> Pose {
+        Pose {
+            x: Coord::from_num(x),
+            y: Coord::from_num(y),
+            theta: FineAngle((deg / 180.0 * 4294967296.0).round() as i64 as u32),
+            sx: Length::from_num(sx),
+            sy: Length::from_num(sy),
+        }
+    }
+
+    #[test]
+    fn isqrt_is_floor_sqrt() {
+        for x in [
+            0u64,
+            1,
+            2,
+            3,
+            4,
+            15,
+            16,
+            17,
+            1 << 40,
+            u64::MAX,
+            999_999_999_999,
+        ] {
+            let r = isqrt_u64(x);
+            assert!(u128::from(r) * u128::from(r) <= u128::from(x));
+            assert!(u128::from(r + 1) * u128::from(r + 1) > u128::from(x), "{x}");
+        }
+        for x in [0u128, 5, 1 << 100, u128::MAX / 3] {
+            let r = isqrt_u128(x);
+            assert!(r * r <= x && (r + 1) * (r + 1) > x);
+        }
+    }
+
+    #[test]
+    fn cordic_atan2_is_accurate() {
+        let mut worst: f64 = 0.0;
+        for k in 0..2000 {
+            let t = -3.1 + 6.2 * (k as f64) / 2000.0;
+            let r = 0.3 + (k % 7) as f64 * 0.4;
+            let (y, x) = (
+                (r * t.sin() * 2f64.powi(60)) as i64,
+                (r * t.cos() * 2f64.powi(60)) as i64,
+            );
+            let z = atan2(y, x) as f64 / 2f64.powi(60);
+            worst = worst.max((z - (y as f64).atan2(x as f64)).abs());
+        }
+        assert!(worst < 1e-13, "{worst}");
+    }
+
+    #[test]
+    fn contrast_curve_matches_its_formula() {
+        let c = Contrast {
+            xb: Cover::from_num(0.1),
+            yb: Level::from_num(12.75),
+            xw: Cover::from_num(0.9),
+            yw: Level::from_num(242.25),
+        };
+        let k = Curve::new(&c).unwrap();
+        assert_eq!(k.apply(Cover::from_num(0.0)), c.yb);
+        assert_eq!(k.apply(Cover::from_num(1.0)), c.yw);
+        let mid = k.apply(Cover::from_num(0.5)).to_num::<f64>();
+        assert!((mid - 127.5).abs() < 1e-5, "{mid}");
+        // Gradient against central differences of the f64 formula.
+        let f = |xb: f64, yb: f64, xw: f64, yw: f64, t: f64| yb + (yw - yb) * (t - xb) / (xw - xb);
+        let t = 0.37;
+        let (_, g) = k.value_and_gradient((t * 2f64.powi(30)) as i64);
+        let (xb, yb, xw, yw) = (0.1, 12.75, 0.9, 242.25);
+        let e = 1e-6;
+        let fd = [
+            (f(xb + e, yb, xw, yw, t) - f(xb - e, yb, xw, yw, t)) / (2.0 * e) / 256.0,
+            (f(xb, yb + e, xw, yw, t) - f(xb, yb - e, xw, yw, t)) / (2.0 * e),
+            (f(xb, yb, xw + e, yw, t) - f(xb, yb, xw - e, yw, t)) / (2.0 * e) / 256.0,
+            (f(xb, yb, xw, yw + e, t) - f(xb, yb, xw, yw - e, t)) / (2.0 * e),
+        ];
+        for kk in 0..4 {
+            let got = g[kk] as f64 / 2f64.powi(22);
+            assert!(
+                (got - fd[kk]).abs() < 1e-4 * fd[kk].abs().max(1.0),
+                "{kk}: {got} {}",
+                fd[kk]
+            );
+        }
+        assert!(Curve::new(&Contrast { xw: c.xb, ..c }).is_err());
+    }
+
+    #[test]
+    fn total_white_area_matches_geometry() {
+        let p = pose(40.3, 39.7, 27.0, 17.0, 13.5);
+        let f = MarkerFrame::new(&p).unwrap();
+        let (mut white, mut mask) = (0.0, 0.0);
+        for j in 0..80 {
+            for i in 0..80 {
+                let c = f.coverage(i, j);
+                white += c.white.to_num::<f64>();
+                mask += c.mask.to_num::<f64>();
+            }
+        }
+        let ab = core::f64::consts::PI * 17.0 * 13.5;
+        let want_white = ab * (1.69 - 1.0 + 0.5 * 0.49);
+        assert!((white - want_white).abs() < 1e-3, "{white} vs {want_white}");
+        assert!((mask - ab * 1.69).abs() < 1e-3, "{mask}");
+    }
+
+    #[test]
+    fn fast_paths_equal_the_exact_path() {
+        let mut worst: f64 = 0.0;
+        for (k, &(deg, sx, sy)) in [
+            (0.0, 3.0, 3.0),
+            (33.0, 9.0, 7.5),
+            (91.0, 20.0, 12.0),
+            (179.9, 2.0, 2.5),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let f = MarkerFrame::new(&pose(30.0 + 0.17 * k as f64, 30.4, deg, sx, sy)).unwrap();
+            for j in 0..60 {
+                for i in 0..60 {
+                    let a = f.coverage(i, j);
+                    let b = f.coverage_with(i, j, true);
+                    assert_eq!(a.inside, b.inside);
+                    worst = worst
+                        .max((a.white.to_num::<f64>() - b.white.to_num::<f64>()).abs())
+                        .max((a.mask.to_num::<f64>() - b.mask.to_num::<f64>()).abs());
+                    if a.inside {
+                        let (w, inside) = f.white_inside_raw(i, j);
+                        assert!(inside);
+                        assert_eq!(w, i64::from(f.white(i, j).to_bits()));
+                        assert!(
+                            (w - i64::from(a.white.to_bits())).abs() < 1 << 10,
+                            "{i} {j} {w} {a:?} {b:?}"
+                        );
+                    }
+                }
+            }
+        }
+        assert!(worst < 1e-6, "{worst}");
+    }
+
+    #[test]
+    fn pose_gradient_matches_central_differences() {
+        // Central differences of the model itself, with steps of 2^-12 px and
+        // 2^14 LSB of theta: truncation (the coverage is piecewise smooth,
+        // with kinks where a corner crosses an edge) and rounding (1e-9 / step)
+        // stay far below the derivatives' scale (about 2^-9 of a pixel move).
+        let mut worst: f64 = 0.0;
+        let mut scale: f64 = 0.0;
+        let mut n = 0;
+        for (k, &(deg, sx, sy)) in [(12.0, 9.0, 8.0), (77.7, 14.0, 14.0), (133.0, 20.0, 12.5)]
+            .iter()
+            .enumerate()
+        {
+            let p = pose(30.0 + 0.37 * k as f64, 29.83, deg, sx, sy);
+            let f = MarkerFrame::new(&p).unwrap();
+            for j in 0..60 {
+                for i in 0..60 {
+                    let (m, inside, g) = f.white_grad_raw(i, j);
+                    assert_eq!(m, f.white_raw(i, j));
+                    assert_eq!(inside, f.white_inside_raw(i, j).1);
+                    for (kk, gk) in g.iter().enumerate() {
+                        let step: i64 = if kk == 2 { 1 << 14 } else { 1 << 4 };
+                        let unit: f64 = if kk == 2 { 2f64.powi(17) } else { 2f64.powi(7) };
+                        let moved = |d: i64| {
+                            let mut q = p;
+                            match kk {
+                                0 => q.x = Coord::from_bits(q.x.to_bits() + d as i32),
+                                1 => q.y = Coord::from_bits(q.y.to_bits() + d as i32),
+                                2 => q.theta = q.theta.wrapping_offset(d as i32),
+                                3 => q.sx = Length::from_bits(q.sx.to_bits() + d as i32),
+                                _ => q.sy = Length::from_bits(q.sy.to_bits() + d as i32),
+                            }
+                            MarkerFrame::new(&q).unwrap().white_raw(i, j) as f64
+                        };
+                        let fd = (moved(step) - moved(-step)) / (2.0 * step as f64) * unit;
+                        let got = *gk as f64;
+                        worst = worst.max((got - fd).abs());
+                        scale = scale.max(fd.abs());
+                        n += 1;
+                    }
+                }
+            }
+        }
+        // In units of the largest derivative (raw Cover per unit).
+        std::eprintln!("gradient vs differences: worst {worst:.3e} of {scale:.3e} over {n}");
+        assert!(n > 0 && worst < 2e-3 * scale, "worst {worst} of {scale}");
+    }
+
+    #[test]
+    fn out_of_range_scales_are_refused() {
+        assert!(MarkerFrame::new(&pose(0.0, 0.0, 0.0, 1.9, 5.0)).is_err());
+        assert!(MarkerFrame::new(&pose(0.0, 0.0, 0.0, 5.0, 1100.0)).is_err());
+    }
+}

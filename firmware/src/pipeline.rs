@@ -1,0 +1,407 @@
+//! The streaming pipeline: sensor rows in, marker poses out, as soon as the
+//! rows a marker needs have arrived (DESIGN.md: detect → capture → grid →
+//! refine → pose).
+//!
+//! ```text
+//! push_row ─► RowRing (capture) ─┐
+//!         └─► Detector ──► candidates ──► (rows ready) grid ─► scale ─► refine ─► accept ─► emit
+//! ```
+//!
+//! A candidate whose centre lies in row band `k = floor(y)` is estimated
+//! right after row `k + extent + 1` has been pushed, where `extent` is the
+//! half side of the largest pixel box a later stage reads; the ring keeps the
+//! `2 extent + 2` rows that box can span. The frame's last row (or
+//! [`Pipeline::finish`]) estimates every band still waiting.
+//!
+//! # Work bound
+//! Per frame: the detector's fixed per-row work ([`DetectWork::bound`]) plus,
+//! for each of the first `max_estimates` candidates, at most
+//! [`candidate_work`] (grid evaluations, scale-ladder and refinement model
+//! evaluations over their boxes). Every estimated candidate does the full
+//! work of every stage it reaches; only a candidate whose grid window leaves
+//! the frame or holds no contrast, or whose scale ladder finds no rung, stops
+//! early, so the bound is never exceeded. Candidates beyond `max_estimates`
+//! are counted and not estimated. Per row, finding the candidates of the
+//! band that became ready scans the candidate list once (at most `CAP`).
+//!
+//! # RAM
+//! [`Pipeline::RAM_BYTES`]: the ring (`W x H` bytes), the detector's line
+//! buffers ([`line_buffer_bytes`]) and candidate list, the grid window and
+//! the list of accepted centres.
+
+use crate::capture::RowRing;
+use crate::detect::{line_buffer_bytes, Candidate, DetectConfig, DetectWork, Detector};
+use crate::error::Error;
+use crate::format::{Coord, Length, Level, Ratio, Sample};
+use crate::grid::{grid_work, Grid, GridConfig};
+use crate::refine::{refine, refine_work, Fit, RefineConfig, WorkCount};
+use crate::scale::{scale_work, search_scale, ScaleConfig, ScaleSeed};
+use heapless::Vec;
+
+/// What a fit must show to be reported (the reference's `AcceptConfig`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AcceptConfig {
+    /// Smallest fitted contrast `yw - yb`, grey levels.
+    pub min_contrast: Level,
+    /// Smallest `r2` of the fit.
+    pub min_r2: Ratio,
+    /// Smallest share of the mask inside the frame.
+    pub min_visible: Ratio,
+    /// Largest distance (per axis) of the fitted centre from its candidate, px.
+    pub max_shift: Length,
+}
+
+impl Default for AcceptConfig {
+    /// The reference's thresholds: contrast 0.15 of full scale, `r2 >= 0.5`,
+    /// 60 % visible, 3 px.
+    fn default() -> Self {
+        AcceptConfig {
+            min_contrast: Level::lit("38.25"),
+            min_r2: Ratio::lit("0.5"),
+            min_visible: Ratio::lit("0.6"),
+            max_shift: Length::lit("3"),
+        }
+    }
+}
+
+/// Everything the pipeline is configured with, once per frame geometry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PipelineConfig {
+    /// Row width, samples.
+    pub width: u16,
+    /// Rows per frame.
+    pub height: u16,
+    /// Stage 1.
+    pub detect: DetectConfig,
+    /// Stage 2 (phase 1).
+    pub grid: GridConfig,
+    /// Scale ladder.
+    pub scale: ScaleConfig,
+    /// Stage 3 (phase 2).
+    pub refine: RefineConfig,
+    /// Acceptance.
+    pub accept: AcceptConfig,
+    /// Most candidates estimated per frame (the work budget).
+    pub max_estimates: u16,
+}
+
+impl PipelineConfig {
+    /// Defaults for `width x height` frames with markers of diameter
+    /// `d_min..=d_max` px, at most `max_estimates` estimates per frame.
+    pub fn new(width: u16, height: u16, d_min: Length, d_max: Length, max_estimates: u16) -> Self {
+        PipelineConfig {
+            width,
+            height,
+            detect: DetectConfig::for_diameters(d_min),
+            grid: GridConfig::for_diameters(d_min),
+            scale: ScaleConfig::for_diameters(d_min, d_max),
+            refine: RefineConfig::for_diameters(d_min, d_max),
+            accept: AcceptConfig::default(),
+            max_estimates,
+        }
+    }
+
+    /// Rows above and below a candidate's band that the later stages read.
+    ///
+    /// # Errors
+    /// [`Error::BadConfig`] when the scale or refine configuration is invalid.
+    pub fn extent(&self) -> Result<u32, Error> {
+        let refine = u32::try_from(self.refine.box_half()?).map_err(|_| Error::BadConfig)?;
+        let scale = crate::scale::Ladder::new(&self.scale)?.box_side() / 2;
+        let grid = u32::from(self.grid.window.ceil().to_num::<u16>()).saturating_add(2);
+        Ok(refine.max(scale).max(grid).saturating_add(1))
+    }
+
+    /// Ring rows the configuration needs: `2 extent + 2`.
+    ///
+    /// # Errors
+    /// As [`PipelineConfig::extent`].
+    pub fn ring_rows(&self) -> Result<u32, Error> {
+        Ok(self.extent()?.saturating_mul(2).saturating_add(2))
+    }
+}
+
+/// The worst-case work of one estimated candidate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct CandidateWork {
+    /// Grid evaluations (each over the grid window).
+    pub grid_evals: u32,
+    /// Scale-ladder model evaluations and pixel visits.
+    pub scale: (u32, u32),
+    /// Refinement model evaluations and pixel visits.
+    pub refine: (u32, u32),
+}
+
+/// The worst-case work of one estimated candidate under `cfg`.
+///
+/// # Errors
+/// [`Error::BadConfig`] when a stage's configuration is invalid.
+pub fn candidate_work(cfg: &PipelineConfig) -> Result<CandidateWork, Error> {
+    let s: WorkCount = scale_work(&cfg.scale)?;
+    let r: WorkCount = refine_work(&cfg.refine)?;
+    Ok(CandidateWork {
+        grid_evals: grid_work(&cfg.grid),
+        scale: (s.model_evals, s.pixel_visits),
+        refine: (r.model_evals, r.pixel_visits),
+    })
+}
+
+/// One reported marker.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Marker {
+    /// The candidate it grew from.
+    pub candidate: Candidate,
+    /// The fit: pose, contrast, `l2`, `r2`, `std`, work.
+    pub fit: Fit,
+    /// Frame rows pushed when it was emitted (its latency in rows).
+    pub emitted_at_row: u16,
+}
+
+/// Counters of the frame so far.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct FrameStats {
+    /// Rows pushed.
+    pub rows: u16,
+    /// Candidates the detector dropped because its list was full.
+    pub dropped: u32,
+    /// Candidates estimated.
+    pub estimated: u16,
+    /// Candidates not estimated because the budget was spent.
+    pub over_budget: u16,
+    /// Estimates rejected (no fit, or the acceptance test failed).
+    pub rejected: u16,
+    /// Accepted estimates that repeated an already reported marker.
+    pub duplicates: u16,
+    /// Markers reported.
+    pub reported: u16,
+    /// Grid evaluations done.
+    pub grid_evals: u32,
+    /// Model evaluations done by the scale ladder and the refinement.
+    pub model_evals: u32,
+}
+
+/// The pipeline for frames up to `W` samples wide, with a ring of `H` rows,
+/// a detector of `L` line buffers and `CAP` candidates, and a grid window of
+/// up to `N` pixels.
+#[derive(Debug, Clone)]
+pub struct Pipeline<
+    const W: usize,
+    const H: usize,
+    const L: usize,
+    const CAP: usize,
+    const N: usize,
+> {
+    cfg: PipelineConfig,
+    extent: u32,
+    ring: RowRing<W, H>,
+    detector: Detector<W, L, CAP>,
+    grid: Grid<N>,
+    /// The next candidate band to estimate.
+    next_band: u32,
+    /// Centres and sector radii of the markers reported this frame.
+    reported: Vec<(Coord, Coord, Length), CAP>,
+    stats: FrameStats,
+}
+
+impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: usize>
+    Pipeline<W, H, L, CAP, N>
+{
+    /// RAM of the pipeline's state, bytes.
+    pub const RAM_BYTES: usize = core::mem::size_of::<Self>();
+
+    /// A pipeline for `cfg`.
+    ///
+    /// # Errors
+    /// [`Error::BadConfig`] when a stage rejects its configuration, the ring
+    /// has fewer than [`PipelineConfig::ring_rows`] rows, or the detector's
+    /// latency exceeds the extent (the later stages would run before the
+    /// detector has confirmed the candidate).
+    pub fn new(cfg: PipelineConfig) -> Result<Self, Error> {
+        let extent = cfg.extent()?;
+        let needed = usize::try_from(cfg.ring_rows()?).map_err(|_| Error::BadConfig)?;
+        let latency = cfg.detect.latency_rows();
+        if H < needed || latency.saturating_add(1) > extent {
+            return Err(Error::BadConfig);
+        }
+        candidate_work(&cfg)?;
+        Ok(Pipeline {
+            cfg,
+            extent,
+            ring: RowRing::new(cfg.width)?,
+            detector: Detector::new(cfg.width, cfg.height, cfg.detect)?,
+            grid: Grid::new(cfg.grid)?,
+            next_band: 0,
+            reported: Vec::new(),
+            stats: FrameStats::default(),
+        })
+    }
+
+    /// The configuration.
+    pub const fn config(&self) -> &PipelineConfig {
+        &self.cfg
+    }
+
+    /// Counters of the current frame.
+    pub const fn stats(&self) -> FrameStats {
+        self.stats
+    }
+
+    /// The detector's work so far this frame.
+    pub const fn detect_work(&self) -> DetectWork {
+        self.detector.work()
+    }
+
+    /// The detector's per-frame work bound.
+    pub const fn detect_work_bound(&self) -> DetectWork {
+        DetectWork::bound(self.cfg.width, self.cfg.height, &self.cfg.detect)
+    }
+
+    /// Start a new frame.
+    pub fn reset(&mut self) {
+        self.ring.reset();
+        self.detector.reset();
+        self.next_band = 0;
+        self.reported.clear();
+        self.stats = FrameStats::default();
+    }
+
+    /// Push the next row; `emit` receives each marker as soon as it is
+    /// estimated. After the frame's last row every waiting candidate has been
+    /// estimated; call [`Pipeline::reset`] before the next frame.
+    ///
+    /// # Errors
+    /// [`Error::RowLength`] for a row of the wrong length and
+    /// [`Error::TooManyRows`] past the frame's height; the pipeline is
+    /// unchanged and the frame can go on.
+    ///
+    /// # Work bound
+    /// The detector's per-row work, plus one scan of the candidate list per
+    /// band that became ready, plus the estimation of its candidates (see the
+    /// module's `# Work bound`).
+    pub fn push_row<F: FnMut(&Marker)>(
+        &mut self,
+        row: &[Sample],
+        mut emit: F,
+    ) -> Result<(), Error> {
+        if row.len() != usize::from(self.cfg.width) {
+            return Err(Error::RowLength {
+                expected: self.cfg.width,
+                got: u32::try_from(row.len()).unwrap_or(u32::MAX),
+            });
+        }
+        self.detector.push_row(row)?;
+        self.ring.push(row)?;
+        self.stats.rows = self.stats.rows.saturating_add(1);
+        let pushed = self.ring.rows_pushed();
+        if pushed >= u32::from(self.cfg.height) {
+            self.drain(u32::from(self.cfg.height), &mut emit);
+        } else if let Some(ready) = pushed.checked_sub(self.extent.saturating_add(1)) {
+            // Bands up to `ready - 1` have all their rows: band k needs rows
+            // up to k + extent + 1 < pushed.
+            self.drain(ready, &mut emit);
+        }
+        Ok(())
+    }
+
+    /// End the frame early (a sensor that stopped): estimate every waiting
+    /// candidate on the rows that did arrive (missing rows count as outside
+    /// the frame).
+    pub fn finish<F: FnMut(&Marker)>(&mut self, mut emit: F) {
+        self.drain(u32::from(self.cfg.height), &mut emit);
+    }
+
+    /// Estimate the candidates of bands `next_band..end`.
+    fn drain<F: FnMut(&Marker)>(&mut self, end: u32, emit: &mut F) {
+        // Bands advance by one per row, so this loop runs once per row except
+        // at the frame's end, where it covers the last `extent + 1` bands.
+        let first = self.next_band;
+        let last = end.min(u32::from(self.cfg.height));
+        for band in first..last {
+            self.band(band, emit);
+        }
+        self.next_band = self.next_band.max(last);
+        self.stats.dropped = self.detector.dropped();
+    }
+
+    /// Estimate the candidates whose centre row band is `band`, strongest first.
+    fn band<F: FnMut(&Marker)>(&mut self, band: u32, emit: &mut F) {
+        let mut todo: Vec<Candidate, CAP> = Vec::new();
+        for c in self.detector.candidates() {
+            let k = c.y.floor().to_num::<i32>();
+            if u32::try_from(k).ok() == Some(band) {
+                // `todo` has the capacity of the candidate list.
+                let _ = todo.push(*c);
+            }
+        }
+        for c in &todo {
+            if self.stats.estimated >= self.cfg.max_estimates {
+                self.stats.over_budget = self.stats.over_budget.saturating_add(1);
+                continue;
+            }
+            self.stats.estimated = self.stats.estimated.saturating_add(1);
+            match self.estimate(c) {
+                Some(fit) => self.report(c, fit, emit),
+                None => self.stats.rejected = self.stats.rejected.saturating_add(1),
+            }
+        }
+    }
+
+    /// Grid, scale ladder, refinement and acceptance of one candidate.
+    fn estimate(&mut self, c: &Candidate) -> Option<Fit> {
+        let before = self.grid.evaluations();
+        let g = self.grid.search(&self.ring, c.x, c.y).ok().flatten();
+        let done = self.grid.evaluations().wrapping_sub(before);
+        self.stats.grid_evals = self.stats.grid_evals.saturating_add(done);
+        let g = g?;
+        let start = search_scale(&self.ring, &ScaleSeed::from(&g), &self.cfg.scale);
+        if let Ok(s) = &start {
+            self.stats.model_evals = self.stats.model_evals.saturating_add(s.work.model_evals);
+        }
+        let start = start.ok()?;
+        let fit = refine(&self.ring, &start.params, &self.cfg.refine).ok()?;
+        self.stats.model_evals = self.stats.model_evals.saturating_add(fit.work.model_evals);
+        let a = &self.cfg.accept;
+        let p = &fit.params;
+        let contrast = p.contrast.yw.saturating_sub(p.contrast.yb);
+        let lim = a.max_shift.to_bits().unsigned_abs();
+        let shift_ok =
+            p.pose.x.abs_diff(c.x).to_bits() <= lim && p.pose.y.abs_diff(c.y).to_bits() <= lim;
+        (contrast >= a.min_contrast
+            && fit.r2 >= a.min_r2
+            && fit.visible >= a.min_visible
+            && shift_ok)
+            .then_some(fit)
+    }
+
+    /// Emit `fit` unless it repeats a marker already reported (a centre
+    /// within 0.7 of the smaller semi-axis of either).
+    fn report<F: FnMut(&Marker)>(&mut self, c: &Candidate, fit: Fit, emit: &mut F) {
+        let p = &fit.params.pose;
+        let r = p.sx.min(p.sy).saturating_mul(Length::lit("0.7"));
+        let dup = self.reported.iter().any(|&(x, y, rr)| {
+            let dx = i64::from(x.to_bits()).saturating_sub(i64::from(p.x.to_bits()));
+            let dy = i64::from(y.to_bits()).saturating_sub(i64::from(p.y.to_bits()));
+            let d2 = dx.saturating_mul(dx).saturating_add(dy.saturating_mul(dy));
+            let lim = i64::from(r.max(rr).to_bits());
+            d2 < lim.saturating_mul(lim)
+        });
+        if dup {
+            self.stats.duplicates = self.stats.duplicates.saturating_add(1);
+            return;
+        }
+        let _ = self.reported.push((p.x, p.y, r));
+        self.stats.reported = self.stats.reported.saturating_add(1);
+        emit(&Marker {
+            candidate: *c,
+            fit,
+            emitted_at_row: self.stats.rows,
+        });
+    }
+
+    /// Line-buffer RAM of the detector, bytes.
+    pub const fn detector_ram() -> usize {
+        line_buffer_bytes(W, L)
+    }
+}

@@ -1,0 +1,2003 @@
+//! Phase 2, refine: box-constrained Levenberg–Marquardt on all 9 parameters
+//! interleaved with a (1+1) evolutionary step, `passes` times (the seed
+//! paper §6), in fixed point: the counterpart of `host::reference::refine`.
+//!
+//! # What one candidate costs
+//! Everything runs over one square of pixels, the *box*, fixed by the
+//! configuration: centred on the start, `2 * half + 1` pixels wide with
+//! `half = ceil(1.3 * s_max + max_shift) + 1`, so it holds the fit mask of
+//! every pose the box constraints allow. A *model evaluation* visits every
+//! box pixel once and computes its white share (fast path or exact path, see
+//! [`crate::model`]). Iteration counts are fixed: a step that does not lower
+//! the cost is rejected and the damping raised, and the next iteration does
+//! the same work. [`refine_work`] gives the count; [`Fit::work`] counts it.
+//!
+//! # The fit
+//! The fit pixels are those whose square lies inside the mask (`rho < 1.3`)
+//! at the current pose and inside the frame ([`Window::sample`] is `Some`);
+//! the set is fixed during each Gauss–Newton iteration and each evolutionary
+//! pass so that costs are compared on the same pixels (as the reference).
+//! The model of a pixel is `C(m)`, `m` its white share with the quiet zone
+//! continuing beyond the mask, residuals in grey levels ([`Level`]).
+//!
+//! # Parameters, units and the normal equations
+//! The parameter vector holds raw integers: `x, y` ([`Coord`]), `theta`
+//! ([`FineAngle`], unwrapped), `sx, sy` ([`Length`]), `xb, xw` ([`Cover`]),
+//! `yb, yw` ([`Level`]). Column `k` of the Jacobian is `dC / dp_k` times a
+//! unit of `2^UNIT_SHIFT[k]` raw LSB (`2^-9` px for positions and semi-axes,
+//! `2^17` LSB = 9.6e-5 rad for `theta`, `2^-8` for `xb, xw`, one grey level
+//! for `yb, yw`), in [`Level`]. Pose columns come from the analytic
+//! derivatives `dm` of the white share ([`MarkerFrame::white_grad_raw`]: the
+//! flux of the pixel square's boundary velocity through the edges of the
+//! marker's regions; checked against central differences of the model) as
+//! the contrast curve's secant `C(m + dm/2) - C(m - dm/2)` over one unit:
+//! `C'(m) dm` on the linear part, smoothed across the kinks where the curve
+//! saturates. Those kinks (one per edge pixel whose coverage crosses `xb` or
+//! `xw`, about a thousand per pixel of shift) make the cost rough at the
+//! scale of `1e-3` px; with the exact one-sided slope the iteration stalls
+//! in a dent of that roughness now and then (0.2 std from the reference's
+//! estimate in 1 trial of 24 at `sigma = 0.02`). Contrast columns are
+//! analytic.
+//! `J^T J` and `J^T r` accumulate in `i64` [`NormAcc`](crate::format::NormAcc). The solve scales
+//! the matrix by its diagonal (`M = D^-1 J^T J D^-1`, `D = sqrt(diag)`, unit
+//! diagonal; Jacobi scaling), adds the damping `lambda` to the diagonal
+//! (Marquardt's `lambda diag(J^T J)`), and factors by LDL^T in [`NormMat`](crate::format::NormMat)
+//! (Q24.40) with `i128` products; a pivot below `2^-30` fails the step.
+//!
+//! # Evolution
+//! Each generation mutates each parameter with probability `mutation_prob`
+//! (0.3, the paper) by a uniform amount within `+-mutation_scale` standard
+//! errors (from the last Gauss–Newton normal matrix), forces one mutation
+//! (parameter `gen mod 9`) when the draw chose none, and keeps the child if
+//! its cost is no higher; every 10 generations the scale grows by 3/2 after
+//! more than 2 successes and shrinks by 0.82 otherwise (the 1/5 rule). The
+//! generator is [`Xorshift64`], seeded from the configuration and the start.
+//!
+//! # Reported `std`
+//! From the final normal matrix (a ridge of `2^-20` on the scaled diagonal),
+//! with the noise `sigma` solved from the residuals clipping-aware as
+//! `host::reference::crlb::noise_sigma` (through two tabulated Gaussian
+//! moments); edge pixels enter at the centres of 256 coverage bins, and the
+//! far clip point of a saturated pixel is ignored (it lies `0.1 / sigma`
+//! deviations or more away).
+
+use crate::capture::Window;
+use crate::error::Error;
+use crate::format::{Coord, Cover, Degrees, EsScale, FineAngle, Length, Level, Ratio, L2};
+use crate::model::{
+    div_round, isqrt_u128, mul_shr, sat64, shr_round, Contrast, Curve, MarkerFrame, Params, Pose,
+    ONE_Q30, R_MASK_Q30, S_MIN,
+};
+use crate::rng::Xorshift64;
+use rand_core::RngCore;
+
+/// Index of each of the 9 parameters in a parameter vector.
+pub mod idx {
+    /// Centre x.
+    pub const X: usize = 0;
+    /// Centre y.
+    pub const Y: usize = 1;
+    /// Orientation.
+    pub const THETA: usize = 2;
+    /// Semi-axis along `u`.
+    pub const SX: usize = 3;
+    /// Semi-axis along `v`.
+    pub const SY: usize = 4;
+    /// Contrast black point, input side.
+    pub const XB: usize = 5;
+    /// Contrast black point, output side.
+    pub const YB: usize = 6;
+    /// Contrast white point, input side.
+    pub const XW: usize = 7;
+    /// Contrast white point, output side.
+    pub const YW: usize = 8;
+    /// Number of parameters.
+    pub const N: usize = 9;
+    /// Number of pose parameters, which come first.
+    pub const N_POSE: usize = 5;
+}
+use idx::{N, N_POSE};
+
+/// A parameter vector in raw LSB units (see the module docs).
+type Vec9 = [i64; N];
+/// A 9 x 9 matrix.
+type Mat9 = [[i64; N]; N];
+
+/// log2 of each parameter's Jacobian unit, in raw LSB of its format (the
+/// pose part is [`crate::model::POSE_UNIT_SHIFT`], a test checks it).
+pub const UNIT_SHIFT: [u32; N] = [7, 7, 17, 7, 7, 22, 22, 22, 22];
+
+/// Largest box side, pixels: the capacity of the fit-set bitmap.
+pub const MAX_SIDE: usize = 128;
+const SET_WORDS: usize = MAX_SIDE * MAX_SIDE / 32;
+
+/// Fewest fit pixels for a step or a result: twice the parameter count.
+pub const MIN_PIXELS: u32 = 2 * N as u32;
+
+/// Model evaluations of one Jacobian: one, with the analytic pose
+/// derivatives ([`MarkerFrame::white_grad_raw`]).
+pub const JACOBIAN_EVALS: u32 = 1;
+
+/// Starting damping, [`crate::format::NormMat`] raw: `2^-10` (about 1e-3).
+const LAMBDA_START: i64 = 1 << 30;
+/// Smallest damping, `2^-20`: keeps every pivot of the scaled matrix above
+/// `2^-20` so that the LDL^T factors stay within Q24.40.
+const LAMBDA_MIN: i64 = 1 << 20;
+/// Largest damping, `2^16`.
+const LAMBDA_MAX: i64 = 1 << 56;
+/// Damping after an accepted step: times 5/16 (the reference: 0.3).
+const LAMBDA_DOWN: (i64, u32) = (5, 4);
+/// Damping after a rejected step: times 10.
+const LAMBDA_UP: i64 = 10;
+/// Ridge of the covariance solve, `2^-20` on the unit diagonal.
+const RIDGE: i64 = 1 << 20;
+/// Smallest pivot of an LDL^T factorisation, `2^-30`.
+const PIVOT_MIN: i64 = 1 << 10;
+/// One in [`crate::format::NormMat`] raw units.
+const NORM_ONE: i64 = 1 << 40;
+
+/// Largest Gauss–Newton step per parameter, raw LSB: 2 px, 0.3 rad (2^32 LSB
+/// = pi rad), 4 px, 0.2 of coverage, 50 grey levels. A bound against wild
+/// steps from a nearly singular matrix; a good step is far smaller.
+const STEP_CAP: Vec9 = [
+    2 << 16,
+    2 << 16,
+    410_157_949,
+    4 << 16,
+    4 << 16,
+    214_748_365,
+    50 << 22,
+    214_748_365,
+    50 << 22,
+];
+
+/// Standard errors the evolutionary step starts from, raw LSB (the
+/// reference's 0.05 px, 0.01 rad, 0.01 of coverage and of intensity).
+const STD_START: Vec9 = [
+    3_277, 3_277, 13_671_337, 3_277, 3_277, 10_737_418, 10_695_475, 10_737_418, 10_695_475,
+];
+/// Largest standard error the evolutionary step uses, raw LSB: 0.25 px,
+/// 1 degree, 1 px, 0.05 of coverage, 10 grey levels (a nearly unobservable
+/// parameter would otherwise get mutations that always fail).
+const STD_CAP: Vec9 = [
+    1 << 14,
+    1 << 14,
+    23_860_929,
+    1 << 16,
+    1 << 16,
+    53_687_091,
+    10 << 22,
+    53_687_091,
+    10 << 22,
+];
+
+/// The 1/5 rule: scale factors in [`EsScale`] raw units (3/2 and 0.82).
+const ES_GROW: i64 = 3 << 23;
+const ES_SHRINK: i64 = 13_757_317;
+/// Bounds of the mutation scale: `2^-10` to `2^6` standard errors.
+const ES_SCALE_MIN: i64 = 1 << 14;
+const ES_SCALE_MAX: i64 = 1 << 30;
+/// Generations between two applications of the 1/5 rule.
+const ES_WINDOW: u16 = 10;
+
+/// Box constraints on the contrast, raw: `xb` in `[0, 0.45]`, `xw` in
+/// `[0.55, 1]`, `yb`, `yw` in `[0, 255]` levels (the reference's).
+const XB_MAX: i64 = 483_183_821;
+const XW_MIN: i64 = 590_558_003;
+const Y_MAX: i64 = 255 << 22;
+
+/// `round(0.3 * 2^32)`: a draw below it mutates a parameter (the paper's 0.3).
+pub const MUTATION_PROB_03: u32 = 1_288_490_189;
+
+/// Refinement settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RefineConfig {
+    /// Interleaved Gauss–Newton + evolution passes (the paper: 10).
+    pub passes: u8,
+    /// Gauss–Newton iterations per pass, each one Jacobian and one trial.
+    pub gn_iters: u8,
+    /// Generations of the (1+1) evolutionary step per pass (the paper: 1000).
+    pub es_gens: u16,
+    /// Probability that a parameter is mutated in a generation, times 2^32.
+    pub mutation_prob: u32,
+    /// Mutation half-width in standard errors, at the start of each pass.
+    pub mutation_scale: EsScale,
+    /// Seed of the evolutionary step's generator (mixed with the start).
+    pub seed: u64,
+    /// The centre stays within this distance (per axis) of the start, px.
+    pub max_shift: Length,
+    /// Smallest semi-axis, px (at least [`S_MIN`]).
+    pub s_min: Length,
+    /// Largest semi-axis, px.
+    pub s_max: Length,
+}
+
+impl RefineConfig {
+    /// Defaults for markers of diameter `d_min..=d_max` px: semi-axes within
+    /// `[0.4 d_min, 0.6 d_max]`, centre within 3 px of the start, 2 passes of
+    /// 8 Gauss–Newton iterations and 40 generations.
+    ///
+    /// # Work bound
+    /// Constant: two multiplications.
+    pub fn for_diameters(d_min: Length, d_max: Length) -> Self {
+        RefineConfig {
+            passes: 2,
+            gn_iters: 8,
+            es_gens: 40,
+            mutation_prob: MUTATION_PROB_03,
+            mutation_scale: EsScale::lit("2"),
+            seed: 0x5eed,
+            max_shift: Length::lit("3"),
+            s_min: d_min.saturating_mul(Length::lit("0.4")).max(S_MIN),
+            s_max: d_max.saturating_mul(Length::lit("0.6")),
+        }
+    }
+
+    /// Half the box side, pixels: `ceil(1.3 s_max + max_shift) + 1`.
+    ///
+    /// # Errors
+    /// [`Error::BadConfig`] when `s_min < S_MIN`, `s_max < s_min`,
+    /// `max_shift < 0` or the box is wider than [`MAX_SIDE`].
+    ///
+    /// # Work bound
+    /// Constant: one multiplication.
+    pub fn box_half(&self) -> Result<i32, Error> {
+        if self.s_min < S_MIN || self.s_max < self.s_min || self.max_shift < Length::ZERO {
+            return Err(Error::BadConfig);
+        }
+        let reach = mul_shr(i64::from(self.s_max.to_bits()), R_MASK_Q30, 30)
+            .saturating_add(i64::from(self.max_shift.to_bits()));
+        let half = (reach.saturating_add(0xffff) >> 16).saturating_add(1);
+        if half.saturating_mul(2).saturating_add(1) > MAX_SIDE as i64 {
+            return Err(Error::BadConfig);
+        }
+        i32::try_from(half).map_err(|_| Error::BadConfig)
+    }
+
+    /// Box side, pixels.
+    ///
+    /// # Errors
+    /// As [`RefineConfig::box_half`].
+    ///
+    /// # Work bound
+    /// Constant: as [`RefineConfig::box_half`].
+    pub fn box_side(&self) -> Result<u32, Error> {
+        let h = self.box_half()?;
+        u32::try_from(h.saturating_mul(2).saturating_add(1)).map_err(|_| Error::BadConfig)
+    }
+}
+
+/// Work of one candidate, independent of the pixel values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct WorkCount {
+    /// Model evaluations (each over the whole box).
+    pub model_evals: u32,
+    /// Pixel visits: white-share computations (fast or exact path).
+    pub pixel_visits: u32,
+}
+
+impl WorkCount {
+    fn add(&mut self, evals: u32, box_pixels: u32) {
+        self.model_evals = self.model_evals.saturating_add(evals);
+        self.pixel_visits = self
+            .pixel_visits
+            .saturating_add(evals.saturating_mul(box_pixels));
+    }
+}
+
+/// The exact work of [`refine`] for one candidate:
+/// `passes * (gn_iters * (JACOBIAN_EVALS + 1) + E) + JACOBIAN_EVALS` model
+/// evaluations, `E = 1 + es_gens` when `es_gens > 0` else 0, each over
+/// `box_side()^2` pixels. The default configuration on `d = 24..48`:
+/// `2 (8 * 2 + 41) + 1 = 115` evaluations of `85^2` pixels.
+///
+/// # Errors
+/// As [`RefineConfig::box_half`].
+///
+/// # Work bound
+/// Constant: a few multiplications.
+pub fn refine_work(cfg: &RefineConfig) -> Result<WorkCount, Error> {
+    let side = cfg.box_side()?;
+    let es = if cfg.es_gens > 0 {
+        u32::from(cfg.es_gens).saturating_add(1)
+    } else {
+        0
+    };
+    let per_pass = u32::from(cfg.gn_iters)
+        .saturating_mul(JACOBIAN_EVALS.saturating_add(1))
+        .saturating_add(es);
+    let evals = u32::from(cfg.passes)
+        .saturating_mul(per_pass)
+        .saturating_add(JACOBIAN_EVALS);
+    let mut w = WorkCount::default();
+    w.add(evals, side.saturating_mul(side));
+    Ok(w)
+}
+
+/// One-sigma errors of the reported quantities (MARKER.md §5 `std`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PoseStd {
+    /// Of `x`, pixels.
+    pub x: Length,
+    /// Of `y`, pixels.
+    pub y: Length,
+    /// Of `theta`, degrees.
+    pub theta_deg: Degrees,
+    /// Of `d = sx + sy`, pixels.
+    pub d: Length,
+}
+
+/// The refined fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Fit {
+    /// Parameters.
+    pub params: Params,
+    /// `sqrt` of the sum of squared residuals over the fit pixels, intensity
+    /// units `0..1` (MARKER.md §4).
+    pub l2: L2,
+    /// Fit pixels.
+    pub n_pixels: u32,
+    /// `1 - SS_res / SS_tot` over the fit pixels.
+    pub r2: Ratio,
+    /// Share of the mask pixels (at the fitted pose) that lie in the frame.
+    pub visible: Ratio,
+    /// One-sigma errors from the final normal matrix, when it is regular.
+    pub std: Option<PoseStd>,
+    /// Work done (equals [`refine_work`]).
+    pub work: WorkCount,
+}
+
+// ---------------------------------------------------------------------------
+// Parameter vectors, bounds, the box and the fit set.
+// ---------------------------------------------------------------------------
+
+fn to_vec(p: &Params) -> Vec9 {
+    let (q, c) = (&p.pose, &p.contrast);
+    [
+        i64::from(q.x.to_bits()),
+        i64::from(q.y.to_bits()),
+        i64::from(q.theta.0),
+        i64::from(q.sx.to_bits()),
+        i64::from(q.sy.to_bits()),
+        i64::from(c.xb.to_bits()),
+        i64::from(c.yb.to_bits()),
+        i64::from(c.xw.to_bits()),
+        i64::from(c.yw.to_bits()),
+    ]
+}
+
+fn bits32(v: i64) -> i32 {
+    v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+}
+
+fn pose_of(v: &Vec9) -> Pose {
+    let g = |k: usize| v.get(k).copied().unwrap_or(0);
+    Pose {
+        x: Coord::from_bits(bits32(g(idx::X))),
+        y: Coord::from_bits(bits32(g(idx::Y))),
+        theta: FineAngle((g(idx::THETA) & 0xffff_ffff) as u32),
+        sx: Length::from_bits(bits32(g(idx::SX))),
+        sy: Length::from_bits(bits32(g(idx::SY))),
+    }
+}
+
+fn params_of(v: &Vec9) -> Params {
+    let g = |k: usize| v.get(k).copied().unwrap_or(0);
+    Params {
+        pose: pose_of(v),
+        contrast: Contrast {
+            xb: Cover::from_bits(bits32(g(idx::XB))),
+            yb: Level::from_bits(bits32(g(idx::YB))),
+            xw: Cover::from_bits(bits32(g(idx::XW))),
+            yw: Level::from_bits(bits32(g(idx::YW))),
+        },
+    }
+}
+
+/// Box constraints, applied by projection.
+#[derive(Debug, Clone, Copy)]
+struct Bounds {
+    lo: Vec9,
+    hi: Vec9,
+}
+
+impl Bounds {
+    fn around(start: &Vec9, cfg: &RefineConfig) -> Self {
+        let g = |k: usize| start.get(k).copied().unwrap_or(0);
+        let shift = i64::from(cfg.max_shift.to_bits());
+        let (s0, s1) = (
+            i64::from(cfg.s_min.to_bits()),
+            i64::from(cfg.s_max.to_bits()),
+        );
+        Bounds {
+            lo: [
+                g(idx::X).saturating_sub(shift),
+                g(idx::Y).saturating_sub(shift),
+                i64::MIN,
+                s0,
+                s0,
+                0,
+                0,
+                XW_MIN,
+                0,
+            ],
+            hi: [
+                g(idx::X).saturating_add(shift),
+                g(idx::Y).saturating_add(shift),
+                i64::MAX,
+                s1,
+                s1,
+                XB_MAX,
+                Y_MAX,
+                ONE_Q30,
+                Y_MAX,
+            ],
+        }
+    }
+
+    /// Clamp into the box; `theta` wraps into `[0, 2^32)`.
+    fn project(&self, v: &mut Vec9) {
+        for ((x, lo), hi) in v.iter_mut().zip(&self.lo).zip(&self.hi) {
+            *x = (*x).clamp(*lo, *hi);
+        }
+        if let Some(t) = v.get_mut(idx::THETA) {
+            *t &= 0xffff_ffff;
+        }
+    }
+}
+
+/// The square of pixels every model evaluation visits.
+#[derive(Debug, Clone, Copy)]
+struct PixelBox {
+    x0: i32,
+    y0: i32,
+    side: usize,
+}
+
+impl PixelBox {
+    fn around(p: &Pose, half: i32) -> Self {
+        let r = |c: Coord| {
+            c.saturating_add(Coord::lit("0.5"))
+                .floor()
+                .to_num::<i32>()
+                .saturating_sub(half)
+        };
+        PixelBox {
+            x0: r(p.x),
+            y0: r(p.y),
+            side: usize::try_from(half.saturating_mul(2).saturating_add(1))
+                .unwrap_or(0)
+                .min(MAX_SIDE),
+        }
+    }
+    fn pixels(&self) -> u32 {
+        u32::try_from(self.side.saturating_mul(self.side)).unwrap_or(u32::MAX)
+    }
+    /// `(bit index, column, row)` of every box pixel, row by row.
+    fn each(&self) -> impl Iterator<Item = (usize, i32, i32)> + '_ {
+        (0..MAX_SIDE).take(self.side).flat_map(move |r| {
+            (0..MAX_SIDE).take(self.side).map(move |c| {
+                (
+                    r.saturating_mul(MAX_SIDE).saturating_add(c),
+                    self.x0.saturating_add(c as i32),
+                    self.y0.saturating_add(r as i32),
+                )
+            })
+        })
+    }
+}
+
+/// The fit pixels of the box, one bit each.
+#[derive(Debug, Clone)]
+struct PixelSet {
+    bits: [u32; SET_WORDS],
+}
+
+impl PixelSet {
+    const fn new() -> Self {
+        PixelSet {
+            bits: [0; SET_WORDS],
+        }
+    }
+    fn put(&mut self, k: usize, on: bool) {
+        if let Some(w) = self.bits.get_mut(k >> 5) {
+            let m = 1u32 << (k & 31);
+            if on {
+                *w |= m;
+            } else {
+                *w &= !m;
+            }
+        }
+    }
+    fn has(&self, k: usize) -> bool {
+        self.bits
+            .get(k >> 5)
+            .is_some_and(|w| w & (1u32 << (k & 31)) != 0)
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Model evaluations.
+// ---------------------------------------------------------------------------
+
+/// `(r^2 + 2^21) >> 22`: a residual in raw [`Level`] squared to raw
+/// [`crate::format::SumSq`].
+fn sq_level(r: i64) -> i64 {
+    r.saturating_mul(r).saturating_add(1 << 21) >> 22
+}
+
+/// `(a b + 2^13) >> 14`: two raw [`Level`] values to raw [`crate::format::NormAcc`].
+fn prod_acc(a: i64, b: i64) -> i64 {
+    a.saturating_mul(b).saturating_add(1 << 13) >> 14
+}
+
+/// Bins of the histogram of edge-pixel coverages (for the noise estimate).
+pub const EDGE_BINS: usize = 1 << EDGE_BIN_BITS;
+const EDGE_BIN_BITS: u32 = 8;
+
+/// Everything one Jacobian pass accumulates.
+#[derive(Debug, Clone, Copy)]
+struct Normal {
+    /// `J^T J`, raw [`crate::format::NormAcc`] (upper triangle, then mirrored).
+    a: Mat9,
+    /// `J^T r`, raw [`crate::format::NormAcc`].
+    g: Vec9,
+    /// Sum of squared residuals, raw [`crate::format::SumSq`].
+    ss: i64,
+    /// Fit pixels, and mask pixels in or out of the frame.
+    n: u32,
+    total: u32,
+    /// Fit pixels of pure black (`m = 0`) and pure white (`m = 1`).
+    n_black: u32,
+    n_white: u32,
+    /// Sum and sum of squares of the observed samples.
+    sum_o: i64,
+    sum_oo: i64,
+    /// Fit pixels with `0 < m < 1` by `floor(m * EDGE_BINS)`.
+    hist: [u16; EDGE_BINS],
+}
+
+impl Normal {
+    const fn new() -> Self {
+        Normal {
+            a: [[0; N]; N],
+            g: [0; N],
+            ss: 0,
+            n: 0,
+            total: 0,
+            n_black: 0,
+            n_white: 0,
+            sum_o: 0,
+            sum_oo: 0,
+            hist: [0; EDGE_BINS],
+        }
+    }
+}
+
+/// The Jacobian pass at `v`: the fit set (written to `set`), the normal
+/// equations, the cost and the pixel statistics.
+///
+/// # Work bound
+/// [`JACOBIAN_EVALS`] model evaluations.
+fn jacobian_pass<W: Window>(
+    win: &W,
+    v: &Vec9,
+    bx: &PixelBox,
+    set: &mut PixelSet,
+    work: &mut WorkCount,
+) -> Normal {
+    work.add(JACOBIAN_EVALS, bx.pixels());
+    let mut nrm = Normal::new();
+    let base = MarkerFrame::new(&pose_of(v));
+    let curve = Curve::new(&params_of(v).contrast);
+    let (Ok(base), Ok(curve)) = (base, curve) else {
+        // Unreachable inside the bounds of a valid configuration: no fit set.
+        *set = PixelSet::new();
+        return nrm;
+    };
+    for (k, i, j) in bx.each() {
+        let (m0, inside, dm) = base.white_grad_raw(i, j);
+        let o = if inside { win.sample(i, j) } else { None };
+        set.put(k, o.is_some());
+        if inside {
+            nrm.total = nrm.total.saturating_add(1);
+        }
+        let Some(o) = o else { continue };
+        let o = i64::from(o);
+        let (c0, gc) = curve.value_and_gradient(m0);
+        let r = c0.saturating_sub(o << 22);
+        let mut row = [0i64; N];
+        // The contrast curve's secant over the coverage change of one unit
+        // of the parameter: C(m + dm/2) - C(m - dm/2). It equals C'(m) dm on
+        // the linear part and smooths the kinks where the curve saturates.
+        for (cell, d) in row.iter_mut().take(N_POSE).zip(dm) {
+            let h = d >> 1;
+            *cell = curve
+                .apply_raw(m0.saturating_add(h))
+                .saturating_sub(curve.apply_raw(m0.saturating_sub(h)));
+        }
+        for (cell, g) in row.iter_mut().skip(N_POSE).zip(gc) {
+            *cell = g;
+        }
+        for (p, rp) in row.iter().enumerate() {
+            if *rp == 0 {
+                continue;
+            }
+            if let Some(gp) = nrm.g.get_mut(p) {
+                *gp = gp.saturating_add(prod_acc(*rp, r));
+            }
+            if let Some(ap) = nrm.a.get_mut(p) {
+                for (q, rq) in row.iter().enumerate().skip(p) {
+                    if let Some(x) = ap.get_mut(q) {
+                        *x = x.saturating_add(prod_acc(*rp, *rq));
+                    }
+                }
+            }
+        }
+        nrm.ss = nrm.ss.saturating_add(sq_level(r));
+        nrm.n = nrm.n.saturating_add(1);
+        if m0 == 0 {
+            nrm.n_black = nrm.n_black.saturating_add(1);
+        } else if m0 == ONE_Q30 {
+            nrm.n_white = nrm.n_white.saturating_add(1);
+        } else if let Some(h) = nrm.hist.get_mut((m0 >> (30 - EDGE_BIN_BITS)) as usize) {
+            *h = h.saturating_add(1);
+        }
+        nrm.sum_o = nrm.sum_o.saturating_add(o);
+        nrm.sum_oo = nrm.sum_oo.saturating_add(o.saturating_mul(o));
+    }
+    // Mirror the upper triangle.
+    for p in 0..N {
+        for q in 0..p {
+            let v = nrm.a.get(q).and_then(|r| r.get(p)).copied().unwrap_or(0);
+            if let Some(x) = nrm.a.get_mut(p).and_then(|r| r.get_mut(q)) {
+                *x = v;
+            }
+        }
+    }
+    nrm
+}
+
+/// Sum of squared residuals at `v` over the pixels of `set`, raw
+/// [`crate::format::SumSq`]; `i64::MAX` if `v` is not a valid model.
+///
+/// # Work bound
+/// One model evaluation.
+fn cost_pass<W: Window>(
+    win: &W,
+    v: &Vec9,
+    bx: &PixelBox,
+    set: &PixelSet,
+    work: &mut WorkCount,
+) -> i64 {
+    work.add(1, bx.pixels());
+    let (Ok(f), Ok(curve)) = (
+        MarkerFrame::new(&pose_of(v)),
+        Curve::new(&params_of(v).contrast),
+    ) else {
+        return i64::MAX;
+    };
+    let mut ss: i64 = 0;
+    for (k, i, j) in bx.each() {
+        let m = f.white_raw(i, j);
+        if !set.has(k) {
+            continue;
+        }
+        let Some(o) = win.sample(i, j) else { continue };
+        let r = curve.apply_raw(m).saturating_sub(i64::from(o) << 22);
+        ss = ss.saturating_add(sq_level(r));
+    }
+    ss
+}
+
+/// The fit set at `v` (written to `set`) and the cost on it.
+///
+/// # Work bound
+/// One model evaluation.
+fn set_pass<W: Window>(
+    win: &W,
+    v: &Vec9,
+    bx: &PixelBox,
+    set: &mut PixelSet,
+    work: &mut WorkCount,
+) -> i64 {
+    work.add(1, bx.pixels());
+    let (Ok(f), Ok(curve)) = (
+        MarkerFrame::new(&pose_of(v)),
+        Curve::new(&params_of(v).contrast),
+    ) else {
+        *set = PixelSet::new();
+        return i64::MAX;
+    };
+    let mut ss: i64 = 0;
+    for (k, i, j) in bx.each() {
+        let (m, inside) = f.white_inside_raw(i, j);
+        let o = if inside { win.sample(i, j) } else { None };
+        set.put(k, o.is_some());
+        let Some(o) = o else { continue };
+        let r = curve.apply_raw(m).saturating_sub(i64::from(o) << 22);
+        ss = ss.saturating_add(sq_level(r));
+    }
+    ss
+}
+
+// ---------------------------------------------------------------------------
+// The scaled normal equations and their LDL^T solve.
+// ---------------------------------------------------------------------------
+
+/// `M = D^-1 A D^-1` and `b = -D^-1 g` in raw [`crate::format::NormMat`], and
+/// `D = sqrt(diag A)` with 30 fraction bits (0 for a parameter the pixels do
+/// not see: its row and column are zero and its diagonal one).
+#[derive(Debug, Clone, Copy)]
+struct Scaled {
+    m: Mat9,
+    b: Vec9,
+    d: Vec9,
+}
+
+fn get2(m: &Mat9, p: usize, q: usize) -> i64 {
+    m.get(p).and_then(|r| r.get(q)).copied().unwrap_or(0)
+}
+
+fn set2(m: &mut Mat9, p: usize, q: usize, v: i64) {
+    if let Some(x) = m.get_mut(p).and_then(|r| r.get_mut(q)) {
+        *x = v;
+    }
+}
+
+fn scale_normal(nrm: &Normal) -> Scaled {
+    let mut d = [0i64; N];
+    for (k, dk) in d.iter_mut().enumerate() {
+        let akk = get2(&nrm.a, k, k);
+        if akk > 0 {
+            *dk = sat64(isqrt_u128((akk as u128) << 30) as i128);
+        }
+    }
+    let mut m = [[0i64; N]; N];
+    let mut b = [0i64; N];
+    for p in 0..N {
+        let dp = d.get(p).copied().unwrap_or(0);
+        for q in 0..N {
+            let dq = d.get(q).copied().unwrap_or(0);
+            let v = if dp == 0 || dq == 0 {
+                if p == q {
+                    NORM_ONE
+                } else {
+                    0
+                }
+            } else if p == q {
+                NORM_ONE
+            } else {
+                sat64(div_round(
+                    i128::from(get2(&nrm.a, p, q)).saturating_mul(1 << 70),
+                    i128::from(dp).saturating_mul(i128::from(dq)),
+                ))
+            };
+            set2(&mut m, p, q, v);
+        }
+        if let Some(bp) = b.get_mut(p) {
+            *bp = if dp == 0 {
+                0
+            } else {
+                sat64(div_round(
+                    i128::from(nrm.g.get(p).copied().unwrap_or(0)).saturating_neg() << 40,
+                    i128::from(dp),
+                ))
+            };
+        }
+    }
+    Scaled { m, b, d }
+}
+
+/// LDL^T factors of `M + lambda I`: unit lower `l`, diagonal `dg`.
+#[derive(Debug, Clone, Copy)]
+struct Ldl {
+    l: Mat9,
+    dg: Vec9,
+}
+
+/// `(a b) >> 40` in `i128`.
+fn q40(a: i64, b: i64) -> i128 {
+    i128::from(a).saturating_mul(i128::from(b)) >> 40
+}
+
+/// Factor `M + lambda I`; `None` when a pivot falls below [`PIVOT_MIN`]
+/// (found after the whole factorisation).
+///
+/// # Work bound
+/// `N^3 / 6` multiply-adds and `N^2 / 2` divisions, loops of constant bound
+/// `N`, whatever the matrix.
+fn ldl_factor(m: &Mat9, lambda: i64) -> Option<Ldl> {
+    let mut l = [[0i64; N]; N];
+    let mut dg = [0i64; N];
+    let mut failed = false;
+    for j in 0..N {
+        let mut s = i128::from(get2(m, j, j)).saturating_add(i128::from(lambda));
+        for k in 0..N {
+            if k < j {
+                let ljk = get2(&l, j, k);
+                s = s.saturating_sub(q40(sat64(q40(ljk, ljk)), dg.get(k).copied().unwrap_or(0)));
+            }
+        }
+        let mut dj = sat64(s);
+        if dj < PIVOT_MIN {
+            // Not positive definite enough: finish with a stand-in pivot (the
+            // work stays the same) and report the failure at the end.
+            failed = true;
+            dj = PIVOT_MIN;
+        }
+        if let Some(x) = dg.get_mut(j) {
+            *x = dj;
+        }
+        set2(&mut l, j, j, NORM_ONE);
+        for i in 0..N {
+            if i <= j {
+                continue;
+            }
+            let mut s = i128::from(get2(m, i, j));
+            for k in 0..N {
+                if k < j {
+                    let t = sat64(q40(get2(&l, i, k), get2(&l, j, k)));
+                    s = s.saturating_sub(q40(t, dg.get(k).copied().unwrap_or(0)));
+                }
+            }
+            set2(
+                &mut l,
+                i,
+                j,
+                sat64(div_round(s.saturating_mul(1 << 40), i128::from(dj))),
+            );
+        }
+    }
+    (!failed).then_some(Ldl { l, dg })
+}
+
+/// Solve `L D L^T x = rhs`.
+///
+/// # Work bound
+/// `N^2` multiply-adds and `N` divisions.
+fn ldl_solve(f: &Ldl, rhs: &Vec9) -> Vec9 {
+    let mut z = *rhs;
+    for i in 0..N {
+        let mut s = i128::from(z.get(i).copied().unwrap_or(0));
+        for k in 0..N {
+            if k < i {
+                s = s.saturating_sub(q40(get2(&f.l, i, k), z.get(k).copied().unwrap_or(0)));
+            }
+        }
+        if let Some(x) = z.get_mut(i) {
+            *x = sat64(s);
+        }
+    }
+    for (zi, di) in z.iter_mut().zip(&f.dg) {
+        *zi = sat64(div_round(i128::from(*zi) << 40, i128::from(*di)));
+    }
+    for i in (0..N).rev() {
+        let mut s = i128::from(z.get(i).copied().unwrap_or(0));
+        for k in 0..N {
+            if k > i {
+                s = s.saturating_sub(q40(get2(&f.l, k, i), z.get(k).copied().unwrap_or(0)));
+            }
+        }
+        if let Some(x) = z.get_mut(i) {
+            *x = sat64(s);
+        }
+    }
+    z
+}
+
+/// The damped Gauss–Newton step in raw LSB, capped by [`STEP_CAP`].
+fn gn_step(sc: &Scaled, lambda: i64) -> Option<Vec9> {
+    let f = ldl_factor(&sc.m, lambda)?;
+    let y = ldl_solve(&f, &sc.b);
+    let mut step = [0i64; N];
+    for (k, s) in step.iter_mut().enumerate() {
+        let d = sc.d.get(k).copied().unwrap_or(0);
+        if d == 0 {
+            continue;
+        }
+        // delta = y / d units; a unit is 2^UNIT_SHIFT LSB: y 2^(U - 10) / d.
+        let u = UNIT_SHIFT.get(k).copied().unwrap_or(0);
+        let cap = STEP_CAP.get(k).copied().unwrap_or(0);
+        *s = sat64(div_round(
+            i128::from(y.get(k).copied().unwrap_or(0)) << u,
+            i128::from(d) << 10,
+        ))
+        .clamp(cap.saturating_neg(), cap);
+    }
+    Some(step)
+}
+
+/// The covariance of the parameters in their Jacobian units, 32 fraction
+/// bits: `V = s2 * D^-1 (M + ridge)^-1 D^-1`, `s2` the noise variance in raw
+/// [`crate::format::SumSq`] (grey levels squared); the rows and columns of
+/// a parameter no pixel sees stay zero. `None` when the factor fails or a
+/// pose parameter is unseen.
+///
+/// # Work bound
+/// One factorisation and `N` solves.
+fn covariance(sc: &Scaled, s2: i64) -> Option<Mat9> {
+    let f = ldl_factor(&sc.m, RIDGE)?;
+    let mut v = [[0i64; N]; N];
+    for q in 0..N {
+        let dq = sc.d.get(q).copied().unwrap_or(0);
+        let mut e = [0i64; N];
+        if let Some(x) = e.get_mut(q) {
+            *x = NORM_ONE;
+        }
+        let col = ldl_solve(&f, &e);
+        for (p, minv) in col.iter().enumerate() {
+            let dp = sc.d.get(p).copied().unwrap_or(0);
+            if dp == 0 || dq == 0 {
+                // An unseen parameter: no information, no covariance.
+                continue;
+            }
+            // Minv (40 bits) s2 (22) / (dp dq) (60) = 2 bits; 32 wanted.
+            let t = div_round(
+                i128::from(*minv).saturating_mul(i128::from(s2)),
+                i128::from(dp),
+            );
+            let t = div_round(t.saturating_mul(1i128 << 30), i128::from(dq));
+            set2(&mut v, p, q, sat64(t));
+        }
+    }
+    // The pose must be seen.
+    sc.d.iter().take(N_POSE).all(|d| *d != 0).then_some(v)
+}
+
+/// Standard errors in raw LSB from a covariance of [`covariance`], clamped to
+/// `[1, STD_CAP]`.
+fn std_raw(v: &Mat9) -> Vec9 {
+    let mut s = [1i64; N];
+    for (k, sk) in s.iter_mut().enumerate() {
+        let var = get2(v, k, k).max(0) as u128;
+        // sqrt (16 fraction bits, Jacobian units) times 2^U, >> 16.
+        let u = UNIT_SHIFT.get(k).copied().unwrap_or(0);
+        let r = sat64(shr_round((isqrt_u128(var) as i128) << u, 16));
+        *sk = r.clamp(1, STD_CAP.get(k).copied().unwrap_or(1));
+    }
+    s
+}
+
+// ---------------------------------------------------------------------------
+// Noise estimate for the reported std.
+// ---------------------------------------------------------------------------
+
+/// `g(a) = E[(Z - a)^2; Z > a] = (1 + a^2) Q(a) - a phi(a)` for `Z ~ N(0, 1)`,
+/// `a = k / 32`, `k = 0..=256`, 30 fraction bits (mpmath, rounded): the mean
+/// squared residual, in `sigma^2`, of a pixel whose expected value lies
+/// `a sigma` beyond a clip point of the contrast curve (pure black: `a = xb /
+/// sigma`; pure white: `a = (1 - xw) / sigma`). Linear interpolation errs
+/// by at most `(1/32)^2 / 8 * max g'' = 1.2e-4` (`g'' = 2 Q <= 1`).
+const CLIP_G: [i64; 257] = [
+    536_870_912,
+    510_618_279,
+    485_388_084,
+    461_154_213,
+    437_890_604,
+    415_571_270,
+    394_170_328,
+    373_662_018,
+    354_020_732,
+    335_221_037,
+    317_237_696,
+    300_045_694,
+    283_620_259,
+    267_936_884,
+    252_971_346,
+    238_699_729,
+    225_098_441,
+    212_144_234,
+    199_814_218,
+    188_085_882,
+    176_937_106,
+    166_346_177,
+    156_291_802,
+    146_753_120,
+    137_709_712,
+    129_141_616,
+    121_029_328,
+    113_353_816,
+    106_096_526,
+    99_239_387,
+    92_764_812,
+    86_655_709,
+    80_895_476,
+    75_468_010,
+    70_357_698,
+    65_549_427,
+    61_028_574,
+    56_781_010,
+    52_793_091,
+    49_051_659,
+    45_544_035,
+    42_258_014,
+    39_181_858,
+    36_304_289,
+    33_614_482,
+    31_102_059,
+    28_757_077,
+    26_570_020,
+    24_531_791,
+    22_633_699,
+    20_867_454,
+    19_225_151,
+    17_699_262,
+    16_282_625,
+    14_968_432,
+    13_750_219,
+    12_621_853,
+    11_577_524,
+    10_611_728,
+    9_719_260,
+    8_895_204,
+    8_134_915,
+    7_434_015,
+    6_788_379,
+    6_194_123,
+    5_647_596,
+    5_145_368,
+    4_684_219,
+    4_261_131,
+    3_873_276,
+    3_518_008,
+    3_192_854,
+    2_895_505,
+    2_623_804,
+    2_375_743,
+    2_149_451,
+    1_943_187,
+    1_755_335,
+    1_584_392,
+    1_428_965,
+    1_287_763,
+    1_159_591,
+    1_043_344,
+    938_000,
+    842_617,
+    756_326,
+    678_326,
+    607_879,
+    544_307,
+    486_990,
+    435_354,
+    388_876,
+    347_077,
+    309_517,
+    275_797,
+    245_548,
+    218_437,
+    194_159,
+    172_437,
+    153_019,
+    135_674,
+    120_196,
+    106_395,
+    94_100,
+    83_157,
+    73_425,
+    64_777,
+    57_100,
+    50_290,
+    44_256,
+    38_912,
+    34_185,
+    30_007,
+    26_317,
+    23_061,
+    20_191,
+    17_663,
+    15_438,
+    13_482,
+    11_764,
+    10_256,
+    8_934,
+    7_775,
+    6_761,
+    5_874,
+    5_099,
+    4_422,
+    3_832,
+    3_318,
+    2_870,
+    2_481,
+    2_142,
+    1_849,
+    1_594,
+    1_373,
+    1_181,
+    1_016,
+    872,
+    749,
+    642,
+    550,
+    471,
+    403,
+    344,
+    294,
+    251,
+    214,
+    182,
+    155,
+    132,
+    112,
+    95,
+    80,
+    68,
+    58,
+    49,
+    41,
+    35,
+    29,
+    25,
+    21,
+    17,
+    15,
+    12,
+    10,
+    9,
+    7,
+    6,
+    5,
+    4,
+    4,
+    3,
+    2,
+    2,
+    2,
+    1,
+    1,
+    1,
+    1,
+    1,
+    1,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+];
+
+/// `h(a) = E[Z^2 - a^2; Z > a] = (1 - a^2) Q(a) + a phi(a)`, tabulated as
+/// [`CLIP_G`]: the variance, in `sigma^2`, that a clip point `a sigma` away
+/// removes from a pixel on the linear part of the curve. Interpolation errs
+/// by at most `1.2e-4` (`|h''| < 1`).
+const CLIP_H: [i64; 257] = [
+    536_870_912,
+    536_355_338,
+    534_843_453,
+    532_387_419,
+    529_039_196,
+    524_850_438,
+    519_872_397,
+    514_155_823,
+    507_750_871,
+    500_707_006,
+    493_072_914,
+    484_896_415,
+    476_224_381,
+    467_102_659,
+    457_575_992,
+    447_687_953,
+    437_480_878,
+    426_995_807,
+    416_272_431,
+    405_349_036,
+    394_262_468,
+    383_048_089,
+    371_739_746,
+    360_369_743,
+    348_968_821,
+    337_566_143,
+    326_189_282,
+    314_864_217,
+    303_615_335,
+    292_465_436,
+    281_435_742,
+    270_545_918,
+    259_814_087,
+    249_256_857,
+    238_889_351,
+    228_725_238,
+    218_776_771,
+    209_054_825,
+    199_568_940,
+    190_327_371,
+    181_337_126,
+    172_604_026,
+    164_132_752,
+    155_926_897,
+    147_989_024,
+    140_320_717,
+    132_922_642,
+    125_794_600,
+    118_935_581,
+    112_343_827,
+    106_016_881,
+    99_951_645,
+    94_144_434,
+    88_591_029,
+    83_286_730,
+    78_226_402,
+    73_404_531,
+    68_815_265,
+    64_452_462,
+    60_309_733,
+    56_380_486,
+    52_657_961,
+    49_135_271,
+    45_805_435,
+    42_661_413,
+    39_696_135,
+    36_902_531,
+    34_273_557,
+    31_802_220,
+    29_481_601,
+    27_304_871,
+    25_265_317,
+    23_356_350,
+    21_571_527,
+    19_904_556,
+    18_349_315,
+    16_899_854,
+    15_550_410,
+    14_295_406,
+    13_129_461,
+    12_047_392,
+    11_044_216,
+    10_115_152,
+    9_255_621,
+    8_461_245,
+    7_727_846,
+    7_051_445,
+    6_428_256,
+    5_854_685,
+    5_327_325,
+    4_842_949,
+    4_398_511,
+    3_991_135,
+    3_618_113,
+    3_276_895,
+    2_965_088,
+    2_680_447,
+    2_420_870,
+    2_184_388,
+    1_969_167,
+    1_773_493,
+    1_595_770,
+    1_434_515,
+    1_288_350,
+    1_155_995,
+    1_036_267,
+    928_071,
+    830_393,
+    742_300,
+    662_931,
+    591_493,
+    527_259,
+    469_560,
+    417_784,
+    371_367,
+    329_798,
+    292_607,
+    259_367,
+    229_686,
+    203_211,
+    179_619,
+    158_616,
+    139_938,
+    123_343,
+    108_613,
+    95_553,
+    83_984,
+    73_746,
+    64_695,
+    56_702,
+    49_649,
+    43_433,
+    37_959,
+    33_143,
+    28_912,
+    25_196,
+    21_938,
+    19_083,
+    16_583,
+    14_398,
+    12_489,
+    10_822,
+    9_369,
+    8_104,
+    7_003,
+    6_045,
+    5_214,
+    4_493,
+    3_867,
+    3_326,
+    2_858,
+    2_453,
+    2_104,
+    1_802,
+    1_543,
+    1_319,
+    1_127,
+    962,
+    820,
+    699,
+    595,
+    506,
+    430,
+    365,
+    309,
+    262,
+    222,
+    187,
+    158,
+    134,
+    113,
+    95,
+    80,
+    67,
+    56,
+    47,
+    40,
+    33,
+    28,
+    23,
+    19,
+    16,
+    13,
+    11,
+    9,
+    8,
+    6,
+    5,
+    4,
+    4,
+    3,
+    3,
+    2,
+    2,
+    1,
+    1,
+    1,
+    1,
+    1,
+    1,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+    0,
+];
+
+/// A table of [`CLIP_G`]'s layout at `a` (30 fraction bits), interpolated;
+/// 0 beyond `a = 8`.
+fn table(t: &[i64; 257], a: i64) -> i64 {
+    if a <= 0 {
+        return t.first().copied().unwrap_or(0);
+    }
+    let k = (a >> 25) as usize;
+    let f = a & ((1 << 25) - 1);
+    let (Some(lo), Some(hi)) = (t.get(k), t.get(k.saturating_add(1))) else {
+        return 0;
+    };
+    lo.saturating_add(mul_shr(hi.saturating_sub(*lo), f, 25))
+}
+
+/// Steps of the bisection for the noise `sigma`, over `(0, 2]` in input
+/// units: the result is within `2^-31` of the root.
+const SIGMA_STEPS: usize = 32;
+
+/// The noise variance in grey levels squared (raw [`crate::format::SumSq`])
+/// that explains a fit's residuals, as `host::reference::crlb::noise_sigma`:
+/// `(slope sigma)^2` with `sigma` the root of `slope^2 sum_i
+/// clipped_mse(m_i, sigma) = SS n / (n - 9)`, where a pixel of coverage `m`
+/// has `clipped_mse = sigma^2 g((xb - m) / sigma)` below the black point,
+/// `sigma^2 g((m - xw) / sigma)` above the white point and `sigma^2 (1 -
+/// h((m - xb) / sigma) - h((xw - m) / sigma))` between. Edge pixels are
+/// taken at the centres of their [`EDGE_BINS`] coverage bins (`1/512` from
+/// their value at most, `0.03 sigma` at `sigma = 0.02`). `None` when the
+/// curve is flat or no `sigma <= 2` explains the residuals.
+///
+/// # Work bound
+/// [`SIGMA_STEPS`] steps of `2 (EDGE_BINS + 2)` table reads.
+fn noise_var(nrm: &Normal, c: &Contrast) -> Option<i64> {
+    let n = i128::from(nrm.n);
+    let (xb, xw) = (i64::from(c.xb.to_bits()), i64::from(c.xw.to_bits()));
+    let (yb, yw) = (i64::from(c.yb.to_bits()), i64::from(c.yw.to_bits()));
+    let w = xw.saturating_sub(xb);
+    // An invalid case still runs the whole bisection (on stand-in values).
+    let valid = n > N as i128 && w > 0 && yw > yb;
+    let dof = n.saturating_sub(N as i128).max(1);
+    // Levels per unit of input, 22 fraction bits.
+    let slope = sat64(div_round(
+        i128::from(yw.saturating_sub(yb)) << 30,
+        i128::from(w.max(1)),
+    ));
+    let want = div_round(i128::from(nrm.ss).saturating_mul(n), dof);
+    let half_bin = 1i64 << (29 - EDGE_BIN_BITS);
+    let total = |sigma: i64| -> i128 {
+        // 1 / sigma with 30 fraction bits; a = distance * inv >> 30.
+        let inv = sat64(div_round(1i128 << 60, i128::from(sigma)));
+        let a = |dist: i64| mul_shr(dist, inv, 30);
+        let g = |dist: i64| i128::from(table(&CLIP_G, a(dist)));
+        let h = |dist: i64| i128::from(table(&CLIP_H, a(dist)));
+        let mut bracket = i128::from(nrm.n_black)
+            .saturating_mul(g(xb))
+            .saturating_add(i128::from(nrm.n_white).saturating_mul(g(ONE_Q30.saturating_sub(xw))));
+        for (k, cnt) in nrm.hist.iter().enumerate() {
+            if *cnt == 0 {
+                continue;
+            }
+            let m = ((k as i64) << (30 - EDGE_BIN_BITS)).saturating_add(half_bin);
+            let e = if m <= xb {
+                g(xb.saturating_sub(m))
+            } else if m >= xw {
+                g(m.saturating_sub(xw))
+            } else {
+                i128::from(ONE_Q30)
+                    .saturating_sub(h(m.saturating_sub(xb)))
+                    .saturating_sub(h(xw.saturating_sub(m)))
+            };
+            bracket = bracket.saturating_add(i128::from(*cnt).saturating_mul(e));
+        }
+        let so = i128::from(mul_shr(slope, sigma, 30));
+        shr_round(
+            shr_round(so.saturating_mul(so), 22).saturating_mul(bracket),
+            30,
+        )
+    };
+    let (mut lo, mut hi) = (0i64, ONE_Q30 << 1);
+    let bracketed = total(hi) > want;
+    for _ in 0..SIGMA_STEPS {
+        let mid = lo.saturating_add(hi) >> 1;
+        if mid == 0 || total(mid) < want {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let so = mul_shr(slope, hi, 30);
+    (valid && bracketed).then_some(mul_shr(so, so, 22))
+}
+
+/// `std` of the reported quantities from a covariance of [`covariance`].
+fn pose_std(v: &Mat9) -> Option<PoseStd> {
+    // sqrt of a 32-bit-fraction variance in units of 2^-9 px: 16 fraction
+    // bits of 2^-9 px, i.e. raw Length >> 9.
+    let root = |var: i64| -> Option<i64> {
+        if var < 0 {
+            return None;
+        }
+        Some(isqrt_u128(var as u128) as i64)
+    };
+    let px = |var: i64| -> Option<Length> {
+        Some(Length::from_bits(bits32(
+            shr_round(i128::from(root(var)?), 9) as i64,
+        )))
+    };
+    let var_d = get2(v, idx::SX, idx::SX)
+        .saturating_add(get2(v, idx::SY, idx::SY))
+        .saturating_add(get2(v, idx::SX, idx::SY).saturating_mul(2));
+    // theta unit: 2^17 LSB of FineAngle = 180 / 2^15 degrees.
+    let deg = shr_round(
+        i128::from(root(get2(v, idx::THETA, idx::THETA))?).saturating_mul(180),
+        15,
+    );
+    Some(PoseStd {
+        x: px(get2(v, idx::X, idx::X))?,
+        y: px(get2(v, idx::Y, idx::Y))?,
+        theta_deg: Degrees::from_bits(bits32(sat64(deg))),
+        d: px(var_d)?,
+    })
+}
+
+// ---------------------------------------------------------------------------
+// The refinement.
+// ---------------------------------------------------------------------------
+
+/// Refine `start`: `passes` times `gn_iters` Gauss–Newton iterations then
+/// `es_gens` generations of the (1+1) evolutionary step, then the final
+/// statistics.
+///
+/// # Errors
+/// [`Error::BadConfig`] for a configuration [`RefineConfig::box_half`]
+/// refuses (checked before any work; the start is projected onto the box
+/// constraints); [`Error::NoFit`] when, after
+/// all the work, fewer than `2 * 9` fit pixels remain or none of the mask
+/// lies in the frame.
+///
+/// # Work bound
+/// Exactly [`refine_work`]: the iteration counts are fixed, rejected steps
+/// cost what accepted ones do.
+pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<Fit, Error> {
+    let half = cfg.box_half()?;
+    let s = &start.pose;
+    let v0 = to_vec(start);
+    let bounds = Bounds::around(&v0, cfg);
+    let mut v = v0;
+    bounds.project(&mut v);
+    Curve::new(&params_of(&v).contrast)?;
+    let bx = PixelBox::around(s, half);
+    let mut work = WorkCount::default();
+    let mut set = PixelSet::new();
+    let mut lambda = LAMBDA_START;
+    let mut std_est = STD_START;
+    let mut seed = cfg.seed
+        ^ (i64::from(s.x.to_bits()) as u64).rotate_left(17)
+        ^ (i64::from(s.y.to_bits()) as u64);
+    for pass in 0..cfg.passes {
+        for _ in 0..cfg.gn_iters {
+            let nrm = jacobian_pass(win, &v, &bx, &mut set, &mut work);
+            let sc = scale_normal(&nrm);
+            if nrm.n > N as u32 {
+                let s2 = nrm
+                    .ss
+                    .checked_div(i64::from(nrm.n.saturating_sub(N as u32)))
+                    .unwrap_or(0);
+                if let Some(cov) = covariance(&sc, s2) {
+                    std_est = std_raw(&cov);
+                }
+            }
+            let step = if nrm.n >= MIN_PIXELS {
+                gn_step(&sc, lambda)
+            } else {
+                None
+            };
+            let mut trial = v;
+            if let Some(step) = step {
+                for (t, d) in trial.iter_mut().zip(step) {
+                    *t = t.saturating_add(d);
+                }
+                bounds.project(&mut trial);
+            }
+            let c1 = cost_pass(win, &trial, &bx, &set, &mut work);
+            if step.is_some() && c1 < nrm.ss {
+                v = trial;
+                lambda = (lambda.saturating_mul(LAMBDA_DOWN.0) >> LAMBDA_DOWN.1).max(LAMBDA_MIN);
+            } else {
+                lambda = lambda.saturating_mul(LAMBDA_UP).min(LAMBDA_MAX);
+            }
+        }
+        if cfg.es_gens > 0 {
+            seed = seed
+                .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+                .wrapping_add(u64::from(pass));
+            v = evolve(
+                win, v, &bounds, &std_est, cfg, seed, &bx, &mut set, &mut work,
+            );
+        }
+    }
+    let nrm = jacobian_pass(win, &v, &bx, &mut set, &mut work);
+    let params = params_of(&v);
+    let sc = scale_normal(&nrm);
+    let std = noise_var(&nrm, &params.contrast)
+        .and_then(|s2| covariance(&sc, s2))
+        .and_then(|cov| pose_std(&cov));
+    // l2 in intensity units: sqrt(SS) (11 fraction bits of levels) / 255.
+    let l2 = div_round(isqrt_u128((nrm.ss.max(0) as u128) << 10) as i128, 255);
+    let n = i128::from(nrm.n);
+    let sst_n = n
+        .saturating_mul(i128::from(nrm.sum_oo))
+        .saturating_sub(i128::from(nrm.sum_o).saturating_mul(i128::from(nrm.sum_o)));
+    let r2 = if sst_n > 0 {
+        // 1 - SS n / (n SST), SS with 22 fraction bits -> 30.
+        i128::from(ONE_Q30)
+            .saturating_sub(div_round(i128::from(nrm.ss).saturating_mul(n) << 8, sst_n))
+    } else {
+        0
+    };
+    let visible = div_round(n << 30, i128::from(nrm.total));
+    if nrm.n < MIN_PIXELS || nrm.total == 0 {
+        return Err(Error::NoFit);
+    }
+    Ok(Fit {
+        params,
+        l2: L2::from_bits(u32::try_from(l2.max(0)).unwrap_or(u32::MAX)),
+        n_pixels: nrm.n,
+        r2: Ratio::from_bits(bits32(sat64(r2))),
+        visible: Ratio::from_bits(bits32(sat64(visible))),
+        std,
+        work,
+    })
+}
+
+/// The (1+1) evolutionary step over the fit set of its start.
+///
+/// # Work bound
+/// `1 + es_gens` model evaluations.
+#[allow(clippy::too_many_arguments)]
+fn evolve<W: Window>(
+    win: &W,
+    mut v: Vec9,
+    bounds: &Bounds,
+    std_est: &Vec9,
+    cfg: &RefineConfig,
+    seed: u64,
+    bx: &PixelBox,
+    set: &mut PixelSet,
+    work: &mut WorkCount,
+) -> Vec9 {
+    let mut rng = Xorshift64::new(seed);
+    let mut best = set_pass(win, &v, bx, set, work);
+    let mut scale = cfg.mutation_scale.to_bits();
+    let mut wins: u16 = 0;
+    for gen in 0..cfg.es_gens {
+        let mut child = v;
+        let mut any = false;
+        let mutate = |k: usize, rng: &mut Xorshift64, child: &mut Vec9| {
+            // Uniform in [-1, 1) (31 fraction bits) x scale (24) x std (raw).
+            let u = i128::from(rng.next_u32() as i32);
+            let sd = i128::from(std_est.get(k).copied().unwrap_or(0));
+            let d = shr_round(u.saturating_mul(i128::from(scale)).saturating_mul(sd), 55);
+            if let Some(x) = child.get_mut(k) {
+                *x = x.saturating_add(sat64(d));
+            }
+        };
+        for k in 0..N {
+            if rng.next_u32() < cfg.mutation_prob {
+                mutate(k, &mut rng, &mut child);
+                any = true;
+            }
+        }
+        if !any {
+            mutate(usize::from(gen).wrapping_rem(N), &mut rng, &mut child);
+        }
+        bounds.project(&mut child);
+        let c = cost_pass(win, &child, bx, set, work);
+        if c <= best {
+            v = child;
+            best = c;
+            wins = wins.saturating_add(1);
+        }
+        if gen.wrapping_rem(ES_WINDOW) == ES_WINDOW - 1 {
+            let f = if wins > 2 { ES_GROW } else { ES_SHRINK };
+            scale = mul_shr(scale, f, 24).clamp(ES_SCALE_MIN, ES_SCALE_MAX);
+            wins = 0;
+        }
+    }
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::format::Coord;
+    extern crate std;
+    use std::vec::Vec;
+
+    /// A frame rendered by the firmware's own model: `C(m)` rounded to 8 bits.
+    struct Img {
+        w: i32,
+        h: i32,
+        px: Vec<u8>,
+    }
+
+    impl Window for Img {
+        fn sample(&self, x: i32, y: i32) -> Option<u8> {
+            if x < 0 || y < 0 || x >= self.w || y >= self.h {
+                return None;
+            }
+            self.px.get((y * self.w + x) as usize).copied()
+        }
+    }
+
+    fn render(p: &Params, w: i32, h: i32) -> Img {
+        let f = MarkerFrame::new(&p.pose).unwrap();
+        let c = Curve::new(&p.contrast).unwrap();
+        let mut px = Vec::new();
+        for j in 0..h {
+            for i in 0..w {
+                let v = c.apply_raw(f.white_raw(i, j));
+                px.push(((v + (1 << 21)) >> 22).clamp(0, 255) as u8);
+            }
+        }
+        Img { w, h, px }
+    }
+
+    fn truth() -> Params {
+        Params {
+            pose: Pose {
+                x: Coord::from_num(37.3),
+                y: Coord::from_num(36.8),
+                theta: FineAngle(0x2345_6789),
+                sx: Length::from_num(15.2),
+                sy: Length::from_num(14.1),
+            },
+            contrast: Contrast {
+                xb: Cover::from_num(0.05),
+                yb: Level::from_num(20),
+                xw: Cover::from_num(0.93),
+                yw: Level::from_num(230),
+            },
+        }
+    }
+
+    fn cfg() -> RefineConfig {
+        RefineConfig::for_diameters(Length::lit("24"), Length::lit("48"))
+    }
+
+    #[test]
+    fn ldl_solves_a_scaled_system() {
+        // M = unit-diagonal SPD matrix with couplings; x known.
+        let mut m = [[0i64; N]; N];
+        let want: [f64; N] = [0.5, -1.0, 0.25, 2.0, -0.75, 0.1, 0.0, -0.3, 1.5];
+        // A unit-diagonal Gram matrix of 12-dimensional vectors: SPD.
+        let v = |p: usize, k: usize| {
+            (((p * 7 + k * 3) % 11) as f64 - 5.0) + if p == k { 6.0 } else { 0.0 }
+        };
+        let gram = |p: usize, q: usize| (0..12).map(|k| v(p, k) * v(q, k)).sum::<f64>();
+        let mf = |p: usize, q: usize| gram(p, q) / (gram(p, p) * gram(q, q)).sqrt();
+        let mut b = [0i64; N];
+        for p in 0..N {
+            let mut acc = 0.0;
+            for q in 0..N {
+                m[p][q] = (mf(p, q) * 2f64.powi(40)).round() as i64;
+                acc += mf(p, q) * want[q];
+            }
+            b[p] = (acc * 2f64.powi(40)).round() as i64;
+        }
+        let f = ldl_factor(&m, 0).unwrap();
+        let x = ldl_solve(&f, &b);
+        for k in 0..N {
+            let got = x[k] as f64 / 2f64.powi(40);
+            assert!((got - want[k]).abs() < 1e-9, "{k}: {got} vs {}", want[k]);
+        }
+        // A singular matrix fails without damping and solves with it.
+        let mut s = m;
+        s[1] = s[0];
+        for (p, row) in s.iter_mut().enumerate() {
+            row[1] = m[p][0];
+        }
+        s[1][1] = s[0][0];
+        assert!(ldl_factor(&s, 0).is_none());
+        assert!(ldl_factor(&s, LAMBDA_MIN).is_some());
+    }
+
+    #[test]
+    fn pose_units_are_the_model_gradient_units() {
+        assert_eq!(UNIT_SHIFT[..N_POSE], crate::model::POSE_UNIT_SHIFT[..]);
+        assert_eq!(N_POSE, crate::model::N_POSE);
+    }
+
+    #[test]
+    fn clip_tables_start_at_one_half() {
+        assert_eq!(table(&CLIP_G, 0), 1 << 29);
+        assert_eq!(table(&CLIP_H, 0), 1 << 29);
+        assert_eq!(table(&CLIP_G, 9 << 30), 0);
+        // g(1) = 2 Q(1) - phi(1) = 0.0753398.
+        let g1 = table(&CLIP_G, 1 << 30) as f64 / 2f64.powi(30);
+        assert!((g1 - 0.075_339_8).abs() < 1e-6, "{g1}");
+    }
+
+    #[test]
+    fn noise_estimate_inverts_its_model() {
+        // 300 pure black, 400 pure white, 200 edge pixels at m = 0.5: the SS
+        // that sigma = 0.02 predicts gives back sigma = 0.02.
+        let c = truth().contrast;
+        let (xb, xw) = (0.05f64, 0.93f64);
+        let sigma = 0.02f64;
+        let q = |a: f64| 0.5 * libm_erfc(a / 2f64.sqrt());
+        let phi = |a: f64| (-0.5 * a * a).exp() / (2.0 * core::f64::consts::PI).sqrt();
+        let g = |a: f64| (1.0 + a * a) * q(a) - a * phi(a);
+        let h = |a: f64| (1.0 - a * a) * q(a) + a * phi(a);
+        let slope = (230.0 - 20.0) / (xw - xb);
+        let e_edge = 1.0 - h((0.5 - xb) / sigma) - h((xw - 0.5) / sigma);
+        let n = 900.0;
+        let total = slope
+            * slope
+            * sigma
+            * sigma
+            * (300.0 * g(xb / sigma) + 400.0 * g((1.0 - xw) / sigma) + 200.0 * e_edge);
+        let ss = total * (n - 9.0) / n;
+        let mut nrm = Normal::new();
+        nrm.n = 900;
+        nrm.n_black = 300;
+        nrm.n_white = 400;
+        nrm.hist[127] = 200; // bin centre 0.5 - 1/512
+        nrm.ss = (ss * 2f64.powi(22)).round() as i64;
+        let var = noise_var(&nrm, &c).unwrap() as f64 / 2f64.powi(22);
+        let got = var.sqrt() / slope;
+        assert!((got / sigma - 1.0).abs() < 2e-3, "{got}");
+    }
+
+    /// `erfc` for the test (Numerical Recipes' Chebyshev fit, 1.2e-7).
+    fn libm_erfc(x: f64) -> f64 {
+        let z = x.abs();
+        let t = 1.0 / (1.0 + 0.5 * z);
+        let r = t
+            * (-z * z - 1.265_512_23
+                + t * (1.000_023_68
+                    + t * (0.374_091_96
+                        + t * (0.096_784_18
+                            + t * (-0.186_288_06
+                                + t * (0.278_868_07
+                                    + t * (-1.135_203_98
+                                        + t * (1.488_515_87
+                                            + t * (-0.822_152_23 + t * 0.170_872_77)))))))))
+                .exp();
+        if x >= 0.0 {
+            r
+        } else {
+            2.0 - r
+        }
+    }
+
+    #[test]
+    fn recovers_a_noise_free_marker_from_a_rough_start() {
+        let t = truth();
+        let img = render(&t, 75, 75);
+        let mut start = t;
+        start.pose.x = Coord::from_num(37.45);
+        start.pose.y = Coord::from_num(36.65);
+        start.pose.theta = t.pose.theta.wrapping_offset(-20_000_000); // -0.84 deg
+        start.pose.sx = Length::from_num(15.5);
+        start.pose.sy = Length::from_num(14.5);
+        start.contrast = Contrast {
+            xb: Cover::ZERO,
+            yb: Level::from_num(30),
+            xw: Cover::ONE,
+            yw: Level::from_num(220),
+        };
+        let c = cfg();
+        let fit = refine(&img, &start, &c).unwrap();
+        let p = fit.params.pose;
+        let dx = (p.x - t.pose.x).to_num::<f64>();
+        let dy = (p.y - t.pose.y).to_num::<f64>();
+        let dth = (p.theta.0.wrapping_sub(t.pose.theta.0) as i32) as f64 * 180.0 / 4_294_967_296.0;
+        let ds = (p.sx - t.pose.sx)
+            .to_num::<f64>()
+            .abs()
+            .max((p.sy - t.pose.sy).to_num::<f64>().abs());
+        // 8-bit quantisation leaves about 1e-3 px.
+        assert!(dx.hypot(dy) < 5e-3, "{dx} {dy}");
+        assert!(dth.abs() < 0.02, "{dth}");
+        assert!(ds < 5e-3, "{ds}");
+        assert!(fit.r2 > Ratio::from_num(0.999));
+        assert_eq!(fit.visible, Ratio::ONE);
+        assert_eq!(fit.work, refine_work(&c).unwrap());
+        let std = fit.std.unwrap();
+        // Residuals are 8-bit rounding only (1/sqrt(12) level): tiny std.
+        assert!(std.x < Length::from_num(0.01), "{std:?}");
+        // Deterministic: the same bits again.
+        assert_eq!(refine(&img, &start, &c).unwrap(), fit);
+    }
+
+    #[test]
+    fn a_marker_outside_the_frame_is_no_fit_after_the_full_work() {
+        let t = truth();
+        let img = Img {
+            w: 4,
+            h: 4,
+            px: std::vec![100; 16],
+        };
+        assert_eq!(refine(&img, &t, &cfg()), Err(Error::NoFit));
+        let mut bad = cfg();
+        bad.s_max = Length::lit("200");
+        assert_eq!(refine(&img, &t, &bad), Err(Error::BadConfig));
+        assert_eq!(refine_work(&bad), Err(Error::BadConfig));
+    }
+}

@@ -1,0 +1,501 @@
+//! The scale search: a bounded exhaustive ladder of marker diameters at the
+//! grid's position and orientation, in fixed point; the counterpart of
+//! `host::reference::grid::search_scale`.
+//!
+//! The full model (ring and quiet zone included) is scored on a geometric
+//! ladder of diameters from `0.9 d_min` to `1.1 d_max`, with the contrast
+//! fitted by linear least squares per rung. The ladder is searched twice: on
+//! the pixels of a wedge of half-angle 25 degrees around the marker `u` axis
+//! (where the ring edge lies at `sx`) and around the `v` axis (`sy`), so
+//! that a foreshortened marker starts near its shape. Each search is coarse
+//! to fine: rungs `ratio^3` apart over the whole range, then the rungs
+//! `ratio^-2, ratio^-1, ratio, ratio^2` around the best coarse rung; the rung
+//! with the least mean squared residual wins (the first of equals). A last
+//! evaluation on the whole mask gives the start's contrast, `l2` and `r2`.
+//!
+//! # Arithmetic
+//! Rung diameters are [`Length`]s, each the previous times the ratio
+//! ([`LengthRatio`], Q2.30), rounded to nearest. Per rung, over the fit
+//! pixels of its wedge (square inside the mask, sample present), `i128`
+//! sums of `w` ([`Cover`]), `w^2`, `o` (the sample), `w o`, `o^2`; the gain
+//! `S_wo / S_ww` is a [`Level`] per unit coverage, the mean squared residual
+//! `(S_oo - gain S_wo) / n^2` a [`crate::format::SumSq`] (`S_ab = n sum(ab) -
+//! sum(a) sum(b)`); no rounding before those two divisions.
+//!
+//! # Work bound
+//! Every rung visits the same box of pixels, fixed by the configuration
+//! (centred on the seed, half side `ceil(1.3 s_top) + 1`, `s_top` half the
+//! largest diameter the ladder can reach): exactly [`scale_work`] model
+//! evaluations, whatever the pixels hold; a visit computes the white share
+//! (fast or exact path, [`crate::model`]) unless the rung's wedge leaves the
+//! pixel out.
+
+use crate::capture::Window;
+use crate::error::Error;
+use crate::format::{sin_cos_fine, Coord, Cover, FineAngle, Length, LengthRatio, Level, Ratio, L2};
+use crate::model::{
+    div_round, isqrt_u128, mul_shr, sat64, Contrast, MarkerFrame, Params, Pose, ONE_Q30,
+    R_MASK_Q30, S_MIN,
+};
+use crate::refine::WorkCount;
+
+/// Most coarse rungs a ladder may have.
+pub const MAX_RUNGS: usize = 64;
+/// Largest box side, pixels.
+pub const MAX_SIDE: usize = 128;
+/// Fewest fit pixels a rung needs (the reference's 20).
+pub const MIN_RUNG_PIXELS: i128 = 20;
+/// `tan(25 deg)` with 30 fraction bits: the half-angle of the wedges.
+const TAN_WEDGE_Q30: i128 = 500_694_035;
+/// `0.9` and `1.1` with 30 fraction bits (the ladder's ends).
+const LADDER_LO_Q30: i64 = 966_367_642;
+const LADDER_HI_Q30: i64 = 1_181_116_006;
+/// Smallest contrast `Yw - Yb` of a start: `1e-3` of full scale, grey levels
+/// with 22 fraction bits (the reference's threshold).
+const MIN_CONTRAST_LEVEL: i64 = 1_069_548;
+
+/// Scale search settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScaleConfig {
+    /// Smallest marker diameter looked for, px.
+    pub d_min: Length,
+    /// Largest marker diameter looked for, px.
+    pub d_max: Length,
+    /// Ratio between fine rungs (the reference: 1.02); coarse rungs are
+    /// `ratio^3` apart.
+    pub ratio: LengthRatio,
+}
+
+impl ScaleConfig {
+    /// Defaults for markers of diameter `d_min..=d_max` px (ratio 1.02).
+    ///
+    /// # Work bound
+    /// Constant.
+    pub fn for_diameters(d_min: Length, d_max: Length) -> Self {
+        ScaleConfig {
+            d_min,
+            d_max,
+            ratio: LengthRatio::lit("1.02"),
+        }
+    }
+}
+
+/// The ladder a configuration implies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Ladder {
+    /// Smallest diameter, raw [`Length`].
+    d0: i64,
+    /// Coarse rungs.
+    rungs: usize,
+    /// Raw [`LengthRatio`] of `ratio^3`, and of the fine steps
+    /// `ratio^-2, ratio^-1, ratio, ratio^2`.
+    coarse: i64,
+    fine: [i64; 4],
+    /// Half the box side, px.
+    half: i32,
+}
+
+/// `a * r` for a raw [`Length`] and a raw [`LengthRatio`], rounded.
+fn times(a: i64, r: i64) -> i64 {
+    mul_shr(a, r, 30)
+}
+
+impl Ladder {
+    /// The ladder of `cfg`.
+    ///
+    /// # Errors
+    /// [`Error::BadConfig`] when `ratio` is not in `(1, 1.5]`, `0.9 d_min`
+    /// is below twice [`S_MIN`], `d_max < d_min`, more than [`MAX_RUNGS`]
+    /// rungs are needed or the box is wider than [`MAX_SIDE`].
+    ///
+    /// # Work bound
+    /// At most [`MAX_RUNGS`] multiplications.
+    pub fn new(cfg: &ScaleConfig) -> Result<Self, Error> {
+        let r = i64::from(cfg.ratio.to_bits());
+        if r <= ONE_Q30 || r > ONE_Q30 + (ONE_Q30 >> 1) || cfg.d_max < cfg.d_min {
+            return Err(Error::BadConfig);
+        }
+        let d0 = times(i64::from(cfg.d_min.to_bits()), LADDER_LO_Q30);
+        let d1 = times(i64::from(cfg.d_max.to_bits()), LADDER_HI_Q30);
+        if d0 < i64::from(S_MIN.to_bits()) << 1 {
+            return Err(Error::BadConfig);
+        }
+        let r2 = times(r, r);
+        let coarse = times(r2, r);
+        let inv = sat64(div_round(1i128 << 60, i128::from(r)));
+        let fine = [times(inv, inv), inv, r, r2];
+        // Rungs d0 coarse^k, k = 0..rungs, the last the first at or above d1.
+        let (mut d, mut rungs) = (d0, 1usize);
+        for _ in 0..MAX_RUNGS {
+            if d < d1 {
+                d = times(d, coarse);
+                rungs = rungs.saturating_add(1);
+            }
+        }
+        if d < d1 {
+            return Err(Error::BadConfig);
+        }
+        // The largest diameter: the top coarse rung times ratio^2.
+        let top = times(d, r2);
+        let reach = times(top >> 1, R_MASK_Q30);
+        let half = (reach.saturating_add(0xffff) >> 16).saturating_add(1);
+        if half.saturating_mul(2).saturating_add(1) > MAX_SIDE as i64 {
+            return Err(Error::BadConfig);
+        }
+        Ok(Ladder {
+            d0,
+            rungs,
+            coarse,
+            fine,
+            half: i32::try_from(half).map_err(|_| Error::BadConfig)?,
+        })
+    }
+
+    /// Coarse rungs.
+    ///
+    /// # Work bound
+    /// Constant.
+    pub const fn rungs(&self) -> usize {
+        self.rungs
+    }
+
+    /// Box side, px.
+    ///
+    /// # Work bound
+    /// Constant.
+    pub fn box_side(&self) -> u32 {
+        u32::try_from(self.half.saturating_mul(2).saturating_add(1)).unwrap_or(0)
+    }
+
+    /// Model evaluations of one search: `2 (rungs + 4) + 1`.
+    ///
+    /// # Work bound
+    /// Constant.
+    pub fn evaluations(&self) -> u32 {
+        u32::try_from(
+            self.rungs
+                .saturating_add(4)
+                .saturating_mul(2)
+                .saturating_add(1),
+        )
+        .unwrap_or(u32::MAX)
+    }
+}
+
+/// The exact work of [`search_scale`]: [`Ladder::evaluations`] model
+/// evaluations over `box_side^2` pixels each.
+///
+/// # Errors
+/// As [`Ladder::new`].
+///
+/// # Work bound
+/// As [`Ladder::new`].
+pub fn scale_work(cfg: &ScaleConfig) -> Result<WorkCount, Error> {
+    let l = Ladder::new(cfg)?;
+    let side = l.box_side();
+    let evals = l.evaluations();
+    Ok(WorkCount {
+        model_evals: evals,
+        pixel_visits: evals.saturating_mul(side.saturating_mul(side)),
+    })
+}
+
+/// Where the scale search looks: the grid's winner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScaleSeed {
+    /// Centre column, px.
+    pub x: Coord,
+    /// Centre row, px.
+    pub y: Coord,
+    /// Orientation.
+    pub theta: FineAngle,
+}
+
+impl From<&crate::grid::GridResult> for ScaleSeed {
+    fn from(g: &crate::grid::GridResult) -> Self {
+        ScaleSeed {
+            x: g.x,
+            y: g.y,
+            theta: FineAngle::from_angle(g.theta),
+        }
+    }
+}
+
+/// A start for the refinement: all 9 parameters and their fit quality.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Start {
+    /// Parameters (`xb = 0`, `xw = 1`: a linear contrast).
+    pub params: Params,
+    /// `l2` of the full model at these parameters, intensity units.
+    pub l2: L2,
+    /// Share of the mask pixels' variance the start explains.
+    pub r2: Ratio,
+    /// Work done (equals [`scale_work`]).
+    pub work: WorkCount,
+}
+
+/// Which pixels a rung is scored on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Wedge {
+    U,
+    V,
+    All,
+}
+
+/// One rung's least-squares fit.
+#[derive(Debug, Clone, Copy)]
+struct RungFit {
+    /// Mean squared residual, raw [`crate::format::SumSq`].
+    mse: i64,
+    /// Sum of squared residuals, raw [`crate::format::SumSq`].
+    ss: i64,
+    /// `1 - SS / SST`, raw [`Ratio`].
+    r2: i64,
+    /// Offset and gain of the contrast, raw [`Level`] (gain per unit coverage).
+    off: i64,
+    gain: i64,
+}
+
+/// Scores a rung: the box, the seed's rotation, and the pixel source.
+struct Scorer<'a, W: Window> {
+    win: &'a W,
+    seed: &'a ScaleSeed,
+    /// `(sin, cos)` of the seed's angle, raw Trig.
+    sc: (i64, i64),
+    x0: i32,
+    y0: i32,
+    side: usize,
+    work: WorkCount,
+}
+
+impl<W: Window> Scorer<'_, W> {
+    /// Fit rung `(sx, sy)` (raw [`Length`]) over `wedge`; `None` when fewer
+    /// than [`MIN_RUNG_PIXELS`] pixels, no variance of the model or no
+    /// positive gain.
+    ///
+    /// # Work bound
+    /// One model evaluation over the box.
+    fn score(&mut self, sx: i64, sy: i64, wedge: Wedge) -> Option<RungFit> {
+        let side = u32::try_from(self.side).unwrap_or(0);
+        self.work.model_evals = self.work.model_evals.saturating_add(1);
+        self.work.pixel_visits = self
+            .work
+            .pixel_visits
+            .saturating_add(side.saturating_mul(side));
+        let pose = Pose {
+            x: self.seed.x,
+            y: self.seed.y,
+            theta: self.seed.theta,
+            sx: Length::from_bits(sx.clamp(0, i64::from(i32::MAX)) as i32),
+            sy: Length::from_bits(sy.clamp(0, i64::from(i32::MAX)) as i32),
+        };
+        let f = MarkerFrame::new(&pose).ok()?;
+        let (sn, cs) = self.sc;
+        let (cx, cy) = (
+            i64::from(self.seed.x.to_bits()),
+            i64::from(self.seed.y.to_bits()),
+        );
+        let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) =
+            (0i128, 0i128, 0i128, 0i128, 0i128, 0i128);
+        for r in (0..MAX_SIDE).take(self.side) {
+            let j = self.y0.saturating_add(r as i32);
+            for c in (0..MAX_SIDE).take(self.side) {
+                let i = self.x0.saturating_add(c as i32);
+                let dx = (i64::from(i) << 16).saturating_sub(cx);
+                let dy = (i64::from(j) << 16).saturating_sub(cy);
+                // Rotated offsets, 46 fraction bits.
+                let du =
+                    i128::from(cs.saturating_mul(dx).saturating_add(sn.saturating_mul(dy))).abs();
+                let dv =
+                    i128::from(cs.saturating_mul(dy).saturating_sub(sn.saturating_mul(dx))).abs();
+                let keep = match wedge {
+                    Wedge::U => dv.saturating_mul(1 << 30) <= TAN_WEDGE_Q30.saturating_mul(du),
+                    Wedge::V => du.saturating_mul(1 << 30) <= TAN_WEDGE_Q30.saturating_mul(dv),
+                    Wedge::All => true,
+                };
+                if !keep {
+                    continue;
+                }
+                let (w, inside) = f.white_inside_raw(i, j);
+                if !inside {
+                    continue;
+                }
+                let Some(o) = self.win.sample(i, j) else {
+                    continue;
+                };
+                let (w, o) = (i128::from(w), i128::from(o));
+                n = n.saturating_add(1);
+                sw = sw.saturating_add(w);
+                so = so.saturating_add(o);
+                sww = sww.saturating_add(w.saturating_mul(w));
+                swo = swo.saturating_add(w.saturating_mul(o));
+                soo = soo.saturating_add(o.saturating_mul(o));
+            }
+        }
+        if n < MIN_RUNG_PIXELS {
+            return None;
+        }
+        // n-scaled (co)variances: w with 30 fraction bits, o in levels.
+        let s_ww = n.saturating_mul(sww).saturating_sub(sw.saturating_mul(sw)); // 60
+        let s_wo = n.saturating_mul(swo).saturating_sub(sw.saturating_mul(so)); // 30
+        let s_oo = n.saturating_mul(soo).saturating_sub(so.saturating_mul(so)); // 0
+                                                                                // var(w) <= 1e-9: s_ww <= n^2 1e-9 2^60.
+        if s_ww <= n.saturating_mul(n).saturating_mul(1_152_921_505) {
+            return None;
+        }
+        // gain in levels per unit coverage, 22 fraction bits: s_wo 2^52 / s_ww.
+        let gain = div_round(s_wo.saturating_mul(1i128 << 52), s_ww);
+        if gain <= 0 {
+            return None;
+        }
+        // n SS = s_oo - gain s_wo / 2^52 (levels^2), kept with 22 bits.
+        let nss = s_oo
+            .saturating_mul(1i128 << 52)
+            .saturating_sub(gain.saturating_mul(s_wo))
+            .max(0);
+        let n2 = n.saturating_mul(n);
+        let mse = div_round(nss, n2.saturating_mul(1i128 << 30));
+        let ss = div_round(nss, n.saturating_mul(1i128 << 30));
+        let r2 = if s_oo > 0 {
+            i128::from(ONE_Q30).saturating_sub(div_round(nss, s_oo.saturating_mul(1i128 << 22)))
+        } else {
+            0
+        };
+        // off = (so - gain sw) / n, levels with 22 bits: so 2^22, gain sw / 2^30.
+        let off = div_round(
+            so.saturating_mul(1i128 << 22)
+                .saturating_sub(div_round(gain.saturating_mul(sw), 1i128 << 30)),
+            n,
+        );
+        Some(RungFit {
+            mse: sat64(mse),
+            ss: sat64(ss),
+            r2: sat64(r2),
+            off: sat64(off),
+            gain: sat64(gain),
+        })
+    }
+
+    /// The best semi-axis on one wedge: coarse ladder, then fine around the
+    /// best coarse rung (the smallest rung when none fits, so that the work
+    /// is the same). Raw [`Length`] of the half diameter, `None` when no
+    /// rung fitted.
+    fn axis(&mut self, l: &Ladder, wedge: Wedge) -> Option<i64> {
+        let mut best: Option<(i64, i64)> = None;
+        let better = |s: &mut Self, best: &mut Option<(i64, i64)>, d: i64| {
+            if let Some(fit) = s.score(d >> 1, d >> 1, wedge) {
+                if best.is_none_or(|(b, _)| fit.mse < b) {
+                    *best = Some((fit.mse, d));
+                }
+            }
+        };
+        let mut d = l.d0;
+        for _ in (0..MAX_RUNGS).take(l.rungs) {
+            better(self, &mut best, d);
+            d = times(d, l.coarse);
+        }
+        let dc = best.map_or(l.d0, |(_, d)| d);
+        for r in l.fine {
+            better(self, &mut best, times(dc, r));
+        }
+        best.map(|(_, d)| d >> 1)
+    }
+}
+
+/// The scale ladder at the grid's position and angle.
+///
+/// # Errors
+/// [`Error::BadConfig`] as [`Ladder::new`] (before any work);
+/// [`Error::NoFit`] when, after all the work, a wedge or the whole mask
+/// found no rung that fits or the fitted contrast is below `1e-3` of full
+/// scale.
+///
+/// # Work bound
+/// Exactly [`scale_work`] evaluations.
+pub fn search_scale<W: Window>(
+    win: &W,
+    seed: &ScaleSeed,
+    cfg: &ScaleConfig,
+) -> Result<Start, Error> {
+    let l = Ladder::new(cfg)?;
+    let (sn, cs) = sin_cos_fine(seed.theta);
+    let round = |c: Coord| {
+        c.saturating_add(Coord::lit("0.5"))
+            .floor()
+            .to_num::<i32>()
+            .saturating_sub(l.half)
+    };
+    let mut s = Scorer {
+        win,
+        seed,
+        sc: (i64::from(sn.to_bits()), i64::from(cs.to_bits())),
+        x0: round(seed.x),
+        y0: round(seed.y),
+        side: usize::try_from(l.box_side()).unwrap_or(0).min(MAX_SIDE),
+        work: WorkCount::default(),
+    };
+    let sx = s.axis(&l, Wedge::U);
+    let sy = s.axis(&l, Wedge::V);
+    let fit = s.score(sx.unwrap_or(l.d0 >> 1), sy.unwrap_or(l.d0 >> 1), Wedge::All);
+    let (Some(sx), Some(sy), Some(fit)) = (sx, sy, fit) else {
+        return Err(Error::NoFit);
+    };
+    let y_max = 255i64 << 22;
+    let yb = fit.off.clamp(0, y_max);
+    let yw = fit.off.saturating_add(fit.gain).clamp(0, y_max);
+    if yw.saturating_sub(yb) < MIN_CONTRAST_LEVEL {
+        return Err(Error::NoFit);
+    }
+    let l2 = div_round(
+        i128::try_from(isqrt_u128((fit.ss.max(0) as u128) << 10)).unwrap_or(i128::MAX),
+        255,
+    );
+    let bits = |v: i64| v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
+    Ok(Start {
+        params: Params {
+            pose: Pose {
+                x: seed.x,
+                y: seed.y,
+                theta: seed.theta,
+                sx: Length::from_bits(bits(sx)),
+                sy: Length::from_bits(bits(sy)),
+            },
+            contrast: Contrast {
+                xb: Cover::ZERO,
+                yb: Level::from_bits(bits(yb)),
+                xw: Cover::ONE,
+                yw: Level::from_bits(bits(yw)),
+            },
+        },
+        l2: L2::from_bits(u32::try_from(l2.max(0)).unwrap_or(u32::MAX)),
+        r2: Ratio::from_bits(bits(fit.r2)),
+        work: s.work,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ladder_of_the_protocol() {
+        let cfg = ScaleConfig::for_diameters(Length::lit("24"), Length::lit("48"));
+        let l = Ladder::new(&cfg).unwrap();
+        // The reference: ceil(ln(52.8 / 21.6) / (3 ln 1.02)) + 1 = 17.
+        assert_eq!(l.rungs(), 17);
+        assert_eq!(l.evaluations(), 43);
+        let w = scale_work(&cfg).unwrap();
+        assert_eq!(w.model_evals, 43);
+        assert_eq!(w.pixel_visits, 43 * l.box_side() * l.box_side());
+        assert!(Ladder::new(&ScaleConfig {
+            ratio: LengthRatio::ONE,
+            ..cfg
+        })
+        .is_err());
+        assert!(Ladder::new(&ScaleConfig::for_diameters(
+            Length::lit("4"),
+            Length::lit("8")
+        ))
+        .is_err());
+    }
+}

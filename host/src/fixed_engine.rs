@@ -1,0 +1,120 @@
+//! The fixed-point engine on the host: the very firmware pipeline
+//! (`quadmark-firmware`) fed a frame row by row, its results converted to the
+//! f64 types the rest of the host uses.
+
+use crate::gray::Gray8;
+use crate::reference::crlb::PoseStd;
+use crate::reference::estimator::Estimate;
+use crate::reference::model::{Contrast, Params, Pose};
+use quadmark_firmware::format::Length;
+use quadmark_firmware::pipeline::{FrameStats, Marker, Pipeline, PipelineConfig};
+
+/// Widest frame the host build of the pipeline takes, samples.
+pub const MAX_WIDTH: usize = 2048;
+/// Ring rows of the host build (enough for diameters up to about 80 px).
+pub const RING_ROWS: usize = 136;
+/// Detector line buffers (enough for `d_min` up to 64 px).
+pub const LINES: usize = 23;
+/// Candidates per frame the detector keeps.
+pub const CANDIDATES: usize = 256;
+/// Grid window capacity, pixels (enough for `d_min` up to 48 px).
+pub const WINDOW: usize = 700;
+
+type HostPipeline = Pipeline<MAX_WIDTH, RING_ROWS, LINES, CANDIDATES, WINDOW>;
+
+/// Why the fixed-point engine could not run on a frame.
+#[derive(Debug, thiserror::Error)]
+pub enum FixedEngineError {
+    /// The frame is wider or taller than the build supports.
+    #[error("frame {width}x{height} is larger than the fixed-point engine's {max_w}x65535")]
+    TooLarge {
+        /// Frame width.
+        width: usize,
+        /// Frame height.
+        height: usize,
+        /// Widest supported.
+        max_w: usize,
+    },
+    /// The firmware refused the configuration or a row.
+    #[error("firmware: {0} (this build's pixel boxes hold 128 px: diameters up to about 75 px)")]
+    Firmware(quadmark_firmware::error::Error),
+}
+
+impl From<quadmark_firmware::error::Error> for FixedEngineError {
+    fn from(e: quadmark_firmware::error::Error) -> Self {
+        FixedEngineError::Firmware(e)
+    }
+}
+
+/// A firmware marker in host units.
+pub fn to_estimate(m: &Marker) -> Estimate {
+    let f = &m.fit;
+    let p = &f.params;
+    let deg_per_lsb = 180.0 / 4_294_967_296.0;
+    let params = Params {
+        pose: Pose {
+            x: p.pose.x.to_num(),
+            y: p.pose.y.to_num(),
+            theta: (f64::from(p.pose.theta.0) * deg_per_lsb).to_radians(),
+            sx: p.pose.sx.to_num(),
+            sy: p.pose.sy.to_num(),
+        },
+        contrast: Contrast {
+            xb: p.contrast.xb.to_num(),
+            yb: p.contrast.yb.to_num::<f64>() / 255.0,
+            xw: p.contrast.xw.to_num(),
+            yw: p.contrast.yw.to_num::<f64>() / 255.0,
+        },
+    };
+    Estimate {
+        params,
+        l2: f.l2.to_num(),
+        std: f.std.map(|s| PoseStd {
+            x: s.x.to_num(),
+            y: s.y.to_num(),
+            theta_deg: s.theta_deg.to_num(),
+            d: s.d.to_num(),
+        }),
+        n_pixels: f.n_pixels as usize,
+        r2: f.r2.to_num(),
+    }
+}
+
+/// Run the firmware pipeline on `img`, markers of diameter `d_min..=d_max`
+/// px, at most `max_estimates` estimates.
+///
+/// # Errors
+/// [`FixedEngineError::TooLarge`] for frames the build cannot take,
+/// [`FixedEngineError::Firmware`] when the firmware refuses the configuration
+/// (for example a diameter range its buffers do not cover).
+pub fn estimate_frame_fixed(
+    img: &Gray8,
+    d_min: f64,
+    d_max: f64,
+    max_estimates: u16,
+) -> Result<(Vec<Estimate>, FrameStats), FixedEngineError> {
+    let too_large = FixedEngineError::TooLarge {
+        width: img.width,
+        height: img.height,
+        max_w: MAX_WIDTH,
+    };
+    let (Ok(w), Ok(h)) = (u16::try_from(img.width), u16::try_from(img.height)) else {
+        return Err(too_large);
+    };
+    if img.width > MAX_WIDTH {
+        return Err(too_large);
+    }
+    let cfg = PipelineConfig::new(
+        w,
+        h,
+        Length::from_num(d_min),
+        Length::from_num(d_max),
+        max_estimates,
+    );
+    let mut pipe: Box<HostPipeline> = Box::new(Pipeline::new(cfg)?);
+    let mut out = Vec::new();
+    for row in img.data.chunks_exact(img.width) {
+        pipe.push_row(row, |m| out.push(to_estimate(m)))?;
+    }
+    Ok((out, pipe.stats()))
+}

@@ -1,0 +1,165 @@
+//! The firmware pipeline end to end (rows in, poses out) against the truth
+//! and the f64 reference on the same frames.
+
+use quadmark_firmware::error::Error;
+use quadmark_firmware::format::Length;
+use quadmark_firmware::pipeline::{candidate_work, Pipeline, PipelineConfig};
+use quadmark_host::fixed_engine::{estimate_frame_fixed, to_estimate};
+use quadmark_host::reference::estimator::{estimate_frame, EstimatorConfig};
+use quadmark_host::synth::{render, SceneConfig};
+use quadmark_tests::nearest;
+
+type Small = Pipeline<320, 136, 9, 64, 200>;
+
+fn config(w: u16, h: u16) -> PipelineConfig {
+    PipelineConfig::new(w, h, Length::from_num(24), Length::from_num(48), 32)
+}
+
+fn scene(seed: u64, sigma: f64) -> quadmark_host::synth::Scene {
+    render(&SceneConfig {
+        width: 320,
+        height: 240,
+        markers: 4,
+        clutter: 8,
+        lookalikes: 3,
+        sigma,
+        seed,
+        ..SceneConfig::default()
+    })
+}
+
+/// Fixed-point and f64 engines on the same frames: every marker found by
+/// both, the fixed-point pose within a hair of the float one. The bound
+/// 2e-3 px is a tenth of the position CRLB at sigma = 0.05 for these sizes;
+/// the observed p99 is near 2e-5 px (the model's fixed-point rounding).
+#[test]
+fn fixed_point_engine_agrees_with_the_float_reference() {
+    let (mut dx, mut dth, mut dd) = (Vec::new(), Vec::new(), Vec::new());
+    for seed in 0..2 {
+        let s = scene(seed, 0.05);
+        let (fixed, stats) = estimate_frame_fixed(&s.image, 24.0, 48.0, 32).unwrap();
+        let float = estimate_frame(&s.image, &EstimatorConfig::for_diameters(24.0, 48.0));
+        assert_eq!(fixed.len(), s.truth.len(), "seed {seed}: {stats:?}");
+        assert_eq!(float.len(), s.truth.len());
+        for t in &s.truth {
+            let (f, pos, rot, scale) = nearest(t, &fixed).expect("fixed found it");
+            let (r, ..) = nearest(t, &float).expect("float found it");
+            assert!(
+                pos < 0.05 && rot < 0.5 && scale < 0.005,
+                "{pos} {rot} {scale}"
+            );
+            let (pf, pr) = (&f.params.pose, &r.params.pose);
+            dx.push((pf.x - pr.x).hypot(pf.y - pr.y));
+            let d = (pf.theta_deg() - pr.theta_deg()).rem_euclid(180.0);
+            dth.push(d.min(180.0 - d));
+            dd.push((pf.diameter() - pr.diameter()).abs());
+        }
+    }
+    let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "fixed vs float: max |dx| {:.2e} px, |dtheta| {:.2e} deg, |dd| {:.2e} px",
+        max(&dx),
+        max(&dth),
+        max(&dd)
+    );
+    assert!(max(&dx) < 2e-3 && max(&dth) < 0.02 && max(&dd) < 2e-3);
+}
+
+#[test]
+fn markers_are_emitted_while_the_frame_streams_in() {
+    let s = scene(1, 0.05);
+    let mut p: Box<Small> = Box::new(Pipeline::new(config(320, 240)).unwrap());
+    let mut seen = Vec::new();
+    for (k, row) in s.image.data.chunks_exact(320).enumerate() {
+        p.push_row(row, |m| seen.push((k, to_estimate(m)))).unwrap();
+    }
+    assert_eq!(seen.len(), s.truth.len());
+    let extent = config(320, 240).extent().unwrap() as usize;
+    for (row, e) in &seen {
+        // Emitted right after the rows of its box arrived, not at frame end.
+        let band = e.params.pose.y.floor() as usize;
+        assert!(
+            *row <= band + extent + 2 || *row == 239,
+            "row {row}, band {band}"
+        );
+    }
+    assert!(
+        seen.iter().any(|(row, _)| *row < 200),
+        "some marker before the end"
+    );
+}
+
+#[test]
+fn bad_rows_are_refused_and_the_frame_goes_on() {
+    let mut p: Box<Small> = Box::new(Pipeline::new(config(160, 120)).unwrap());
+    let row = vec![128u8; 160];
+    assert_eq!(
+        p.push_row(&row[..100], |_| {}),
+        Err(Error::RowLength {
+            expected: 160,
+            got: 100
+        })
+    );
+    assert_eq!(
+        p.push_row(&[0u8; 161], |_| {}),
+        Err(Error::RowLength {
+            expected: 160,
+            got: 161
+        })
+    );
+    for _ in 0..120 {
+        p.push_row(&row, |_| panic!("no marker in a flat frame"))
+            .unwrap();
+    }
+    assert_eq!(p.push_row(&row, |_| {}), Err(Error::TooManyRows));
+    assert_eq!(p.stats().rows, 120);
+    p.reset();
+    assert_eq!(p.stats().rows, 0);
+}
+
+#[test]
+fn flat_frames_at_the_extremes_cost_no_estimate() {
+    for v in [0u8, 255] {
+        let mut p: Box<Small> = Box::new(Pipeline::new(config(160, 120)).unwrap());
+        for _ in 0..120 {
+            p.push_row(&[v; 160], |_| panic!("no marker")).unwrap();
+        }
+        assert_eq!(p.stats().estimated, 0);
+        assert_eq!(p.detect_work(), p.detect_work_bound());
+    }
+}
+
+#[test]
+fn the_estimate_budget_bounds_the_work() {
+    // A checkerboard: dozens of look-alike crossings, a budget of 5.
+    let (w, h) = (200usize, 150usize);
+    let mut img = vec![0u8; w * h];
+    for j in 0..h {
+        for i in 0..w {
+            let a = ((i as f64 * 0.96 + j as f64 * 0.28) / 14.0).floor() as i64;
+            let b = ((-(i as f64) * 0.28 + j as f64 * 0.96) / 14.0).floor() as i64;
+            img[j * w + i] = if (a + b).rem_euclid(2) == 0 { 40 } else { 215 };
+        }
+    }
+    let mut cfg = config(200, 150);
+    cfg.max_estimates = 5;
+    let mut p: Box<Small> = Box::new(Pipeline::new(cfg).unwrap());
+    for row in img.chunks_exact(w) {
+        p.push_row(row, |_| panic!("a checkerboard holds no marker"))
+            .unwrap();
+    }
+    let st = p.stats();
+    assert_eq!(st.estimated, 5);
+    assert!(st.over_budget > 10, "{st:?}");
+    let per = candidate_work(&cfg).unwrap();
+    assert!(st.grid_evals <= 5 * per.grid_evals);
+    assert!(st.model_evals <= 5 * (per.scale.0 + per.refine.0));
+}
+
+#[test]
+fn configurations_the_buffers_cannot_hold_are_refused() {
+    // A ring too short for the boxes of 48 px markers.
+    assert!(Pipeline::<320, 40, 9, 64, 200>::new(config(320, 240)).is_err());
+    // A frame wider than the buffers.
+    assert!(Pipeline::<320, 136, 9, 64, 200>::new(config(321, 240)).is_err());
+}
