@@ -133,7 +133,7 @@ impl DetectConfig {
 
 /// A candidate centre.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+// defmt::Format: by hand in `defmt_impls` (fixed-point fields print as raw bits).
 pub struct Candidate {
     /// Column, pixels (sub-pixel from a quadratic fit of the response peak,
     /// within half a pixel of the peak pixel).

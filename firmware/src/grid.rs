@@ -63,7 +63,7 @@ const LEVEL_FRAC: u32 = Level::FRAC_NBITS;
 
 /// Grid search settings.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+// defmt::Format: by hand in `defmt_impls` (fixed-point fields print as raw bits).
 pub struct GridConfig {
     /// Positions are searched over `±half_range` pixels around the candidate
     /// (0 when `positions` is 1).
@@ -161,7 +161,7 @@ pub struct GridPoint {
 
 /// The winner of the position/orientation grid.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+// defmt::Format: by hand in `defmt_impls` (fixed-point fields print as raw bits).
 pub struct GridResult {
     /// Centre column, pixels.
     pub x: Coord,

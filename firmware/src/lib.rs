@@ -26,10 +26,13 @@
 )]
 
 pub mod capture;
+#[cfg(feature = "defmt")]
+mod defmt_impls;
 pub mod detect;
 pub mod error;
 pub mod format;
 pub mod grid;
+pub mod hal;
 pub mod model;
 pub mod pipeline;
 pub mod refine;
