@@ -163,3 +163,70 @@ fn configurations_the_buffers_cannot_hold_are_refused() {
     // A frame wider than the buffers.
     assert!(Pipeline::<320, 136, 9, 64, 200>::new(config(321, 240)).is_err());
 }
+
+fn one_marker(
+    x: f64,
+    y: f64,
+    c: quadmark_host::reference::model::Contrast,
+    sigma: f64,
+) -> (
+    quadmark_host::reference::model::Params,
+    quadmark_host::gray::Gray8,
+) {
+    use quadmark_host::reference::model::{Params, Pose};
+    use rand::SeedableRng;
+    let t = Params {
+        pose: Pose {
+            x,
+            y,
+            theta: 0.4,
+            sx: 18.0,
+            sy: 18.0,
+        },
+        contrast: c,
+    };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    let img = quadmark_host::synth::render_single(&mut rng, &t, 81, 81, sigma);
+    (t, img)
+}
+
+/// Border cuts behave as the reference documents: measured on the visible
+/// pixels while enough of the mask is in the frame, otherwise not reported;
+/// never a wrong pose.
+#[test]
+fn border_cut_and_clipped_markers_match_the_reference_behaviour() {
+    use quadmark_host::reference::model::Contrast;
+    let c = Contrast {
+        xb: 0.05,
+        yb: 0.1,
+        xw: 0.95,
+        yw: 0.9,
+    };
+    for (x, expect) in [(12.3, true), (6.2, true), (3.0, false), (-3.0, false)] {
+        let (t, img) = one_marker(x, 40.6, c, 0.02);
+        let (found, _) = estimate_frame_fixed(&img, 24.0, 48.0, 8).unwrap();
+        match nearest(&t, &found) {
+            Some((_, pos, rot, scale)) => {
+                assert!(expect, "x = {x}: reported though mostly cut off");
+                assert!(
+                    pos < 0.05 && rot < 0.5 && scale < 0.005,
+                    "x = {x}: {pos} {rot} {scale}"
+                );
+            }
+            None => assert!(!expect, "x = {x}: not found"),
+        }
+    }
+    let hard = Contrast {
+        xb: 0.3,
+        yb: 0.0,
+        xw: 0.7,
+        yw: 1.0,
+    };
+    let (t, img) = one_marker(40.4, 39.7, hard, 0.05);
+    let (found, _) = estimate_frame_fixed(&img, 24.0, 48.0, 8).unwrap();
+    let (_, pos, rot, scale) = nearest(&t, &found).expect("clipped marker found");
+    assert!(
+        pos < 0.05 && rot < 0.5 && scale < 0.005,
+        "{pos} {rot} {scale}"
+    );
+}
