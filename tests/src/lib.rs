@@ -27,3 +27,33 @@ pub fn nearest<'a>(truth: &Params, found: &'a [Estimate]) -> Option<(&'a Estimat
 pub fn flat(width: usize, height: usize, value: u8) -> Gray8 {
     Gray8::filled(width, height, value)
 }
+
+/// A checkerboard of 14 px squares rotated by about 16 degrees, levels 40 and
+/// 215: nothing but look-alike X crossings.
+pub fn checkerboard(width: usize, height: usize) -> Gray8 {
+    let mut img = Gray8::filled(width, height, 0);
+    for j in 0..height {
+        for i in 0..width {
+            let a = ((i as f64 * 0.96 + j as f64 * 0.28) / 14.0).floor() as i64;
+            let b = ((-(i as f64) * 0.28 + j as f64 * 0.96) / 14.0).floor() as i64;
+            img.data[j * width + i] = if (a + b).rem_euclid(2) == 0 { 40 } else { 215 };
+        }
+    }
+    img
+}
+
+/// The documented border behaviour of both engines, for a marker centred at
+/// column `x`: when `expect`, it is reported with a good pose; otherwise it is
+/// not reported (never a wrong pose).
+pub fn assert_border_case(x: f64, expect: bool, truth: &Params, found: &[Estimate]) {
+    match nearest(truth, found) {
+        Some((_, pos, rot, scale)) => {
+            assert!(expect, "x = {x}: reported though mostly cut off");
+            assert!(
+                pos < 0.05 && rot < 0.5 && scale < 0.005,
+                "x = {x}: {pos} {rot} {scale}"
+            );
+        }
+        None => assert!(!expect, "x = {x}: not found"),
+    }
+}

@@ -7,7 +7,7 @@ use quadmark_firmware::pipeline::{candidate_work, Pipeline, PipelineConfig};
 use quadmark_host::fixed_engine::{estimate_frame_fixed, to_estimate};
 use quadmark_host::reference::estimator::{estimate_frame, EstimatorConfig};
 use quadmark_host::synth::{render, SceneConfig};
-use quadmark_tests::nearest;
+use quadmark_tests::{assert_border_case, checkerboard, nearest};
 
 type Small = Pipeline<320, 136, 9, 64, 200>;
 
@@ -133,14 +133,7 @@ fn flat_frames_at_the_extremes_cost_no_estimate() {
 fn the_estimate_budget_bounds_the_work() {
     // A checkerboard: dozens of look-alike crossings, a budget of 5.
     let (w, h) = (200usize, 150usize);
-    let mut img = vec![0u8; w * h];
-    for j in 0..h {
-        for i in 0..w {
-            let a = ((i as f64 * 0.96 + j as f64 * 0.28) / 14.0).floor() as i64;
-            let b = ((-(i as f64) * 0.28 + j as f64 * 0.96) / 14.0).floor() as i64;
-            img[j * w + i] = if (a + b).rem_euclid(2) == 0 { 40 } else { 215 };
-        }
-    }
+    let img = checkerboard(w, h).data;
     let mut cfg = config(200, 150);
     cfg.max_estimates = 5;
     let mut p: Box<Small> = Box::new(Pipeline::new(cfg).unwrap());
@@ -205,16 +198,7 @@ fn border_cut_and_clipped_markers_match_the_reference_behaviour() {
     for (x, expect) in [(12.3, true), (6.2, true), (3.0, false), (-3.0, false)] {
         let (t, img) = one_marker(x, 40.6, c, 0.02);
         let (found, _) = estimate_frame_fixed(&img, 24.0, 48.0, 8).unwrap();
-        match nearest(&t, &found) {
-            Some((_, pos, rot, scale)) => {
-                assert!(expect, "x = {x}: reported though mostly cut off");
-                assert!(
-                    pos < 0.05 && rot < 0.5 && scale < 0.005,
-                    "x = {x}: {pos} {rot} {scale}"
-                );
-            }
-            None => assert!(!expect, "x = {x}: not found"),
-        }
+        assert_border_case(x, expect, &t, &found);
     }
     let hard = Contrast {
         xb: 0.3,

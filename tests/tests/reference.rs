@@ -6,7 +6,7 @@ use proptest::prelude::*;
 use quadmark_host::reference::estimator::{estimate_frame, EstimatorConfig};
 use quadmark_host::reference::model::{Contrast, Params, Pose};
 use quadmark_host::synth::{render, render_single, SceneConfig};
-use quadmark_tests::{flat, nearest};
+use quadmark_tests::{assert_border_case, checkerboard, flat, nearest};
 use rand::SeedableRng;
 
 fn marker(x: f64, y: f64, deg: f64, d: f64, ratio: f64, c: Contrast) -> Params {
@@ -137,16 +137,7 @@ fn markers_cut_by_the_border() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
         let img = render_single(&mut rng, &t, 81, 81, 0.02);
         let found = estimate_frame(&img, &cfg);
-        match nearest(&t, &found) {
-            Some((_, pos, rot, scale)) => {
-                assert!(expect, "x = {x}: reported though mostly cut off");
-                assert!(
-                    pos < 0.05 && rot < 0.5 && scale < 0.005,
-                    "x = {x}: {pos} {rot} {scale}"
-                );
-            }
-            None => assert!(!expect, "x = {x}: not found"),
-        }
+        assert_border_case(x, expect, &t, &found);
         assert!(found.len() <= 1);
     }
 }
@@ -156,14 +147,7 @@ fn markers_cut_by_the_border() {
 #[test]
 fn a_checkerboard_gives_candidates_but_no_marker() {
     let (w, h) = (200, 150);
-    let mut img = flat(w, h, 0);
-    for j in 0..h {
-        for i in 0..w {
-            let a = ((i as f64 * 0.96 + j as f64 * 0.28) / 14.0).floor() as i64;
-            let b = ((-(i as f64) * 0.28 + j as f64 * 0.96) / 14.0).floor() as i64;
-            img.data[j * w + i] = if (a + b).rem_euclid(2) == 0 { 40 } else { 215 };
-        }
-    }
+    let img = checkerboard(w, h);
     let cfg = EstimatorConfig::for_diameters(16.0, 96.0);
     let cands = quadmark_host::reference::detect::detect(&img.to_f64(), w, h, &cfg.detect);
     assert!(cands.len() > 50, "{} candidates", cands.len());
