@@ -17,7 +17,9 @@
 //! Per frame: the detector's fixed per-row work ([`DetectWork::bound`]) plus,
 //! for each of the first `max_estimates` candidates, at most
 //! [`candidate_work`] (grid evaluations, scale-ladder and refinement model
-//! evaluations over their boxes). Every estimated candidate does the full
+//! evaluations over their boxes). A candidate inside the sector disk of a
+//! marker already reported this frame is that marker again and costs no
+//! estimate (as in the reference). Every estimated candidate does the full
 //! work of every stage it reaches; only a candidate whose grid window leaves
 //! the frame or holds no contrast, or whose scale ladder finds no rung, stops
 //! early, so the bound is never exceeded. Candidates beyond `max_estimates`
@@ -172,7 +174,7 @@ pub struct FrameStats {
     pub over_budget: u16,
     /// Estimates rejected (no fit, or the acceptance test failed).
     pub rejected: u16,
-    /// Accepted estimates that repeated an already reported marker.
+    /// Candidates or accepted estimates that repeated a reported marker.
     pub duplicates: u16,
     /// Markers reported.
     pub reported: u16,
@@ -336,6 +338,12 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
             }
         }
         for c in &todo {
+            // A candidate inside a reported marker's sector disk is that
+            // marker again (the reference skips it the same way): no work.
+            if self.repeats_reported(c.x, c.y, Length::ZERO) {
+                self.stats.duplicates = self.stats.duplicates.saturating_add(1);
+                continue;
+            }
             if self.stats.estimated >= self.cfg.max_estimates {
                 self.stats.over_budget = self.stats.over_budget.saturating_add(1);
                 continue;
@@ -375,19 +383,24 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
             .then_some(fit)
     }
 
+    /// Whether `(x, y)` lies within the sector-disk radius (0.7 of the smaller
+    /// semi-axis) of a marker reported this frame, or within `r` of it.
+    fn repeats_reported(&self, x: Coord, y: Coord, r: Length) -> bool {
+        self.reported.iter().any(|&(rx, ry, rr)| {
+            let dx = i64::from(rx.to_bits()).saturating_sub(i64::from(x.to_bits()));
+            let dy = i64::from(ry.to_bits()).saturating_sub(i64::from(y.to_bits()));
+            let d2 = dx.saturating_mul(dx).saturating_add(dy.saturating_mul(dy));
+            let lim = i64::from(r.max(rr).to_bits());
+            d2 < lim.saturating_mul(lim)
+        })
+    }
+
     /// Emit `fit` unless it repeats a marker already reported (a centre
     /// within 0.7 of the smaller semi-axis of either).
     fn report<F: FnMut(&Marker)>(&mut self, c: &Candidate, fit: Fit, emit: &mut F) {
         let p = &fit.params.pose;
         let r = p.sx.min(p.sy).saturating_mul(Length::lit("0.7"));
-        let dup = self.reported.iter().any(|&(x, y, rr)| {
-            let dx = i64::from(x.to_bits()).saturating_sub(i64::from(p.x.to_bits()));
-            let dy = i64::from(y.to_bits()).saturating_sub(i64::from(p.y.to_bits()));
-            let d2 = dx.saturating_mul(dx).saturating_add(dy.saturating_mul(dy));
-            let lim = i64::from(r.max(rr).to_bits());
-            d2 < lim.saturating_mul(lim)
-        });
-        if dup {
+        if self.repeats_reported(p.x, p.y, r) {
             self.stats.duplicates = self.stats.duplicates.saturating_add(1);
             return;
         }

@@ -35,6 +35,12 @@ pub enum FixedEngineError {
         /// Widest supported.
         max_w: usize,
     },
+    /// The pipeline's thread could not be started.
+    #[error("cannot start the fixed-point engine's thread: {0}")]
+    Thread(std::io::Error),
+    /// The pipeline's thread panicked (a bug: the firmware does not panic).
+    #[error("the fixed-point engine's thread panicked")]
+    Panicked,
     /// The firmware refused the configuration or a row.
     #[error("firmware: {0} (this build's pixel boxes hold 128 px: diameters up to about 75 px)")]
     Firmware(quadmark_firmware::error::Error),
@@ -111,10 +117,30 @@ pub fn estimate_frame_fixed(
         Length::from_num(d_max),
         max_estimates,
     );
-    let mut pipe: Box<HostPipeline> = Box::new(Pipeline::new(cfg)?);
-    let mut out = Vec::new();
-    for row in img.data.chunks_exact(img.width) {
-        pipe.push_row(row, |m| out.push(to_estimate(m)))?;
-    }
-    Ok((out, pipe.stats()))
+    // The pipeline's state (about 600 KB) is built by value; give it a thread
+    // whose stack holds it and its temporaries whatever the caller's stack
+    // (rayon workers and test threads have 2 MiB).
+    std::thread::scope(|s| {
+        std::thread::Builder::new()
+            .name("quadmark-fixed".into())
+            .stack_size(PIPELINE_STACK)
+            .spawn_scoped(
+                s,
+                || -> Result<(Vec<Estimate>, FrameStats), FixedEngineError> {
+                    let mut pipe: Box<HostPipeline> = Box::new(Pipeline::new(cfg)?);
+                    let mut out = Vec::new();
+                    for row in img.data.chunks_exact(img.width) {
+                        pipe.push_row(row, |m| out.push(to_estimate(m)))?;
+                    }
+                    Ok((out, pipe.stats()))
+                },
+            )
+            .map_err(FixedEngineError::Thread)?
+            .join()
+            .unwrap_or(Err(FixedEngineError::Panicked))
+    })
 }
+
+/// Stack of the thread that runs the pipeline: room for its state built by
+/// value (about 600 KB) several times over.
+const PIPELINE_STACK: usize = 16 << 20;

@@ -1,18 +1,45 @@
-//! Speed of the estimators: detector throughput on a 640x480 frame, the full
+//! Speed of the estimators, the f64 reference beside the fixed-point firmware
+//! pipeline in every group: detector throughput on a 640x480 frame, the full
 //! estimate of one marker (diameters 24–48 px), and a whole 640x480 frame with
 //! 8 markers. Medians and ratios come from one run (`cargo bench -p
 //! quadmark-tools`); the machines are shared, so compare within a run.
+//!
+//! What each entry times:
+//! - `detect 640x480`: the reference `detect` on the frame's intensities, and
+//!   the firmware `Detector<640, 9, 1000>` (boxed, reset each frame) fed its
+//!   480 rows;
+//! - `one marker`: the reference `estimate_at` seeded at the window centre (no
+//!   detector), the reference `estimate_frame` on the 75x75 window (detector
+//!   included), and the firmware pipeline `estimate_frame_fixed` on the same
+//!   window (its own detector, pipeline set-up, every candidate it confirms,
+//!   at most 8);
+//! - `frame 640x480, 8 markers`: `estimate_frame` and `estimate_frame_fixed`
+//!   (diameters 24..48, at most 64 estimates).
+//!
+//! The groups of slow entries (tens to hundreds of ms per iteration) sample
+//! flat (the same iteration count per sample), so `--measurement-time 3`
+//! is enough for 20 (10) samples; criterion's linear sampling would need
+//! `n (n + 1) / 2` iterations at least.
 
 // criterion_group! generates an undocumented pub fn.
 #![allow(missing_docs)]
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use criterion::{
+    criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput,
+};
+use quadmark_firmware::detect::{DetectConfig as FixedDetectConfig, Detector};
+use quadmark_firmware::format::Length;
+use quadmark_host::fixed_engine::estimate_frame_fixed;
 use quadmark_host::reference::detect::{detect, DetectConfig};
 use quadmark_host::reference::estimator::{estimate_at, estimate_frame, EstimatorConfig};
 use quadmark_host::reference::model::{Params, Pose};
 use quadmark_host::synth::{render, render_single, ContrastRange, SceneConfig};
 use rand::{Rng, SeedableRng};
 use std::hint::black_box;
+
+const FLOAT: &str = "f64 reference";
+const FLOAT_WINDOW: &str = "f64 reference, whole window";
+const FIXED: &str = "fixed firmware";
 
 fn frame() -> quadmark_host::synth::Scene {
     render(&SceneConfig {
@@ -28,18 +55,35 @@ fn bench_detect(c: &mut Criterion) {
     let scene = frame();
     let pix = scene.image.to_f64();
     let cfg = DetectConfig::for_diameters(24.0, 48.0);
+    let fcfg = FixedDetectConfig::for_diameters(Length::from_num(24));
+    // About 53 KB of line buffers and candidates: on the heap.
+    let mut det: Box<Detector<640, 9, 1000>> =
+        Box::new(Detector::new(640, 480, fcfg).expect("the detector takes 640x480"));
+    let run_fixed = |det: &mut Detector<640, 9, 1000>| {
+        det.reset();
+        for row in scene.image.data.chunks_exact(640) {
+            det.push_row(black_box(row)).expect("640 samples a row");
+        }
+        det.candidates().len()
+    };
+    eprintln!(
+        "detect 640x480: {} reference candidates, {} firmware candidates",
+        detect(&pix, 640, 480, &cfg).len(),
+        run_fixed(&mut det)
+    );
     let mut g = c.benchmark_group("detect 640x480");
     g.throughput(Throughput::Elements(640 * 480));
-    g.bench_function("f64 reference", |b| {
+    g.bench_function(FLOAT, |b| {
         b.iter(|| detect(black_box(&pix), 640, 480, &cfg))
     });
+    g.bench_function(FIXED, |b| b.iter(|| run_fixed(&mut det)));
     g.finish();
 }
 
 fn bench_marker(c: &mut Criterion) {
     let cfg = EstimatorConfig::for_diameters(24.0, 48.0);
     let mut g = c.benchmark_group("one marker");
-    g.sample_size(20);
+    g.sample_size(20).sampling_mode(SamplingMode::Flat);
     for d in [24.0, 36.0, 48.0] {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(d as u64);
         let truth = Params {
@@ -54,8 +98,22 @@ fn bench_marker(c: &mut Criterion) {
         };
         let img = render_single(&mut rng, &truth, 75, 75, 0.2);
         let pix = img.to_f64();
-        g.bench_with_input(BenchmarkId::new("f64 reference", d), &pix, |b, pix| {
+        let (est, stats) = estimate_frame_fixed(&img, 24.0, 48.0, 8).expect("75x75, d 24..48");
+        eprintln!(
+            "one marker d {d}: firmware estimated {} candidates, reported {}; reference \
+             reported {} on the window",
+            stats.estimated,
+            est.len(),
+            estimate_frame(&img, &cfg).len()
+        );
+        g.bench_with_input(BenchmarkId::new(FLOAT, d), &pix, |b, pix| {
             b.iter(|| estimate_at(black_box(pix), 75, 75, 37.0, 37.0, &cfg, None))
+        });
+        g.bench_with_input(BenchmarkId::new(FLOAT_WINDOW, d), &img, |b, img| {
+            b.iter(|| estimate_frame(black_box(img), &cfg))
+        });
+        g.bench_with_input(BenchmarkId::new(FIXED, d), &img, |b, img| {
+            b.iter(|| estimate_frame_fixed(black_box(img), 24.0, 48.0, 8))
         });
     }
     g.finish();
@@ -64,10 +122,23 @@ fn bench_marker(c: &mut Criterion) {
 fn bench_frame(c: &mut Criterion) {
     let scene = frame();
     let cfg = EstimatorConfig::for_diameters(24.0, 48.0);
+    let (est, stats) = estimate_frame_fixed(&scene.image, 24.0, 48.0, 64).expect("640x480");
+    eprintln!(
+        "frame 640x480: {} true markers; firmware estimated {} candidates ({} over \
+         budget), reported {}; reference reported {}",
+        scene.truth.len(),
+        stats.estimated,
+        stats.over_budget,
+        est.len(),
+        estimate_frame(&scene.image, &cfg).len()
+    );
     let mut g = c.benchmark_group("frame 640x480, 8 markers");
-    g.sample_size(10);
-    g.bench_function("f64 reference", |b| {
+    g.sample_size(10).sampling_mode(SamplingMode::Flat);
+    g.bench_function(FLOAT, |b| {
         b.iter(|| estimate_frame(black_box(&scene.image), &cfg))
+    });
+    g.bench_function(FIXED, |b| {
+        b.iter(|| estimate_frame_fixed(black_box(&scene.image), 24.0, 48.0, 64))
     });
     g.finish();
 }

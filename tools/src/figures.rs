@@ -1,6 +1,6 @@
 //! The seed paper's Monte Carlo figures (Figs 14–19) from a run's trials.
 
-use crate::montecarlo::{series, StepSeries, Trial, FINAL_STEP};
+use crate::montecarlo::{series, Engine, StepSeries, Trial, FINAL_STEP};
 use crate::plots::{self, HistPanel, PlotError, ScatterPanel, CLIP_PERCENTILE};
 use crate::stats;
 use std::path::{Path, PathBuf};
@@ -58,6 +58,9 @@ fn caption(s: &StepSeries) -> String {
 ///   grid panel on its own x axis, the later steps on a shared one);
 /// - `fig19_l2_vs_error.svg`: final `l2` against each final error, with R.
 ///
+/// With a single step (the fixed engine has no trace: only [`FINAL_STEP`])
+/// every figure shows that one step.
+///
 /// # Errors
 /// [`PlotError`] for the first figure that cannot be drawn or written.
 pub fn write_figures(dir: &Path, trials: &[Trial]) -> Result<Vec<PathBuf>, PlotError> {
@@ -65,10 +68,16 @@ pub fn write_figures(dir: &Path, trials: &[Trial]) -> Result<Vec<PathBuf>, PlotE
     let names: Vec<String> = all.iter().map(|s| s.step.clone()).collect();
     let picked: Vec<&StepSeries> = paper_steps(&names).into_iter().map(|k| &all[k]).collect();
     let n_est = all.last().map_or(0, |s| s.l2.len());
+    let engine = trials.first().map_or(Engine::Float, |t| t.engine);
+    // "fixed engine, 598 trials"
+    let n_est = format!("{engine} engine, {n_est}");
     let mut written = Vec::new();
 
     let p = dir.join("fig14_l2.svg");
-    let ends: Vec<HistPanel> = [all.first(), all.last()]
+    // The first step and the last; one panel when there is one step (the
+    // fixed engine has no trace).
+    let firsts = all.first().filter(|_| all.len() > 1);
+    let ends: Vec<HistPanel> = [firsts, all.last()]
         .into_iter()
         .flatten()
         .map(|s| HistPanel {
@@ -91,7 +100,11 @@ pub fn write_figures(dir: &Path, trials: &[Trial]) -> Result<Vec<PathBuf>, PlotE
     let groups: Vec<Vec<f64>> = all.iter().map(|s| s.l2.clone()).collect();
     plots::boxplot(
         &p,
-        &format!("Fig 15: l2 per step (g = gradient, e = evolution; {n_est} trials)"),
+        &if names.len() > 1 {
+            format!("Fig 15: l2 per step (g = gradient, e = evolution; {n_est} trials)")
+        } else {
+            format!("Fig 15: l2 of the final estimate ({n_est} trials)")
+        },
         "l2",
         &labels,
         &groups,

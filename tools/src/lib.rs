@@ -3,7 +3,9 @@
 //! figures they report with.
 //!
 //! - [`montecarlo`]: one trial per the protocol of MARKER.md §3, run in
-//!   parallel, and the per-step aggregation of MARKER.md §4 errors;
+//!   parallel on the f64 reference or the fixed-point firmware pipeline (or
+//!   both, for their agreement), and the per-step aggregation of MARKER.md
+//!   §4 errors;
 //! - [`summary`], [`output`], [`figures`], [`plots`]: the markdown tables,
 //!   `trials.jsonl` and the SVG figures;
 //! - [`frames`]: `frame_NNNN.pgm` + `truth.jsonl` sets for the host tool;

@@ -1,12 +1,12 @@
 //! The seed paper's Monte Carlo test (§7, Figs 14–19; MARKER.md §3–4) as
 //! library code: draw a marker per the protocol, render it alone in a small
-//! window, detect, estimate with a step trace, and aggregate the errors of
-//! every optimisation step over all trials.
+//! window, estimate it with the engine under test ([`Engine`]), and aggregate
+//! the errors of every optimisation step over all trials.
 //!
 //! # Protocol of one trial
 //! Trial `k` of seed `s` draws everything from one `ChaCha8Rng` seeded with `s`
 //! on stream `k`, so a trial is reproducible on its own and independent of the
-//! thread that runs it:
+//! thread that runs it (and of the engine: both engines see the same image):
 //! 1. the window side is `ceil(1.3 d_max + 12)` pixels (the mask diameter of
 //!    the largest marker plus 6 px each side); the marker centre is the window
 //!    centre plus an offset uniform in `[-0.5, 0.5)` px on each axis;
@@ -15,19 +15,34 @@
 //!    contrast points from [`ContrastRange::PROTOCOL`] (all by
 //!    [`random_marker`]);
 //! 3. the window is rendered by [`render_single`] (`I = C(m + n)`, 8-bit);
-//! 4. the detector runs on the whole window; the candidate nearest the window
-//!    centre seeds [`estimate_at`], with a trace. No candidate at all is a
-//!    *detector miss*; an estimate refused by the estimator is a *rejection*.
-//!    Both are counted and excluded from the error statistics;
+//! 4. the engine runs on the whole window:
+//!    - [`Engine::Float`]: the reference detector; the candidate nearest the
+//!      window centre seeds [`estimate_at`] (with a trace when it is the engine
+//!      under test). No candidate at all is a *detector miss*; an estimate
+//!      refused by the estimator is a *rejection*;
+//!    - [`Engine::Fixed`]: the firmware pipeline ([`estimate_frame_fixed`],
+//!      `d_min..d_max`, at most [`McConfig::max_estimates`] estimates); the
+//!      reported marker nearest the window centre is the estimate. The
+//!      pipeline has its own detector inside, so a miss and a rejection look
+//!      the same from outside: both are *no estimate* ([`Outcome::NoEstimate`];
+//!      the pipeline's counters, kept in [`FixedRun::counts`], tell them apart).
+//!
+//!    Failures are counted and excluded from the error statistics. With
+//!    [`McConfig::compare`] the other engine runs on the same image too, for
+//!    the fixed-vs-float agreement ([`Comparison`]);
 //! 5. the Cramér–Rao bound of the true parameters at this `sigma` is computed.
 //!
 //! # Steps
-//! The step names come from the traces (`"grid"`, `"gradient 1"`,
-//! `"evolve 1"`, ...), in order, plus [`FINAL_STEP`], the estimate returned.
-//! A trial whose trace lacks a later step (the refinement stopped early) keeps
-//! its last state for the steps it skipped.
+//! The step names come from the float engine's traces (`"grid"`,
+//! `"gradient 1"`, `"evolve 1"`, ...), in order, plus [`FINAL_STEP`], the
+//! estimate returned. A trial whose trace lacks a later step (the refinement
+//! stopped early) keeps its last state for the steps it skipped. The fixed
+//! engine has no trace: its only step is [`FINAL_STEP`].
 
 use crate::stats::{self, Summary};
+use quadmark_firmware::pipeline::FrameStats;
+use quadmark_host::fixed_engine::{estimate_frame_fixed, FixedEngineError};
+use quadmark_host::gray::Gray8;
 use quadmark_host::output::{MarkerRecord, StdRecord, TruthMarker};
 use quadmark_host::reference::crlb::crlb;
 use quadmark_host::reference::detect::detect;
@@ -40,12 +55,59 @@ use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
 
-/// The name of the pseudo-step holding the estimate `estimate_at` returned.
+/// The name of the pseudo-step holding the estimate the engine returned.
 pub const FINAL_STEP: &str = "final";
 
 /// A scale error above this share of the diameter is counted as gross
 /// (the paper's Fig 18 shows a third of the cases near 20 %).
 pub const GROSS_SCALE_ERROR: f64 = 0.05;
+
+/// The estimator under test.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Engine {
+    /// The f64 reference: its detector, then `estimate_at` with a step trace.
+    #[default]
+    Float,
+    /// The fixed-point firmware pipeline (`estimate_frame_fixed`), its own
+    /// detector included; no step trace.
+    Fixed,
+}
+
+impl Engine {
+    /// `"float"` or `"fixed"`.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Engine::Float => "float",
+            Engine::Fixed => "fixed",
+        }
+    }
+
+    /// The other engine.
+    pub const fn other(self) -> Engine {
+        match self {
+            Engine::Float => Engine::Fixed,
+            Engine::Fixed => Engine::Float,
+        }
+    }
+}
+
+impl std::fmt::Display for Engine {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Why [`McConfig::check`] failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckError {
+    /// The fixed engine refuses the configuration.
+    #[error(transparent)]
+    Fixed(#[from] FixedEngineError),
+    /// The thread to run it on could not be started.
+    #[error("cannot start a thread for the fixed engine: {0}")]
+    Thread(#[from] std::io::Error),
+}
 
 /// What to run.
 #[derive(Debug, Clone, PartialEq)]
@@ -62,13 +124,23 @@ pub struct McConfig {
     pub aniso: f64,
     /// Master seed; trial `k` uses stream `k` of it.
     pub seed: u64,
-    /// The estimator under test, detector included.
+    /// The float estimator, detector included (used by [`Engine::Float`],
+    /// and by [`Engine::Fixed`] with [`McConfig::compare`]).
     pub estimator: EstimatorConfig,
+    /// The engine whose errors the report is about.
+    pub engine: Engine,
+    /// Also run the other engine on every trial's image and report the
+    /// fixed-vs-float agreement.
+    pub compare: bool,
+    /// Most estimates the fixed pipeline makes per window.
+    pub max_estimates: u16,
 }
 
 impl McConfig {
     /// The paper's protocol at the given size: `sigma = 0.2`, diameters
-    /// `24..48` px, round markers, the estimator's defaults for those diameters.
+    /// `24..48` px, round markers, the estimator's defaults for those
+    /// diameters, the float engine, no comparison, 8 fixed-point estimates
+    /// per window.
     pub fn protocol(trials: usize, seed: u64) -> Self {
         McConfig {
             trials,
@@ -78,6 +150,9 @@ impl McConfig {
             aniso: 0.0,
             seed,
             estimator: EstimatorConfig::for_diameters(24.0, 48.0),
+            engine: Engine::Float,
+            compare: false,
+            max_estimates: 8,
         }
     }
 
@@ -85,6 +160,30 @@ impl McConfig {
     /// `ceil(1.3 d_max + 12)`.
     pub fn window_side(&self) -> usize {
         (1.3 * self.d_max + 12.0).ceil() as usize
+    }
+
+    /// Whether `engine` runs on every trial (the engine under test, or the
+    /// other one with [`McConfig::compare`]).
+    pub fn runs(&self, engine: Engine) -> bool {
+        self.engine == engine || self.compare
+    }
+
+    /// Check, on a blank window, that the fixed engine takes this
+    /// configuration (its buffers cover a limited diameter range); `Ok` at
+    /// once when the fixed engine does not run.
+    ///
+    /// # Errors
+    /// [`CheckError::Fixed`] with the pipeline's error, [`CheckError::Thread`]
+    /// when the thread it runs on cannot be started.
+    pub fn check(&self) -> Result<(), CheckError> {
+        if self.runs(Engine::Fixed) {
+            let side = self.window_side();
+            let blank = Gray8::filled(side, side, 128);
+            on_fixed_engine_stack(|| {
+                estimate_frame_fixed(&blank, self.d_min, self.d_max, self.max_estimates)
+            })??;
+        }
+        Ok(())
     }
 
     fn scene(&self) -> SceneConfig {
@@ -103,7 +202,6 @@ impl McConfig {
         }
     }
 }
-
 /// The errors of one parameter set against the truth (MARKER.md §4).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PoseErrors {
@@ -169,10 +267,106 @@ impl CrlbFigures {
 pub enum Outcome {
     /// An estimate came back.
     Estimated,
-    /// The detector found no candidate in the window.
+    /// Float engine: the detector found no candidate in the window.
     DetectorMiss,
-    /// `estimate_at` returned `None` from the chosen candidate.
+    /// Float engine: `estimate_at` returned `None` from the chosen candidate.
     Rejected,
+    /// Fixed engine: the pipeline reported no marker (a miss of its detector
+    /// and a rejection are not told apart here; see [`FixedRun::counts`]).
+    NoEstimate,
+}
+
+/// The float engine on one trial's window.
+#[derive(Debug, Clone)]
+pub struct FloatRun {
+    /// Detector candidates found in the window.
+    pub n_candidates: usize,
+    /// The candidate nearest the window centre, `(x, y)`.
+    pub candidate: Option<(f64, f64)>,
+    /// The estimate, if any.
+    pub estimate: Option<Estimate>,
+    /// Whether `estimate_at` ran with a trace (only as the engine under test).
+    pub traced: bool,
+    /// The parameters after every step, as `estimate_at` traced them (empty
+    /// unless `traced`).
+    pub trace: Vec<StepSnapshot>,
+    /// Wall time of the detector on the window, seconds.
+    pub detect_s: f64,
+    /// Wall time of `estimate_at` (trace included when traced), seconds; 0 on a miss.
+    pub estimate_s: f64,
+}
+
+impl FloatRun {
+    /// How the float engine ended.
+    pub fn outcome(&self) -> Outcome {
+        match (self.candidate, self.estimate) {
+            (None, _) => Outcome::DetectorMiss,
+            (Some(_), None) => Outcome::Rejected,
+            (Some(_), Some(_)) => Outcome::Estimated,
+        }
+    }
+}
+
+/// The fixed pipeline's counters of one window (its `FrameStats`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct FixedCounts {
+    /// Candidates estimated.
+    pub estimated: u16,
+    /// Candidates not estimated because the budget was spent.
+    pub over_budget: u16,
+    /// Candidates the detector dropped (its list was full).
+    pub dropped: u32,
+    /// Estimates rejected (no fit, or the acceptance test failed).
+    pub rejected: u16,
+    /// Accepted estimates that repeated a reported marker.
+    pub duplicates: u16,
+    /// Markers reported.
+    pub reported: u16,
+}
+
+impl FixedCounts {
+    /// Candidates the pipeline's detector found: estimated, over budget or dropped.
+    pub fn candidates(&self) -> u32 {
+        u32::from(self.estimated) + u32::from(self.over_budget) + self.dropped
+    }
+}
+
+impl From<FrameStats> for FixedCounts {
+    fn from(s: FrameStats) -> Self {
+        FixedCounts {
+            estimated: s.estimated,
+            over_budget: s.over_budget,
+            dropped: s.dropped,
+            rejected: s.rejected,
+            duplicates: s.duplicates,
+            reported: s.reported,
+        }
+    }
+}
+
+/// The fixed engine on one trial's window.
+#[derive(Debug, Clone)]
+pub struct FixedRun {
+    /// The reported marker nearest the window centre, if any.
+    pub estimate: Option<Estimate>,
+    /// The pipeline's counters.
+    pub counts: FixedCounts,
+    /// Why the pipeline refused the window (never, once [`McConfig::check`] passed).
+    pub error: Option<String>,
+    /// Wall time of `estimate_frame_fixed` on the window (detector, pipeline
+    /// set-up and every estimate), seconds.
+    pub s: f64,
+}
+
+impl FixedRun {
+    /// How the fixed engine ended.
+    pub fn outcome(&self) -> Outcome {
+        if self.estimate.is_some() {
+            Outcome::Estimated
+        } else {
+            Outcome::NoEstimate
+        }
+    }
 }
 
 /// Everything one trial produced.
@@ -184,34 +378,127 @@ pub struct Trial {
     pub window: usize,
     /// The drawn marker.
     pub truth: Params,
-    /// Detector candidates found in the window.
-    pub n_candidates: usize,
-    /// The candidate nearest the window centre, `(x, y)`.
-    pub candidate: Option<(f64, f64)>,
-    /// The estimate, if any.
-    pub estimate: Option<Estimate>,
-    /// The parameters after every step, as `estimate_at` traced them.
-    pub trace: Vec<StepSnapshot>,
+    /// The engine under test.
+    pub engine: Engine,
     /// The Cramér–Rao figures of the truth (`None`: singular information).
     pub crlb: Option<CrlbFigures>,
-    /// Wall time of the detector on the window, seconds.
-    pub detect_s: f64,
-    /// Wall time of `estimate_at` (trace included), seconds; 0 on a miss.
-    pub estimate_s: f64,
+    /// The float engine's run (the engine under test, or compared).
+    pub float: Option<FloatRun>,
+    /// The fixed engine's run (the engine under test, or compared).
+    pub fixed: Option<FixedRun>,
 }
 
 impl Trial {
-    /// How the trial ended.
+    /// The estimate of `engine`, if it ran and estimated.
+    pub fn estimate_of(&self, engine: Engine) -> Option<&Estimate> {
+        match engine {
+            Engine::Float => self.float.as_ref()?.estimate.as_ref(),
+            Engine::Fixed => self.fixed.as_ref()?.estimate.as_ref(),
+        }
+    }
+
+    /// The estimate of the engine under test.
+    pub fn estimate(&self) -> Option<&Estimate> {
+        self.estimate_of(self.engine)
+    }
+
+    /// The step trace of the engine under test (empty for the fixed engine).
+    pub fn trace(&self) -> &[StepSnapshot] {
+        match (self.engine, &self.float) {
+            (Engine::Float, Some(f)) => &f.trace,
+            _ => &[],
+        }
+    }
+
+    /// How `engine` ended ([`Outcome::NoEstimate`] if it did not run).
+    pub fn outcome_of(&self, engine: Engine) -> Outcome {
+        let o = match engine {
+            Engine::Float => self.float.as_ref().map(FloatRun::outcome),
+            Engine::Fixed => self.fixed.as_ref().map(FixedRun::outcome),
+        };
+        o.unwrap_or(Outcome::NoEstimate)
+    }
+
+    /// How the engine under test ended.
     pub fn outcome(&self) -> Outcome {
-        match (self.candidate, self.estimate) {
-            (None, _) => Outcome::DetectorMiss,
-            (Some(_), None) => Outcome::Rejected,
-            (Some(_), Some(_)) => Outcome::Estimated,
+        self.outcome_of(self.engine)
+    }
+
+    /// Wall time of `engine` on the whole window, seconds: the float
+    /// engine's detector plus `estimate_at`, or the fixed engine's pipeline.
+    pub fn engine_s(&self, engine: Engine) -> Option<f64> {
+        match engine {
+            Engine::Float => self.float.as_ref().map(|f| f.detect_s + f.estimate_s),
+            Engine::Fixed => self.fixed.as_ref().map(|f| f.s),
         }
     }
 }
 
+fn dist_to(c: f64) -> impl Fn(f64, f64) -> f64 {
+    move |x, y| (x - c).hypot(y - c)
+}
+
+fn run_float(cfg: &McConfig, img: &Gray8, c: f64, traced: bool) -> FloatRun {
+    let (w, h) = (img.width, img.height);
+    let pix = img.to_f64();
+    let t0 = Instant::now();
+    let cands = detect(&pix, w, h, &cfg.estimator.detect);
+    let detect_s = t0.elapsed().as_secs_f64();
+    let d = dist_to(c);
+    let candidate = cands
+        .iter()
+        .map(|k| (k.x, k.y))
+        .min_by(|a, b| d(a.0, a.1).total_cmp(&d(b.0, b.1)));
+    let mut trace = Vec::new();
+    let (estimate, estimate_s) = match candidate {
+        Some((cx, cy)) => {
+            let t0 = Instant::now();
+            let tr = traced.then_some(&mut trace);
+            let e = estimate_at(&pix, w, h, cx, cy, &cfg.estimator, tr);
+            (e, t0.elapsed().as_secs_f64())
+        }
+        None => (None, 0.0),
+    };
+    FloatRun {
+        n_candidates: cands.len(),
+        candidate,
+        estimate,
+        traced,
+        trace,
+        detect_s,
+        estimate_s,
+    }
+}
+
+fn run_fixed(cfg: &McConfig, img: &Gray8, c: f64) -> FixedRun {
+    let t0 = Instant::now();
+    let r = estimate_frame_fixed(img, cfg.d_min, cfg.d_max, cfg.max_estimates);
+    let s = t0.elapsed().as_secs_f64();
+    let d = dist_to(c);
+    match r {
+        Ok((est, stats)) => FixedRun {
+            estimate: est.into_iter().min_by(|a, b| {
+                let (pa, pb) = (&a.params.pose, &b.params.pose);
+                d(pa.x, pa.y).total_cmp(&d(pb.x, pb.y))
+            }),
+            counts: stats.into(),
+            error: None,
+            s,
+        },
+        Err(e) => FixedRun {
+            estimate: None,
+            counts: FixedCounts::default(),
+            error: Some(e.to_string()),
+            s,
+        },
+    }
+}
+
 /// Run trial `index` of `cfg` (deterministic; see the module docs).
+///
+/// With the fixed engine, call it on a thread of at least
+/// [`FIXED_ENGINE_STACK`] ([`run`] does; see [`on_fixed_engine_stack`]): a
+/// default 2 MiB thread overflows its stack.
 pub fn run_trial(cfg: &McConfig, index: usize) -> Trial {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     rng.set_stream(index as u64);
@@ -220,60 +507,86 @@ pub fn run_trial(cfg: &McConfig, index: usize) -> Trial {
     let (x, y) = (c + rng.gen_range(-0.5..0.5), c + rng.gen_range(-0.5..0.5));
     let truth = random_marker(&mut rng, &cfg.scene(), x, y);
     let img = render_single(&mut rng, &truth, side, side, cfg.sigma);
-    let pix = img.to_f64();
-
-    let t0 = Instant::now();
-    let cands = detect(&pix, side, side, &cfg.estimator.detect);
-    let detect_s = t0.elapsed().as_secs_f64();
-    let candidate = cands.iter().map(|k| (k.x, k.y)).min_by(|a, b| {
-        (a.0 - c)
-            .hypot(a.1 - c)
-            .total_cmp(&(b.0 - c).hypot(b.1 - c))
-    });
-
-    let mut trace = Vec::new();
-    let (estimate, estimate_s) = match candidate {
-        Some((cx, cy)) => {
-            let t0 = Instant::now();
-            let e = estimate_at(&pix, side, side, cx, cy, &cfg.estimator, Some(&mut trace));
-            (e, t0.elapsed().as_secs_f64())
-        }
-        None => (None, 0.0),
-    };
+    let float = cfg
+        .runs(Engine::Float)
+        .then(|| run_float(cfg, &img, c, cfg.engine == Engine::Float));
+    let fixed = cfg.runs(Engine::Fixed).then(|| run_fixed(cfg, &img, c));
     Trial {
         index,
         window: side,
         truth,
-        n_candidates: cands.len(),
-        candidate,
-        estimate,
-        trace,
+        engine: cfg.engine,
         crlb: CrlbFigures::of(&truth, cfg.sigma),
-        detect_s,
-        estimate_s,
+        float,
+        fixed,
     }
 }
 
+/// Stack of the threads that run the fixed engine, bytes.
+///
+/// `estimate_frame_fixed` builds its ~600 KB pipeline by value before boxing
+/// it, a few copies deep: in a release build it needs about 3 MiB of stack,
+/// more than the 2 MiB of a default spawned thread (rayon's workers, the test
+/// harness's threads). This leaves ample room for unoptimised builds too.
+pub const FIXED_ENGINE_STACK: usize = 32 << 20;
+
 /// Run all trials of `cfg` in parallel (rayon), calling `progress` once per
 /// finished trial (from worker threads). Trials come back in index order.
-pub fn run(cfg: &McConfig, progress: &(dyn Fn() + Sync)) -> Vec<Trial> {
-    (0..cfg.trials)
-        .into_par_iter()
-        .map(|k| {
-            let t = run_trial(cfg, k);
-            progress();
-            t
-        })
-        .collect()
+///
+/// When the fixed engine runs, the trials run on a pool of their own with
+/// [`FIXED_ENGINE_STACK`] per thread, as many threads as the current pool.
+///
+/// # Errors
+/// When that pool cannot be started.
+pub fn run(
+    cfg: &McConfig,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Vec<Trial>, rayon::ThreadPoolBuildError> {
+    let go = || {
+        (0..cfg.trials)
+            .into_par_iter()
+            .map(|k| {
+                let t = run_trial(cfg, k);
+                progress();
+                t
+            })
+            .collect()
+    };
+    if !cfg.runs(Engine::Fixed) {
+        return Ok(go());
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(rayon::current_num_threads())
+        .stack_size(FIXED_ENGINE_STACK)
+        .build()?;
+    Ok(pool.install(go))
+}
+
+/// Run `f` on a thread of [`FIXED_ENGINE_STACK`] and wait for it.
+///
+/// # Errors
+/// When the thread cannot be started.
+///
+/// # Panics
+/// Re-raises a panic of `f`.
+pub fn on_fixed_engine_stack<R: Send>(f: impl FnOnce() -> R + Send) -> std::io::Result<R> {
+    std::thread::scope(|s| {
+        let h = std::thread::Builder::new()
+            .name("quadmark-fixed".into())
+            .stack_size(FIXED_ENGINE_STACK)
+            .spawn_scoped(s, f)?;
+        Ok(h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+    })
 }
 
 /// The step names of all traces, in trace order (a name first seen in a later
-/// trial is placed after its predecessor there), then [`FINAL_STEP`].
+/// trial is placed after its predecessor there), then [`FINAL_STEP`]. Only
+/// [`FINAL_STEP`] for the fixed engine.
 pub fn step_names(trials: &[Trial]) -> Vec<String> {
     let mut names: Vec<String> = Vec::new();
     for t in trials {
         let mut after: Option<usize> = None;
-        for s in &t.trace {
+        for s in t.trace() {
             match names.iter().position(|n| *n == s.step) {
                 Some(p) => after = Some(p),
                 None => {
@@ -304,14 +617,15 @@ pub struct StepRecord {
 /// steps its trace lacks; [`FINAL_STEP`] is the estimate). `None` when the
 /// trial has no estimate.
 pub fn aligned_steps(t: &Trial, names: &[String]) -> Option<Vec<StepRecord>> {
-    let est = t.estimate?;
+    let est = t.estimate()?;
+    let trace = t.trace();
     let mut last: Option<(&Params, f64)> = None;
     let mut out = Vec::with_capacity(names.len());
     for name in names {
         let state = if name == FINAL_STEP {
             Some((&est.params, est.l2))
         } else {
-            t.trace
+            trace
                 .iter()
                 .find(|s| s.step == *name)
                 .map(|s| (&s.params, s.l2))
@@ -319,7 +633,7 @@ pub fn aligned_steps(t: &Trial, names: &[String]) -> Option<Vec<StepRecord>> {
         };
         // A step before the trace's first (not expected): use the first snapshot.
         let (p, l2) = state
-            .or_else(|| t.trace.first().map(|s| (&s.params, s.l2)))
+            .or_else(|| trace.first().map(|s| (&s.params, s.l2)))
             .unwrap_or((&est.params, est.l2));
         last = Some((p, l2));
         out.push(StepRecord {
@@ -330,7 +644,6 @@ pub fn aligned_steps(t: &Trial, names: &[String]) -> Option<Vec<StepRecord>> {
     }
     Some(out)
 }
-
 /// The per-step values over the estimated trials, the raw material of the
 /// statistics and the figures.
 #[derive(Debug, Clone, PartialEq)]
@@ -443,30 +756,239 @@ pub struct CrlbMeans {
 /// The aggregated result of a run.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Report {
+    /// The engine under test.
+    pub engine: Engine,
     /// Trials run.
     pub trials: usize,
     /// Trials with an estimate.
     pub estimated: usize,
-    /// Trials where the detector found nothing.
+    /// Float engine: trials where the detector found nothing.
     pub detector_misses: usize,
-    /// Trials where `estimate_at` returned `None`.
+    /// Float engine: trials where `estimate_at` returned `None`.
     pub rejected: usize,
+    /// Fixed engine: trials where the pipeline reported no marker (its
+    /// detector's misses and its rejections together).
+    pub no_estimate: usize,
+    /// Fixed engine: of [`Report::no_estimate`], the trials whose pipeline
+    /// found no candidate at all (by its own counters).
+    pub no_estimate_no_candidate: usize,
+    /// Fixed engine: trials where the pipeline refused the window.
+    pub engine_errors: usize,
     /// Estimated trials without a `std`.
     pub std_missing: usize,
     /// Estimated trials whose CRLB is undefined (excluded from the CRLB ratios).
     pub crlb_missing: usize,
-    /// Distance of the chosen candidate from the true centre, px (trials with one).
+    /// Distance of the float detector's chosen candidate from the true
+    /// centre, px (trials where the float engine ran and found one).
     pub candidate_offset: Option<Summary>,
     /// Per-step statistics, in step order, [`FINAL_STEP`] last.
     pub steps: Vec<StepStats>,
     /// Final-step uncertainty calibration for `x`, `y`, `theta_deg`, `d`.
     pub calibration: Vec<Calibration>,
-    /// `estimate_at` wall time per marker, milliseconds (estimated and rejected trials).
+    /// Whether the float engine's `estimate_at` ran with a trace.
+    pub float_traced: bool,
+    /// Float `estimate_at` wall time per marker, milliseconds (trials with a
+    /// candidate).
     pub estimate_ms: Option<Summary>,
-    /// Detector wall time per window, milliseconds.
+    /// Float detector wall time per window, milliseconds.
     pub detect_ms: Option<Summary>,
+    /// Float engine per window (detector + `estimate_at`), milliseconds.
+    pub float_ms: Option<Summary>,
+    /// Fixed engine per window (`estimate_frame_fixed`), milliseconds.
+    pub fixed_ms: Option<Summary>,
+    /// Fixed engine per candidate it estimated (window time over the
+    /// candidates estimated in it, windows with at least one), milliseconds.
+    pub fixed_per_candidate_ms: Option<Summary>,
     /// Mean CRLB figures over the estimated trials.
     pub crlb: Option<CrlbMeans>,
+    /// The fixed-vs-float agreement, when both engines ran.
+    pub comparison: Option<Comparison>,
+}
+
+/// One engine's final errors over a set of trials.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EngineFinal {
+    /// The engine.
+    pub engine: Engine,
+    /// Trials aggregated.
+    pub n: usize,
+    /// Position error, px.
+    pub pos: Option<Summary>,
+    /// Rotation error, deg.
+    pub rot: Option<Summary>,
+    /// Relative scale error.
+    pub scale: Option<Summary>,
+    /// Trials with a scale error above [`GROSS_SCALE_ERROR`].
+    pub scale_gross: usize,
+    /// Mean position error over the mean CRLB-predicted one (same trials).
+    pub crlb_ratio_pos: Option<f64>,
+    /// Mean rotation error over the mean CRLB-predicted one (same trials).
+    pub crlb_ratio_rot: Option<f64>,
+    /// Mean scale error over the mean CRLB-predicted one (same trials).
+    pub crlb_ratio_scale: Option<f64>,
+}
+
+/// One row of the fixed-vs-float agreement: a difference between the two
+/// engines' final estimates over the trials both estimated.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AgreementRow {
+    /// What is compared.
+    pub quantity: &'static str,
+    /// Its unit.
+    pub unit: &'static str,
+    /// Its distribution (`None`: no trial had it).
+    pub summary: Option<Summary>,
+}
+
+/// The fixed engine against the float reference on the same images.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Comparison {
+    /// Trials where both engines ran.
+    pub trials: usize,
+    /// Both estimated.
+    pub both: usize,
+    /// Only the fixed engine estimated.
+    pub fixed_only: usize,
+    /// Only the float engine estimated.
+    pub float_only: usize,
+    /// Neither estimated.
+    pub neither: usize,
+    /// `|fixed - float|` per quantity: centre distance (px), rotation (deg,
+    /// folded into `[0, 90]`), diameter (px), then the same over the float
+    /// estimate's reported std (`hypot(std x, std y)` for the centre).
+    pub rows: Vec<AgreementRow>,
+    /// Mean signed `fixed - float` of `x`, `y` (px), `theta` (deg, folded
+    /// into `[-90, 90)`) and `d` (px).
+    pub bias: Option<[f64; 4]>,
+    /// Each engine's final errors over the trials both estimated (fixed first).
+    pub engines: Vec<EngineFinal>,
+}
+
+fn crlb_mean(trials: &[&Trial], f: fn(&CrlbFigures) -> f64) -> Option<f64> {
+    stats::mean(
+        &trials
+            .iter()
+            .filter_map(|t| t.crlb.as_ref().map(f))
+            .collect::<Vec<_>>(),
+    )
+}
+
+/// `engine`'s final errors over `trials` (those without its estimate skipped).
+pub fn engine_final(trials: &[&Trial], engine: Engine) -> EngineFinal {
+    let with: Vec<(&Trial, &Estimate)> = trials
+        .iter()
+        .filter_map(|t| t.estimate_of(engine).map(|e| (*t, e)))
+        .collect();
+    let errs: Vec<PoseErrors> = with
+        .iter()
+        .map(|(t, e)| PoseErrors::between(&e.params, &t.truth))
+        .collect();
+    let ts: Vec<&Trial> = with.iter().map(|(t, _)| *t).collect();
+    let pos: Vec<f64> = errs.iter().map(|e| e.pos_px).collect();
+    let rot: Vec<f64> = errs.iter().map(|e| e.rot_deg).collect();
+    let scale: Vec<f64> = errs.iter().map(|e| e.scale_rel).collect();
+    EngineFinal {
+        engine,
+        n: with.len(),
+        pos: Summary::of(&pos),
+        rot: Summary::of(&rot),
+        scale: Summary::of(&scale),
+        scale_gross: scale.iter().filter(|&&e| e > GROSS_SCALE_ERROR).count(),
+        crlb_ratio_pos: ratio(stats::mean(&pos), crlb_mean(&ts, |c| c.mean_pos_err)),
+        crlb_ratio_rot: ratio(stats::mean(&rot), crlb_mean(&ts, |c| c.mean_rot_err_deg)),
+        crlb_ratio_scale: ratio(stats::mean(&scale), crlb_mean(&ts, |c| c.mean_rel_d_err)),
+    }
+}
+
+/// The fixed-vs-float agreement over the trials where both engines ran;
+/// `None` when there is none.
+pub fn compare(trials: &[Trial]) -> Option<Comparison> {
+    let ran: Vec<&Trial> = trials
+        .iter()
+        .filter(|t| t.float.is_some() && t.fixed.is_some())
+        .collect();
+    if ran.is_empty() {
+        return None;
+    }
+    let est = |t: &Trial| {
+        (
+            t.estimate_of(Engine::Fixed).is_some(),
+            t.estimate_of(Engine::Float).is_some(),
+        )
+    };
+    let count = |want: (bool, bool)| ran.iter().filter(|t| est(t) == want).count();
+    let pairs: Vec<(&Trial, &Estimate, &Estimate)> = ran
+        .iter()
+        .filter_map(|t| {
+            Some((
+                *t,
+                t.estimate_of(Engine::Fixed)?,
+                t.estimate_of(Engine::Float)?,
+            ))
+        })
+        .collect();
+    let (mut dc, mut dt, mut dd) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut zc, mut zt, mut zd) = (Vec::new(), Vec::new(), Vec::new());
+    let mut signed: [Vec<f64>; 4] = Default::default();
+    for (_, a, b) in &pairs {
+        let (p, q) = (&a.params.pose, &b.params.pose);
+        let c = (p.x - q.x).hypot(p.y - q.y);
+        let th = rotation_error_deg(p.theta_deg(), q.theta_deg());
+        let d = (p.diameter() - q.diameter()).abs();
+        dc.push(c);
+        dt.push(th);
+        dd.push(d);
+        signed[0].push(p.x - q.x);
+        signed[1].push(p.y - q.y);
+        signed[2].push(signed_rotation_deg(p.theta_deg(), q.theta_deg()));
+        signed[3].push(p.diameter() - q.diameter());
+        if let Some(s) = b.std {
+            let sc = s.x.hypot(s.y);
+            for (v, x, sd) in [
+                (&mut zc, c, sc),
+                (&mut zt, th, s.theta_deg),
+                (&mut zd, d, s.d),
+            ] {
+                if sd > 0.0 && sd.is_finite() {
+                    v.push(x / sd);
+                }
+            }
+        }
+    }
+    let row = |quantity, unit, v: &[f64]| AgreementRow {
+        quantity,
+        unit,
+        summary: Summary::of(v),
+    };
+    let bias = (|| {
+        Some([
+            stats::mean(&signed[0])?,
+            stats::mean(&signed[1])?,
+            stats::mean(&signed[2])?,
+            stats::mean(&signed[3])?,
+        ])
+    })();
+    let both: Vec<&Trial> = pairs.iter().map(|(t, _, _)| *t).collect();
+    Some(Comparison {
+        trials: ran.len(),
+        both: pairs.len(),
+        fixed_only: count((true, false)),
+        float_only: count((false, true)),
+        neither: count((false, false)),
+        rows: vec![
+            row("centre distance", "px", &dc),
+            row("rotation", "deg", &dt),
+            row("diameter", "px", &dd),
+            row("centre distance / hypot(std x, std y)", "float std", &zc),
+            row("rotation / std theta", "float std", &zt),
+            row("diameter / std d", "float std", &zd),
+        ],
+        bias,
+        engines: vec![
+            engine_final(&both, Engine::Fixed),
+            engine_final(&both, Engine::Float),
+        ],
+    })
 }
 
 fn ratio(num: Option<f64>, den: Option<f64>) -> Option<f64> {
@@ -481,20 +1003,15 @@ pub fn signed_rotation_deg(a_deg: f64, b_deg: f64) -> f64 {
     (a_deg - b_deg + 90.0).rem_euclid(180.0) - 90.0
 }
 
-/// Aggregate trials into a [`Report`].
+/// Aggregate trials into a [`Report`] (about the engine of the first trial;
+/// a run has one).
 pub fn aggregate(trials: &[Trial]) -> Report {
-    let ok: Vec<&Trial> = trials.iter().filter(|t| t.estimate.is_some()).collect();
+    let engine = trials.first().map_or(Engine::Float, |t| t.engine);
+    let ok: Vec<&Trial> = trials.iter().filter(|t| t.estimate().is_some()).collect();
     let count = |o: Outcome| trials.iter().filter(|t| t.outcome() == o).count();
-    let crlb_of = |f: fn(&CrlbFigures) -> f64| {
-        stats::mean(
-            &ok.iter()
-                .filter_map(|t| t.crlb.as_ref().map(f))
-                .collect::<Vec<_>>(),
-        )
-    };
-    let crlb_pos = crlb_of(|c| c.mean_pos_err);
-    let crlb_rot = crlb_of(|c| c.mean_rot_err_deg);
-    let crlb_scale = crlb_of(|c| c.mean_rel_d_err);
+    let crlb_pos = crlb_mean(&ok, |c| c.mean_pos_err);
+    let crlb_rot = crlb_mean(&ok, |c| c.mean_rot_err_deg);
+    let crlb_scale = crlb_mean(&ok, |c| c.mean_rel_d_err);
 
     let steps = series(trials)
         .into_iter()
@@ -557,7 +1074,7 @@ pub fn aggregate(trials: &[Trial]) -> Report {
         .map(|(param, pick)| {
             let v: Vec<(f64, f64, f64)> = ok
                 .iter()
-                .filter_map(|t| t.estimate.as_ref().and_then(|e| pick(t, e)))
+                .filter_map(|t| t.estimate().and_then(|e| pick(t, e)))
                 .filter(|(_, s, _)| *s > 0.0 && s.is_finite())
                 .collect();
             let z: Vec<f64> = v.iter().map(|(e, s, _)| e / s).collect();
@@ -579,46 +1096,74 @@ pub fn aggregate(trials: &[Trial]) -> Report {
         })
         .collect();
 
-    let est_ms: Vec<f64> = trials
+    let floats: Vec<&FloatRun> = trials.iter().filter_map(|t| t.float.as_ref()).collect();
+    let fixeds: Vec<&FixedRun> = trials.iter().filter_map(|t| t.fixed.as_ref()).collect();
+    let est_ms: Vec<f64> = floats
         .iter()
-        .filter(|t| t.candidate.is_some())
-        .map(|t| 1e3 * t.estimate_s)
+        .filter(|f| f.candidate.is_some())
+        .map(|f| 1e3 * f.estimate_s)
         .collect();
-    let det_ms: Vec<f64> = trials.iter().map(|t| 1e3 * t.detect_s).collect();
+    let det_ms: Vec<f64> = floats.iter().map(|f| 1e3 * f.detect_s).collect();
+    let float_ms: Vec<f64> = trials
+        .iter()
+        .filter_map(|t| t.engine_s(Engine::Float))
+        .map(|s| 1e3 * s)
+        .collect();
+    let fixed_ms: Vec<f64> = fixeds.iter().map(|f| 1e3 * f.s).collect();
+    let fixed_per_candidate_ms: Vec<f64> = fixeds
+        .iter()
+        .filter(|f| f.counts.estimated > 0)
+        .map(|f| 1e3 * f.s / f64::from(f.counts.estimated))
+        .collect();
     let offsets: Vec<f64> = trials
         .iter()
         .filter_map(|t| {
-            t.candidate
-                .map(|(x, y)| (x - t.truth.pose.x).hypot(y - t.truth.pose.y))
+            let (x, y) = t.float.as_ref()?.candidate?;
+            Some((x - t.truth.pose.x).hypot(y - t.truth.pose.y))
         })
         .collect();
     let crlb = (|| {
         Some(CrlbMeans {
-            std_x: crlb_of(|c| c.std_x)?,
-            std_y: crlb_of(|c| c.std_y)?,
-            std_theta_deg: crlb_of(|c| c.std_theta_deg)?,
-            std_d: crlb_of(|c| c.std_d)?,
+            std_x: crlb_mean(&ok, |c| c.std_x)?,
+            std_y: crlb_mean(&ok, |c| c.std_y)?,
+            std_theta_deg: crlb_mean(&ok, |c| c.std_theta_deg)?,
+            std_d: crlb_mean(&ok, |c| c.std_d)?,
             mean_pos_err: crlb_pos?,
             mean_rot_err_deg: crlb_rot?,
             mean_rel_d_err: crlb_scale?,
         })
     })();
+    let no_estimate_no_candidate = trials
+        .iter()
+        .filter(|t| t.outcome() == Outcome::NoEstimate)
+        .filter_map(|t| t.fixed.as_ref())
+        .filter(|f| f.error.is_none() && f.counts.candidates() == 0)
+        .count();
     Report {
+        engine,
         trials: trials.len(),
         estimated: ok.len(),
         detector_misses: count(Outcome::DetectorMiss),
         rejected: count(Outcome::Rejected),
+        no_estimate: count(Outcome::NoEstimate),
+        no_estimate_no_candidate,
+        engine_errors: fixeds.iter().filter(|f| f.error.is_some()).count(),
         std_missing: ok
             .iter()
-            .filter(|t| t.estimate.is_some_and(|e| e.std.is_none()))
+            .filter(|t| t.estimate().is_some_and(|e| e.std.is_none()))
             .count(),
         crlb_missing: ok.iter().filter(|t| t.crlb.is_none()).count(),
         candidate_offset: Summary::of(&offsets),
         steps,
         calibration,
+        float_traced: floats.iter().any(|f| f.traced),
         estimate_ms: Summary::of(&est_ms),
         detect_ms: Summary::of(&det_ms),
+        float_ms: Summary::of(&float_ms),
+        fixed_ms: Summary::of(&fixed_ms),
+        fixed_per_candidate_ms: Summary::of(&fixed_per_candidate_ms),
         crlb,
+        comparison: compare(trials),
     }
 }
 
@@ -668,7 +1213,9 @@ impl EstimateRecord {
 pub struct TrialRecord {
     /// Trial index (the RNG stream).
     pub trial: usize,
-    /// How it ended.
+    /// The engine under test.
+    pub engine: Engine,
+    /// How the engine under test ended.
     pub outcome: Outcome,
     /// Window side, px.
     pub window: usize,
@@ -676,27 +1223,37 @@ pub struct TrialRecord {
     pub truth: TruthMarker,
     /// True diameter, px.
     pub truth_d: f64,
-    /// Detector candidates in the window.
-    pub n_candidates: usize,
-    /// The candidate the estimate started from, `[x, y]`.
+    /// Float detector candidates in the window (`None`: the float engine did
+    /// not run).
+    pub n_candidates: Option<usize>,
+    /// The float candidate the float estimate started from, `[x, y]`.
     pub candidate: Option<[f64; 2]>,
-    /// The estimate.
+    /// The estimate of the engine under test.
     pub estimate: Option<EstimateRecord>,
+    /// The other engine's estimate, when both ran.
+    pub other_estimate: Option<EstimateRecord>,
     /// Cramér–Rao figures of the truth.
     pub crlb: Option<CrlbFigures>,
-    /// Each traced step's `l2` and errors, in trace order, then `final`.
+    /// Each traced step's `l2` and errors, in trace order, then `final`
+    /// (only `final` for the fixed engine).
     pub steps: Vec<StepRecord>,
-    /// Detector wall time, ms.
-    pub detect_ms: f64,
-    /// `estimate_at` wall time, ms.
-    pub estimate_ms: f64,
+    /// Float detector wall time, ms.
+    pub detect_ms: Option<f64>,
+    /// Float `estimate_at` wall time, ms.
+    pub estimate_ms: Option<f64>,
+    /// Fixed pipeline wall time on the window, ms.
+    pub fixed_ms: Option<f64>,
+    /// The fixed pipeline's counters.
+    pub fixed_counts: Option<FixedCounts>,
+    /// Why the fixed pipeline refused the window.
+    pub fixed_error: Option<String>,
 }
 
 impl TrialRecord {
     /// The record of a trial.
     pub fn from_trial(t: &Trial) -> Self {
         let mut steps: Vec<StepRecord> = t
-            .trace
+            .trace()
             .iter()
             .map(|s| StepRecord {
                 step: s.step.clone(),
@@ -704,26 +1261,39 @@ impl TrialRecord {
                 err: PoseErrors::between(&s.params, &t.truth),
             })
             .collect();
-        if let Some(e) = &t.estimate {
+        if let Some(e) = t.estimate() {
             steps.push(StepRecord {
                 step: FINAL_STEP.into(),
                 l2: e.l2,
                 err: PoseErrors::between(&e.params, &t.truth),
             });
         }
+        let both = t.float.is_some() && t.fixed.is_some();
         TrialRecord {
             trial: t.index,
+            engine: t.engine,
             outcome: t.outcome(),
             window: t.window,
             truth: TruthMarker::from_params(&t.truth),
             truth_d: t.truth.pose.diameter(),
-            n_candidates: t.n_candidates,
-            candidate: t.candidate.map(|(x, y)| [x, y]),
-            estimate: t.estimate.as_ref().map(EstimateRecord::from_estimate),
+            n_candidates: t.float.as_ref().map(|f| f.n_candidates),
+            candidate: t
+                .float
+                .as_ref()
+                .and_then(|f| f.candidate)
+                .map(|(x, y)| [x, y]),
+            estimate: t.estimate().map(EstimateRecord::from_estimate),
+            other_estimate: both
+                .then(|| t.estimate_of(t.engine.other()))
+                .flatten()
+                .map(EstimateRecord::from_estimate),
             crlb: t.crlb,
             steps,
-            detect_ms: 1e3 * t.detect_s,
-            estimate_ms: 1e3 * t.estimate_s,
+            detect_ms: t.float.as_ref().map(|f| 1e3 * f.detect_s),
+            estimate_ms: t.float.as_ref().map(|f| 1e3 * f.estimate_s),
+            fixed_ms: t.fixed.as_ref().map(|f| 1e3 * f.s),
+            fixed_counts: t.fixed.as_ref().map(|f| f.counts),
+            fixed_error: t.fixed.as_ref().and_then(|f| f.error.clone()),
         }
     }
 }
@@ -731,6 +1301,7 @@ impl TrialRecord {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use quadmark_host::reference::crlb::PoseStd;
     use quadmark_host::reference::model::{Contrast, Pose};
 
     fn params(x: f64, theta_deg: f64, d: f64) -> Params {
@@ -754,22 +1325,23 @@ mod tests {
         }
     }
 
-    fn trial(trace: Vec<StepSnapshot>, est: Option<Params>) -> Trial {
+    fn est(p: Params) -> Estimate {
+        Estimate {
+            params: p,
+            l2: 1.0,
+            std: None,
+            n_pixels: 100,
+            r2: 0.9,
+        }
+    }
+
+    fn trial(trace: Vec<StepSnapshot>, est_p: Option<Params>) -> Trial {
         let truth = params(10.0, 30.0, 40.0);
         Trial {
             index: 0,
             window: 64,
             truth,
-            n_candidates: 1,
-            candidate: Some((10.0, 0.0)),
-            estimate: est.map(|p| Estimate {
-                params: p,
-                l2: 1.0,
-                std: None,
-                n_pixels: 100,
-                r2: 0.9,
-            }),
-            trace,
+            engine: Engine::Float,
             crlb: Some(CrlbFigures {
                 std_x: 0.1,
                 std_y: 0.1,
@@ -779,9 +1351,47 @@ mod tests {
                 mean_rot_err_deg: 0.16,
                 mean_rel_d_err: 0.002,
             }),
-            detect_s: 0.001,
-            estimate_s: 0.01,
+            float: Some(FloatRun {
+                n_candidates: 1,
+                candidate: Some((10.0, 0.0)),
+                estimate: est_p.map(est),
+                traced: true,
+                trace,
+                detect_s: 0.001,
+                estimate_s: 0.01,
+            }),
+            fixed: None,
         }
+    }
+
+    /// A fixed-engine trial: `fixed` its estimate (`candidates` pipeline
+    /// candidates), `float` the compared reference's.
+    fn fixed_trial(fixed: Option<Params>, candidates: u16, float: Option<Params>) -> Trial {
+        let mut t = trial(vec![], float);
+        t.engine = Engine::Fixed;
+        if let Some(f) = t.float.as_mut() {
+            f.traced = false;
+            if let Some(e) = f.estimate.as_mut() {
+                e.std = Some(PoseStd {
+                    x: 0.03,
+                    y: 0.04,
+                    theta_deg: 0.5,
+                    d: 0.2,
+                });
+            }
+        }
+        t.fixed = Some(FixedRun {
+            estimate: fixed.map(est),
+            counts: FixedCounts {
+                estimated: candidates,
+                rejected: candidates - u16::from(fixed.is_some()),
+                reported: u16::from(fixed.is_some()),
+                ..FixedCounts::default()
+            },
+            error: None,
+            s: 0.002,
+        });
+        t
     }
 
     #[test]
@@ -840,7 +1450,9 @@ mod tests {
         );
         let rejected = trial(vec![snap("grid", truth, 9.0)], None);
         let mut miss = trial(vec![], None);
-        miss.candidate = None;
+        if let Some(f) = miss.float.as_mut() {
+            f.candidate = None;
+        }
         let r = aggregate(&[good, better, rejected, miss]);
         assert_eq!(
             (r.trials, r.estimated, r.rejected, r.detector_misses),
@@ -864,5 +1476,69 @@ mod tests {
         assert_eq!(r.estimate_ms.unwrap().n, 3);
         assert_eq!(r.detect_ms.unwrap().n, 4);
         assert!((r.crlb.unwrap().mean_pos_err - 0.125).abs() < 1e-12);
+    }
+
+    #[test]
+    fn fixed_engine_has_one_step_and_counts_no_estimates() {
+        let truth = params(10.0, 30.0, 40.0);
+        let a = fixed_trial(
+            Some(params(10.3, 31.0, 40.4)),
+            1,
+            Some(params(10.0, 30.0, 40.0)),
+        );
+        let b = fixed_trial(Some(params(10.1, 29.0, 39.6)), 2, None);
+        let rejected = fixed_trial(None, 1, Some(truth));
+        let missed = fixed_trial(None, 0, None);
+        let names = step_names(&[a.clone(), b.clone()]);
+        assert_eq!(names, [FINAL_STEP]);
+        assert_eq!(rejected.outcome(), Outcome::NoEstimate);
+        assert_eq!(a.outcome(), Outcome::Estimated);
+        let r = aggregate(&[a, b, rejected, missed]);
+        assert_eq!(r.engine, Engine::Fixed);
+        assert_eq!(
+            (r.estimated, r.no_estimate, r.detector_misses, r.rejected),
+            (2, 2, 0, 0)
+        );
+        assert_eq!(r.no_estimate_no_candidate, 1);
+        assert_eq!(r.steps.len(), 1);
+        assert_eq!(r.steps[0].step, FINAL_STEP);
+        assert!((r.steps[0].pos.unwrap().mean - 0.2).abs() < 1e-12);
+        assert!(!r.float_traced);
+        assert_eq!(r.fixed_ms.unwrap().n, 4);
+        assert_eq!(r.float_ms.unwrap().n, 4);
+
+        let c = r.comparison.unwrap();
+        assert_eq!(
+            (c.trials, c.both, c.fixed_only, c.float_only, c.neither),
+            (4, 1, 1, 1, 1)
+        );
+        let row = |q: &str| {
+            c.rows
+                .iter()
+                .find(|r| r.quantity == q)
+                .unwrap()
+                .summary
+                .unwrap()
+        };
+        assert!((row("centre distance").max - 0.3).abs() < 1e-12);
+        assert!((row("rotation").median - 1.0).abs() < 1e-9);
+        assert!((row("diameter").p99 - 0.4).abs() < 1e-9);
+        // hypot(0.03, 0.04) = 0.05: 0.3 px is 6 std.
+        assert!((row("centre distance / hypot(std x, std y)").max - 6.0).abs() < 1e-9);
+        assert!((row("rotation / std theta").max - 2.0).abs() < 1e-9);
+        assert!((row("diameter / std d").max - 2.0).abs() < 1e-9);
+        let bias = c.bias.unwrap();
+        assert!((bias[0] - 0.3).abs() < 1e-12 && bias[1].abs() < 1e-12);
+        assert!((bias[2] - 1.0).abs() < 1e-9 && (bias[3] - 0.4).abs() < 1e-9);
+        assert_eq!(c.engines[0].engine, Engine::Fixed);
+        assert_eq!((c.engines[0].n, c.engines[1].n), (1, 1));
+        assert!((c.engines[0].crlb_ratio_pos.unwrap() - 2.4).abs() < 1e-9);
+        assert_eq!(c.engines[1].pos.unwrap().max, 0.0);
+    }
+
+    #[test]
+    fn no_comparison_without_both_engines() {
+        let t = trial(vec![], Some(params(10.0, 30.0, 40.0)));
+        assert!(aggregate(&[t]).comparison.is_none());
     }
 }

@@ -1,6 +1,6 @@
 //! The Monte Carlo [`Report`] as markdown tables (`summary.md`, and stdout).
 
-use crate::montecarlo::{McConfig, Report, FINAL_STEP, GROSS_SCALE_ERROR};
+use crate::montecarlo::{Comparison, Engine, McConfig, Report, FINAL_STEP, GROSS_SCALE_ERROR};
 use crate::stats::Summary;
 use std::fmt::Write;
 
@@ -20,7 +20,11 @@ fn pct(v: Option<f64>, digits: usize) -> String {
 pub fn markdown(cfg: &McConfig, r: &Report, command: &str) -> String {
     let mut s = String::new();
     // Writing to a String cannot fail; the results are ignored deliberately.
-    let _ = writeln!(s, "# quadmark Monte Carlo (seed paper §7, Figs 14–19)\n");
+    let _ = writeln!(
+        s,
+        "# quadmark Monte Carlo (seed paper §7, Figs 14–19): {} engine\n",
+        r.engine
+    );
     let _ = writeln!(s, "```\n{command}\n```\n");
     let _ = writeln!(
         s,
@@ -36,18 +40,51 @@ pub fn markdown(cfg: &McConfig, r: &Report, command: &str) -> String {
         cfg.window_side(),
         cfg.seed
     );
+    let engine_line = match r.engine {
+        Engine::Float => "Engine: `float`, the f64 reference: its detector on the window, the \
+             candidate nearest the window centre, `estimate_at` with a step trace."
+            .to_string(),
+        Engine::Fixed => format!(
+            "Engine: `fixed`, the firmware pipeline (`estimate_frame_fixed` on the window, \
+             diameters {}..{} px, at most {} estimates); the reported marker nearest the \
+             window centre is the estimate. The pipeline has no step trace: `{FINAL_STEP}` \
+             is its only step.",
+            cfg.d_min, cfg.d_max, cfg.max_estimates
+        ),
+    };
+    let _ = writeln!(s, "{engine_line}\n");
+    match r.engine {
+        Engine::Float => {
+            let _ = writeln!(
+                s,
+                "Outcomes: **{} estimated**, {} detector misses (no candidate in the window), \
+                 {} rejected by the estimator, of {} trials. Misses and rejections are \
+                 excluded from every error statistic below.",
+                r.estimated, r.detector_misses, r.rejected, r.trials
+            );
+        }
+        Engine::Fixed => {
+            let _ = writeln!(
+                s,
+                "Outcomes: **{} estimated**, {} with no estimate, of {} trials. The fixed \
+                 engine runs its own detector inside the pipeline, so its detector misses \
+                 and its rejections are counted together as *no estimate* (by the \
+                 pipeline's own counters, {} of them had no detector candidate at all, \
+                 the rest were rejected by its acceptance test; {} windows refused by the \
+                 pipeline). No-estimate trials are excluded from every error statistic below.",
+                r.estimated, r.no_estimate, r.trials, r.no_estimate_no_candidate, r.engine_errors
+            );
+        }
+    }
     let _ = writeln!(
         s,
-        "Outcomes: **{} estimated**, {} detector misses (no candidate in the window), \
-         {} rejected by the estimator, of {} trials. Misses and rejections are \
-         excluded from every error statistic below. Estimated trials without a \
-         `std`: {}; without a CRLB (singular information): {}.\n",
-        r.estimated, r.detector_misses, r.rejected, r.trials, r.std_missing, r.crlb_missing
+        "Estimated trials without a `std`: {}; without a CRLB (singular information): {}.\n",
+        r.std_missing, r.crlb_missing
     );
     if let Some(o) = r.candidate_offset {
         let _ = writeln!(
             s,
-            "Detector candidate to true centre: median {:.2} px, p95 {:.2} px, max {:.2} px.\n",
+            "Float detector candidate to true centre: median {:.2} px, p95 {:.2} px, max {:.2} px.\n",
             o.median, o.p95, o.max
         );
     }
@@ -182,6 +219,10 @@ pub fn markdown(cfg: &McConfig, r: &Report, command: &str) -> String {
         );
     }
 
+    if let Some(c) = &r.comparison {
+        comparison(&mut s, c);
+    }
+
     let _ = writeln!(s, "\n## Run time per marker\n");
     let _ = writeln!(
         s,
@@ -201,7 +242,119 @@ pub fn markdown(cfg: &McConfig, r: &Report, command: &str) -> String {
             );
         }
     };
-    row(&mut s, "`estimate_at` (with trace)", r.estimate_ms);
-    row(&mut s, "detector, whole window", r.detect_ms);
+    if r.fixed_ms.is_some() {
+        row(
+            &mut s,
+            "fixed: `estimate_frame_fixed` on the window (detector included)",
+            r.fixed_ms,
+        );
+        row(
+            &mut s,
+            "fixed: per candidate estimated (window time / candidates the pipeline estimated)",
+            r.fixed_per_candidate_ms,
+        );
+    }
+    if r.float_ms.is_some() {
+        let trace = if r.float_traced {
+            "with trace"
+        } else {
+            "no trace"
+        };
+        row(
+            &mut s,
+            &format!("float: detector + `estimate_at` on the window ({trace})"),
+            r.float_ms,
+        );
+        row(
+            &mut s,
+            &format!("float: `estimate_at` ({trace})"),
+            r.estimate_ms,
+        );
+        row(&mut s, "float: detector, whole window", r.detect_ms);
+    }
+    if let (Some(a), Some(b)) = (r.fixed_ms, r.float_ms) {
+        let _ = writeln!(
+            s,
+            "\nfixed / float (whole window): median {:.2}, p95 {:.2}, max {:.2}. The \
+             float engine estimates only the candidate nearest the window centre; the \
+             fixed pipeline estimates every candidate its detector confirms (up to \
+             its budget), so a window with look-alike candidates costs it several \
+             estimates.",
+            a.median / b.median,
+            a.p95 / b.p95,
+            a.max / b.max
+        );
+    }
     s
+}
+
+/// The "fixed vs float" section.
+fn comparison(s: &mut String, c: &Comparison) {
+    let _ = writeln!(s, "\n## fixed vs float\n");
+    let _ = writeln!(
+        s,
+        "Both engines on the same {} images: both estimated {}, only fixed {}, only \
+         float {}, neither {}. Differences `|fixed - float|` of the final estimates \
+         over the {} trials both estimated: centre = Euclidean distance, rotation \
+         folded with `rotation_error_deg` into [0, 90] deg, d = `sx + sy`; then the \
+         same over the float reference's reported std (the centre over \
+         `hypot(std x, std y)`).\n",
+        c.trials, c.both, c.fixed_only, c.float_only, c.neither, c.both
+    );
+    let _ = writeln!(s, "| quantity | unit | n | p50 | p99 | max | mean |");
+    let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|");
+    for row in &c.rows {
+        let v = row.summary;
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            row.quantity,
+            row.unit,
+            v.map_or(0, |v| v.n),
+            f(v.map(|v| v.median), 4),
+            f(v.map(|v| v.p99), 4),
+            f(v.map(|v| v.max), 4),
+            f(v.map(|v| v.mean), 4),
+        );
+    }
+    if let Some([x, y, th, d]) = c.bias {
+        let _ = writeln!(
+            s,
+            "\nMean signed difference fixed - float: x {x:+.4} px, y {y:+.4} px, \
+             theta {th:+.4} deg, d {d:+.4} px.\n"
+        );
+    }
+    let _ = writeln!(
+        s,
+        "Each engine's final errors on the {} trials both estimated (CRLB ratios \
+         over the same trials):\n",
+        c.both
+    );
+    let _ = writeln!(
+        s,
+        "| engine | n | pos mean | pos p95 | rot mean | rot p95 | scale mean % | scale max % | > {:.0} % | CRLB ratio pos | CRLB ratio rot | CRLB ratio scale |",
+        100.0 * GROSS_SCALE_ERROR
+    );
+    let _ = writeln!(
+        s,
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    );
+    for e in &c.engines {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            e.engine,
+            e.n,
+            f(e.pos.map(|v| v.mean), 4),
+            f(e.pos.map(|v| v.p95), 4),
+            f(e.rot.map(|v| v.mean), 3),
+            f(e.rot.map(|v| v.p95), 3),
+            pct(e.scale.map(|v| v.mean), 3),
+            pct(e.scale.map(|v| v.max), 3),
+            e.scale_gross,
+            f(e.crlb_ratio_pos, 2),
+            f(e.crlb_ratio_rot, 2),
+            f(e.crlb_ratio_scale, 2),
+        );
+    }
 }

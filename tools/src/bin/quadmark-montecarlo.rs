@@ -1,17 +1,19 @@
 //! `quadmark-montecarlo`: the seed paper's Monte Carlo test (§7, Figs 14–19)
-//! on the f64 reference estimator. Prints the summary tables and writes
-//! `summary.md`, `trials.jsonl`, `report.json` and SVG figures into `--out`.
+//! on the f64 reference estimator (`--engine float`) or the fixed-point
+//! firmware pipeline (`--engine fixed`, always compared with the reference on
+//! the same images). Prints the summary tables and writes `summary.md`,
+//! `trials.jsonl`, `report.json` and SVG figures into `--out`.
 
 use anyhow::{ensure, Context, Result};
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
 use quadmark_host::reference::estimator::EstimatorConfig;
-use quadmark_tools::montecarlo::{run, McConfig};
+use quadmark_tools::montecarlo::{run, Engine, McConfig};
 use quadmark_tools::output::write_run;
 use std::path::PathBuf;
 use std::time::Instant;
 
-/// Monte Carlo accuracy test of the reference estimator (seed paper §7).
+/// Monte Carlo accuracy test of the estimators (seed paper §7).
 #[derive(Debug, Parser)]
 #[command(version, about)]
 struct Args {
@@ -42,6 +44,17 @@ struct Args {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// The engine under test: the f64 reference or the fixed-point firmware
+    /// pipeline (which has no step trace: only the final step is reported).
+    #[arg(long, value_enum, default_value_t = Engine::Float)]
+    engine: Engine,
+    /// Also run the other engine on every image and report the fixed-vs-float
+    /// agreement (always on with --engine fixed).
+    #[arg(long)]
+    compare: bool,
+    /// Most estimates the fixed pipeline makes per window.
+    #[arg(long, default_value_t = 8)]
+    max_estimates: u16,
 }
 
 fn main() -> Result<()> {
@@ -69,6 +82,7 @@ fn main() -> Result<()> {
             .build_global()
             .context("cannot start the worker threads")?;
     }
+    ensure!(args.max_estimates > 0, "--max-estimates must be at least 1");
     let mut estimator = EstimatorConfig::for_diameters(args.d_min, args.d_max);
     if let Some(k) = args.passes {
         estimator.refine.passes = k;
@@ -81,7 +95,16 @@ fn main() -> Result<()> {
         aniso: args.aniso,
         seed: args.seed,
         estimator,
+        engine: args.engine,
+        compare: args.compare || args.engine == Engine::Fixed,
+        max_estimates: args.max_estimates,
     };
+    cfg.check().with_context(|| {
+        format!(
+            "fixed-point engine, diameters {}..{} px",
+            cfg.d_min, cfg.d_max
+        )
+    })?;
     let command = std::env::args().collect::<Vec<_>>().join(" ");
 
     let bar = ProgressBar::new(cfg.trials as u64);
@@ -91,7 +114,7 @@ fn main() -> Result<()> {
             .progress_chars("=> "),
     );
     let t0 = Instant::now();
-    let trials = run(&cfg, &|| bar.inc(1));
+    let trials = run(&cfg, &|| bar.inc(1)).context("cannot start the worker threads")?;
     bar.finish_and_clear();
     let wall = t0.elapsed().as_secs_f64();
 
