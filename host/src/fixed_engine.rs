@@ -8,6 +8,7 @@ use crate::reference::estimator::Estimate;
 use crate::reference::model::{Contrast, Params, Pose};
 use quadmark_firmware::format::Length;
 use quadmark_firmware::pipeline::{FrameStats, Marker, Pipeline, PipelineConfig};
+use quadmark_firmware::refine::Fit;
 
 /// Widest frame the host build of the pipeline takes, samples.
 pub const MAX_WIDTH: usize = 2048;
@@ -52,16 +53,16 @@ impl From<quadmark_firmware::error::Error> for FixedEngineError {
     }
 }
 
-/// A firmware marker in host units.
-pub fn to_estimate(m: &Marker) -> Estimate {
-    let f = &m.fit;
-    let p = &f.params;
-    let deg_per_lsb = 180.0 / 4_294_967_296.0;
-    let params = Params {
+/// Firmware parameters in host units (`theta` in radians, `Yb`/`Yw` as
+/// intensities `0..1`).
+pub fn params_from_fixed(p: &quadmark_firmware::model::Params) -> Params {
+    // FineAngle: 2^32 LSB = 180 degrees.
+    let rad_per_lsb = std::f64::consts::PI / 4_294_967_296.0;
+    Params {
         pose: Pose {
             x: p.pose.x.to_num(),
             y: p.pose.y.to_num(),
-            theta: (f64::from(p.pose.theta.0) * deg_per_lsb).to_radians(),
+            theta: f64::from(p.pose.theta.0) * rad_per_lsb,
             sx: p.pose.sx.to_num(),
             sy: p.pose.sy.to_num(),
         },
@@ -71,9 +72,13 @@ pub fn to_estimate(m: &Marker) -> Estimate {
             xw: p.contrast.xw.to_num(),
             yw: p.contrast.yw.to_num::<f64>() / 255.0,
         },
-    };
+    }
+}
+
+/// A firmware fit in host units.
+pub fn fit_to_estimate(f: &Fit) -> Estimate {
     Estimate {
-        params,
+        params: params_from_fixed(&f.params),
         l2: f.l2.to_num(),
         std: f.std.map(|s| PoseStd {
             x: s.x.to_num(),
@@ -84,6 +89,11 @@ pub fn to_estimate(m: &Marker) -> Estimate {
         n_pixels: f.n_pixels as usize,
         r2: f.r2.to_num(),
     }
+}
+
+/// A firmware marker in host units.
+pub fn to_estimate(m: &Marker) -> Estimate {
+    fit_to_estimate(&m.fit)
 }
 
 /// Run the firmware pipeline on `img`, markers of diameter `d_min..=d_max`

@@ -135,7 +135,7 @@ use quadmark_host::reference::crlb::{crlb, Crlb};
 use quadmark_host::reference::detect::detect;
 use quadmark_host::reference::estimator::{estimate_at, Estimate, EstimatorConfig};
 use quadmark_host::reference::grid::{search as ref_grid, search_scale as ref_scale};
-use quadmark_host::reference::model::{rotation_error_deg, Contrast, Params};
+use quadmark_host::reference::model::{rotation_error_deg, Params};
 use quadmark_host::reference::refine::ImageView;
 use quadmark_host::synth::{random_marker, render_single, ContrastRange, SceneConfig};
 use std::time::Instant;
@@ -170,21 +170,7 @@ fn to_fx(p: &Params) -> FxParams {
 }
 
 fn from_fx(p: &FxParams) -> Params {
-    Params {
-        pose: Pose {
-            x: p.pose.x.to_num(),
-            y: p.pose.y.to_num(),
-            theta: fine_to_rad(p.pose.theta),
-            sx: p.pose.sx.to_num(),
-            sy: p.pose.sy.to_num(),
-        },
-        contrast: Contrast {
-            xb: p.contrast.xb.to_num(),
-            yb: p.contrast.yb.to_num::<f64>() / 255.0,
-            xw: p.contrast.xw.to_num(),
-            yw: p.contrast.yw.to_num::<f64>() / 255.0,
-        },
-    }
+    quadmark_host::fixed_engine::params_from_fixed(p)
 }
 
 /// Position, rotation (deg) and relative diameter error of `e` against `t`.
