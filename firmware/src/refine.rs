@@ -215,7 +215,9 @@ pub struct RefineConfig {
 impl RefineConfig {
     /// Defaults for markers of diameter `d_min..=d_max` px: semi-axes within
     /// `[0.4 d_min, 0.6 d_max]`, centre within 3 px of the start, 2 passes of
-    /// 8 Gauss–Newton iterations and 40 generations.
+    /// 8 Gauss–Newton iterations and 8 generations (the Monte Carlo shows the
+    /// evolutionary step changes no error measurably after Gauss–Newton;
+    /// the paper used 1000 with a weaker gradient step).
     ///
     /// # Work bound
     /// Constant: two multiplications.
@@ -223,7 +225,7 @@ impl RefineConfig {
         RefineConfig {
             passes: 2,
             gn_iters: 8,
-            es_gens: 40,
+            es_gens: 8,
             mutation_prob: MUTATION_PROB_03,
             mutation_scale: EsScale::lit("2"),
             seed: 0x5eed,
