@@ -43,7 +43,7 @@ use crate::stats::{self, Summary};
 use quadmark_firmware::pipeline::FrameStats;
 use quadmark_host::fixed_engine::{estimate_frame_fixed, FixedEngineError};
 use quadmark_host::gray::Gray8;
-use quadmark_host::output::{MarkerRecord, StdRecord, TruthMarker};
+use quadmark_host::output::{MarkerRecord, TruthMarker};
 use quadmark_host::reference::crlb::crlb;
 use quadmark_host::reference::detect::detect;
 use quadmark_host::reference::estimator::{estimate_at, Estimate, EstimatorConfig, StepSnapshot};
@@ -1184,24 +1184,10 @@ pub struct EstimateRecord {
 impl EstimateRecord {
     /// From an estimate.
     pub fn from_estimate(e: &Estimate) -> Self {
-        let (p, c) = (&e.params.pose, &e.params.contrast);
         EstimateRecord {
-            marker: MarkerRecord {
-                x: p.x,
-                y: p.y,
-                theta_deg: p.theta_deg(),
-                sx: p.sx,
-                sy: p.sy,
-                contrast: [c.xb, c.yb, c.xw, c.yw],
-                l2: e.l2,
-                std: e.std.map(|s| StdRecord {
-                    x: s.x,
-                    y: s.y,
-                    theta_deg: s.theta_deg,
-                    d: s.d,
-                }),
-            },
-            d: p.diameter(),
+            // The MARKER.md §5 record, as `quadmark detect` writes it.
+            marker: quadmark_host::report::marker_record(e),
+            d: e.params.pose.diameter(),
             n_pixels: e.n_pixels,
             r2: e.r2,
         }

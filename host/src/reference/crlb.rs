@@ -120,21 +120,32 @@ fn information(params: &Params, set: &FitSet) -> Option<super::refine::Mat9> {
 pub fn erfc(x: f64) -> f64 {
     let z = x.abs();
     let t = 1.0 / (1.0 + 0.5 * z);
-    let poly = -z * z - 1.265_512_23
-        + t * (1.000_023_68
-            + t * (0.374_091_96
-                + t * (0.096_784_18
-                    + t * (-0.186_288_06
-                        + t * (0.278_868_07
-                            + t * (-1.135_203_98
-                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
-    let r = t * poly.exp();
+    // Horner from the highest coefficient down; the constant term is -z^2 + C0.
+    let tail = ERFC_COEFFS[1..]
+        .iter()
+        .rev()
+        .fold(0.0, |acc, &c| c + t * acc);
+    let r = t * (-z * z + ERFC_COEFFS[0] + t * tail).exp();
     if x >= 0.0 {
         r
     } else {
         2.0 - r
     }
 }
+
+/// Coefficients of the Chebyshev fit in `erfc` (Numerical Recipes `erfcc`).
+const ERFC_COEFFS: [f64; 10] = [
+    -1.265_512_23,
+    1.000_023_68,
+    0.374_091_96,
+    0.096_784_18,
+    -0.186_288_06,
+    0.278_868_07,
+    -1.135_203_98,
+    1.488_515_87,
+    -0.822_152_23,
+    0.170_872_77,
+];
 
 fn phi_cdf(z: f64) -> f64 {
     0.5 * erfc(-z / std::f64::consts::SQRT_2)
