@@ -7,6 +7,6 @@ pub mod output;
 pub mod overlay;
 pub mod pgm;
 pub mod reference;
-pub mod source;
 pub mod report;
+pub mod source;
 pub mod synth;

@@ -199,6 +199,40 @@ pub fn render_single<R: Rng>(
     }
 }
 
+/// Render the given markers on a uniform background of reflectance
+/// `background`: `I = C(m + n)` with each marker's contrast curve on the
+/// pixels it touches, the identity elsewhere, 8-bit. Markers later in the
+/// list are painted over earlier ones. The synthetic video source draws its
+/// moving markers with this.
+pub fn render_markers<R: Rng>(
+    rng: &mut R,
+    markers: &[Params],
+    width: usize,
+    height: usize,
+    background: f64,
+    sigma: f64,
+) -> Gray8 {
+    let mut refl = vec![background; width * height];
+    let mut owner = vec![None; width * height];
+    for (k, p) in markers.iter().enumerate() {
+        paint_marker(&mut refl, &mut owner, width, height, &p.pose, k);
+    }
+    let data = refl
+        .iter()
+        .zip(&owner)
+        .map(|(&m, o)| {
+            let n: f64 = StandardNormal.sample(rng);
+            let c = o.map_or(Contrast::IDENTITY, |o: usize| markers[o].contrast);
+            quantise(c.apply(m + sigma * n))
+        })
+        .collect();
+    Gray8 {
+        width,
+        height,
+        data,
+    }
+}
+
 /// `round(255 v)` clamped to `0..=255` (MARKER.md §3).
 pub fn quantise(v: f64) -> u8 {
     (255.0 * v).round().clamp(0.0, 255.0) as u8

@@ -8,7 +8,13 @@
 //! capture to result and count dropped frames.
 
 use crate::gray::Gray8;
+use crate::reference::model::Params;
+use std::path::Path;
 use std::time::Instant;
+
+pub mod files;
+pub mod synthetic;
+pub mod y4m;
 
 /// One frame from a source.
 #[derive(Debug, Clone)]
@@ -83,6 +89,41 @@ pub enum SourceError {
         /// The driver's error.
         detail: String,
     },
+    /// A frame's width and height differ from the first frame's (a folder of
+    /// PGM files of mixed sizes): the stream stops at that frame.
+    #[error(
+        "{frame}: frame {sequence} is {width}x{height}, the stream's frames are {expected_width}x{expected_height}"
+    )]
+    WrongDimensions {
+        /// The frame (its file name).
+        frame: String,
+        /// The frame's sequence number.
+        sequence: u64,
+        /// Its width.
+        width: usize,
+        /// Its height.
+        height: usize,
+        /// The width of the stream's first frame.
+        expected_width: usize,
+        /// The height of the stream's first frame.
+        expected_height: usize,
+    },
+    /// The source holds no frame at all (an empty folder).
+    #[error("{source_name}: no frames: {detail}")]
+    Empty {
+        /// Which source.
+        source_name: String,
+        /// Why (what was looked for).
+        detail: String,
+    },
+    /// The source specification given on the command line is not valid.
+    #[error("source {spec:?}: {detail}")]
+    BadSpec {
+        /// The specification as given.
+        spec: String,
+        /// What is wrong with it.
+        detail: String,
+    },
     /// Any other I/O error, with what was being done.
     #[error("{context}: {error}")]
     Io {
@@ -113,4 +154,91 @@ pub trait FrameSource {
     fn dropped(&self) -> u64 {
         0
     }
+
+    /// The true markers of frame `sequence`, for sources that know them (the
+    /// synthetic one); `None` otherwise.
+    fn truth(&self, sequence: u64) -> Option<Vec<Params>> {
+        let _ = sequence;
+        None
+    }
+}
+
+impl<S: FrameSource + ?Sized> FrameSource for Box<S> {
+    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        (**self).next_frame()
+    }
+    fn describe(&self) -> String {
+        (**self).describe()
+    }
+    fn dropped(&self) -> u64 {
+        (**self).dropped()
+    }
+    fn truth(&self, sequence: u64) -> Option<Vec<Params>> {
+        (**self).truth(sequence)
+    }
+}
+
+/// The I/O error of `path` as a [`SourceError`]: [`SourceError::NotFound`]
+/// when the path does not exist, [`SourceError::Io`] naming it otherwise.
+pub fn io_error(path: &Path, error: std::io::Error) -> SourceError {
+    if error.kind() == std::io::ErrorKind::NotFound {
+        SourceError::NotFound(path.display().to_string())
+    } else {
+        SourceError::Io {
+            context: path.display().to_string(),
+            error,
+        }
+    }
+}
+
+/// Open a frame source from its command-line specification:
+///
+/// | spec | source |
+/// |---|---|
+/// | `FILE.pgm` | one binary PGM image ([`files::FilesSource`]) |
+/// | `DIR` | every `*.pgm` of the folder, sorted by name ([`files::FilesSource`]) |
+/// | `FILE.y4m` | YUV4MPEG2 video, the luma plane ([`y4m::Y4mSource`]) |
+/// | `synthetic[:N][,key=value...]` | moving synthetic markers ([`synthetic::SyntheticSource`], keys in [`synthetic::SyntheticConfig::parse`]) |
+/// | `/dev/videoN` | a V4L2 camera (cargo feature `v4l2` only) |
+///
+/// # Errors
+/// [`SourceError::NotFound`] for a path that does not exist,
+/// [`SourceError::Empty`] for a folder without PGM files,
+/// [`SourceError::BadSpec`] for a malformed `synthetic` spec or a device path
+/// in a build without the `v4l2` feature, and the errors of each source's
+/// `open`.
+pub fn open(spec: &str) -> Result<Box<dyn FrameSource>, SourceError> {
+    if spec == "synthetic" || spec.starts_with("synthetic:") || spec.starts_with("synthetic,") {
+        let cfg = synthetic::SyntheticConfig::parse(spec)?;
+        return Ok(Box::new(synthetic::SyntheticSource::new(cfg)));
+    }
+    if spec.starts_with("/dev/") {
+        return open_device(spec);
+    }
+    let path = Path::new(spec);
+    let meta = std::fs::metadata(path).map_err(|e| io_error(path, e))?;
+    if meta.is_dir() {
+        return Ok(Box::new(files::FilesSource::folder(path)?));
+    }
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase());
+    match ext.as_deref() {
+        Some("y4m") => Ok(Box::new(y4m::Y4mSource::open(path)?)),
+        _ => Ok(Box::new(files::FilesSource::file(path))),
+    }
+}
+
+// V4L2 devices need the `v4l2` cargo feature (its module opens them).
+fn open_device(spec: &str) -> Result<Box<dyn FrameSource>, SourceError> {
+    // The device path is what comes before the first `,key=value`.
+    let device = spec.split(',').next().unwrap_or(spec);
+    let path = Path::new(device);
+    std::fs::metadata(path).map_err(|e| io_error(path, e))?;
+    Err(SourceError::BadSpec {
+        spec: spec.to_string(),
+        detail: "V4L2 devices need a build with the `v4l2` cargo feature \
+                 (cargo build --release -p quadmark-host --features v4l2)"
+            .to_string(),
+    })
 }
