@@ -9,6 +9,7 @@ use clap::{Args, CommandFactory, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use quadmark_host::fixed_engine;
 use quadmark_host::gray::Gray8;
+use quadmark_host::latency::FixedCounters;
 use quadmark_host::output::{FrameRecord, MarkerRecord, TruthMarker, TruthRecord};
 use quadmark_host::reference::estimator::{estimate_frame, EstimatorConfig};
 use quadmark_host::reference::model::Pose;
@@ -18,6 +19,8 @@ use std::io::{self, IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
+
+mod cli;
 
 /// Exit status when at least one input could not be processed (the others were).
 const EXIT_SOME_INPUTS_FAILED: u8 = 2;
@@ -52,6 +55,52 @@ enum Command {
     /// the output folder, prints the JSON line on stdout and a summary
     /// (found, missed, false positives, errors, time) on stderr.
     Demo(DemoArgs),
+    /// Find markers in the frames of any source, live: one JSON line per frame
+    ///
+    /// Sources: FILE.pgm; a folder (its *.pgm files in name order); FILE.y4m
+    /// (YUV4MPEG2, the luma plane); synthetic[:N][,key=value...] (moving
+    /// markers: keys w, h, markers, dmin, dmax, sigma, seed, fps); and, in
+    /// builds with the v4l2 feature, /dev/videoN[,key=value...].
+    ///
+    /// Prints one JSON line per frame on stdout (MARKER.md §5, image = the
+    /// frame's name) as soon as it is done, and about once a second a status
+    /// line on stderr: frames, fps, capture-to-result latency p50/p99/max,
+    /// dropped frames. --stats FILE writes per-frame timing (read, estimate,
+    /// output, latency; the fixed engine's counters) and a histogram SVG.
+    ///
+    /// Bad input: every frame must have the size of the first; a frame of
+    /// another size (a folder of mixed PGM sizes), a truncated or malformed
+    /// file, or a device error stops the stream at that frame with an error
+    /// naming it. The JSON lines of the frames before it are already on
+    /// stdout (each line is flushed as it is written) and the stats file is
+    /// still written; the exit status is then 1.
+    #[command(verbatim_doc_comment)]
+    Stream(cli::stream::StreamArgs),
+    /// Run the fixed-point and the f64 engines on the same frames and compare
+    ///
+    /// Markers are paired by centre (within 0.35 of the f64 diameter). Prints
+    /// one JSON line per frame on stdout: {"image", "fixed", "float",
+    /// "pairs": [{"x", "y", "dx", "dy", "dtheta_deg", "dd"}], "only_fixed",
+    /// "only_float", "truth" (synthetic sources: both engines against the
+    /// ground truth)}, and a summary on stderr: p50/p99/max of |dx|, |dy|,
+    /// |dpos| = hypot(dx, dy), |dtheta| (modulo 180 degrees), |dd|, and the
+    /// markers only one engine found.
+    ///
+    /// Fails (exit status 3) when the p99 of |dpos|, |dtheta| or |dd| exceeds
+    /// its tolerance (--tol-pos 0.02 px, --tol-theta 0.2 deg, --tol-d 0.03 px
+    /// by default: about three times the firmware issue's measured p99 of
+    /// 0.0061 px, 0.058 deg, 0.0093 px at sigma 0.2), when more than
+    /// --tol-missing (1 %) of the markers are found by one engine only, or
+    /// when no marker is found by both. Exit status 1 for a source or engine
+    /// error (the frames before it are reported), 0 when the check passes.
+    #[command(verbatim_doc_comment)]
+    Check(cli::check::CheckArgs),
+    /// Write a printable marker as SVG (exact millimetre size) and PNG (exact
+    /// area-coverage rendering at the given dpi), quiet zone included.
+    ///
+    /// --diameter-mm is the outer diameter d of the black ring; both files are
+    /// the square of side 1.3 d around the white quiet zone (MARKER.md §1).
+    Marker(cli::marker::MarkerArgs),
 }
 
 /// Which pose estimator to run.
@@ -70,24 +119,47 @@ impl Engine {
     /// The fixed-point engine refuses frames or diameter ranges its buffers
     /// do not cover; the message says which.
     fn run(self, img: &Gray8, d_min: f64, d_max: f64) -> Result<Vec<MarkerRecord>, String> {
+        self.run_counted(img, d_min, d_max).map(|(m, _)| m)
+    }
+
+    /// As [`Engine::run`], with the fixed-point engine's counters.
+    ///
+    /// # Errors
+    /// As [`Engine::run`].
+    fn run_counted(
+        self,
+        img: &Gray8,
+        d_min: f64,
+        d_max: f64,
+    ) -> Result<(Vec<MarkerRecord>, Option<FixedCounters>), String> {
         match self {
             Engine::Float => {
                 let cfg = EstimatorConfig::for_diameters(d_min, d_max);
-                Ok(estimate_frame(img, &cfg)
+                let m = estimate_frame(img, &cfg)
                     .iter()
                     .map(report::marker_record)
-                    .collect())
+                    .collect();
+                Ok((m, None))
             }
             Engine::Fixed => {
-                let (est, _) = fixed_engine::estimate_frame_fixed(
+                let (est, stats) = fixed_engine::estimate_frame_fixed(
                     img,
                     d_min,
                     d_max,
                     fixed_engine::CANDIDATES as u16,
                 )
                 .map_err(|e| format!("fixed-point engine, diameters {d_min}..{d_max} px: {e}"))?;
-                Ok(est.iter().map(report::marker_record).collect())
+                let m = est.iter().map(report::marker_record).collect();
+                Ok((m, Some(FixedCounters::from(&stats))))
             }
+        }
+    }
+
+    /// The engine's name on the command line.
+    fn name(self) -> &'static str {
+        match self {
+            Engine::Float => "float",
+            Engine::Fixed => "fixed",
         }
     }
 }
@@ -129,6 +201,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Detect(args) => detect(&args),
         Command::Demo(args) => demo(&args),
+        Command::Stream(args) => cli::stream::run(&args),
+        Command::Check(args) => cli::check::run(&args),
+        Command::Marker(args) => cli::marker::run(&args),
     };
     match result {
         Ok(code) => code,
@@ -142,13 +217,15 @@ fn main() -> ExitCode {
 /// Reject diameters the estimator cannot search, the way clap rejects bad values.
 fn check_diameters(d_min: f64, d_max: f64) {
     if !(d_min.is_finite() && d_max.is_finite() && d_min > 0.0 && d_max >= d_min) {
-        Cli::command()
-            .error(
-                clap::error::ErrorKind::ValueValidation,
-                format!("diameters must satisfy 0 < --d-min <= --d-max (finite), got --d-min {d_min} --d-max {d_max}"),
-            )
-            .exit();
+        usage_error(format!("diameters must satisfy 0 < --d-min <= --d-max (finite), got --d-min {d_min} --d-max {d_max}"));
     }
+}
+
+/// Refuse a bad command-line value the way clap does (message, exit status 2).
+fn usage_error(msg: String) -> ! {
+    Cli::command()
+        .error(clap::error::ErrorKind::ValueValidation, msg)
+        .exit()
 }
 
 /// `Ok(false)` when stdout was closed by the reader (for example `| head`):
