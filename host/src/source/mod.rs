@@ -13,7 +13,12 @@ use std::path::Path;
 use std::time::Instant;
 
 pub mod files;
+pub mod luma;
 pub mod synthetic;
+pub mod timing;
+#[cfg(feature = "v4l2")]
+pub mod v4l2;
+pub mod v4l2_spec;
 pub mod y4m;
 
 /// One frame from a source.
@@ -229,7 +234,13 @@ pub fn open(spec: &str) -> Result<Box<dyn FrameSource>, SourceError> {
     }
 }
 
-// V4L2 devices need the `v4l2` cargo feature (its module opens them).
+// V4L2 devices: the `v4l2` module (cargo feature `v4l2`) opens them.
+#[cfg(feature = "v4l2")]
+fn open_device(spec: &str) -> Result<Box<dyn FrameSource>, SourceError> {
+    Ok(Box::new(v4l2::open(spec, &v4l2::V4l2Options::default())?))
+}
+
+#[cfg(not(feature = "v4l2"))]
 fn open_device(spec: &str) -> Result<Box<dyn FrameSource>, SourceError> {
     // The device path is what comes before the first `,key=value`.
     let device = spec.split(',').next().unwrap_or(spec);
