@@ -58,9 +58,9 @@ enum Command {
     /// Find markers in the frames of any source, live: one JSON line per frame
     ///
     /// Sources: FILE.pgm; a folder (its *.pgm files in name order); FILE.y4m
-    /// (YUV4MPEG2, the luma plane); synthetic[:N][,key=value...] (moving
+    /// (YUV4MPEG2, the luma plane); `synthetic[:N][,key=value...]` (moving
     /// markers: keys w, h, markers, dmin, dmax, sigma, seed, fps); and, in
-    /// builds with the v4l2 feature, /dev/videoN[,key=value...].
+    /// builds with the v4l2 feature, `/dev/videoN[,key=value...]`.
     ///
     /// Prints one JSON line per frame on stdout (MARKER.md §5, image = the
     /// frame's name) as soon as it is done, and about once a second a status

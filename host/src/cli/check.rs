@@ -53,7 +53,7 @@ pub struct CheckArgs {
     #[arg(long, value_name = "N")]
     pub jobs: Option<usize>,
     /// The frame source, as for `stream`: FILE.pgm, a folder, FILE.y4m,
-    /// synthetic[:N][,key=value...] (its ground truth is compared too), /dev/videoN.
+    /// `synthetic[:N][,key=value...]` (its ground truth is compared too), /dev/videoN.
     #[arg(value_name = "SOURCE")]
     pub source: String,
 }

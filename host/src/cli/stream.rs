@@ -37,8 +37,8 @@ pub struct StreamArgs {
     #[arg(long, value_name = "FILE")]
     pub stats: Option<PathBuf>,
     /// The frame source: FILE.pgm, a folder of *.pgm (name order), FILE.y4m,
-    /// synthetic[:N][,w=..,h=..,markers=..,dmin=..,dmax=..,sigma=..,seed=..,fps=..],
-    /// or /dev/videoN[,key=value...] (builds with the v4l2 feature).
+    /// `synthetic[:N][,w=..,h=..,markers=..,dmin=..,dmax=..,sigma=..,seed=..,fps=..]`,
+    /// or `/dev/videoN[,key=value...]` (builds with the v4l2 feature).
     #[arg(value_name = "SOURCE")]
     pub source: String,
 }
