@@ -34,6 +34,10 @@ use std::time::Instant;
 /// The stream header's first word.
 pub const MAGIC: &[u8] = b"YUV4MPEG2";
 
+/// Bytes of a frame's luma reserved before reading it; more is allocated
+/// only as the data arrives.
+const MAX_PREALLOC: usize = 1 << 24;
+
 /// Longest accepted header line (stream or frame), bytes: a guard against a
 /// file that is not YUV4MPEG2 at all being read whole in search of a newline.
 pub const MAX_HEADER: usize = 4096;
@@ -257,20 +261,6 @@ fn read_line<R: BufRead>(
     Ok((line, false))
 }
 
-/// Read into `buf` until it is full or the input ends; the bytes read.
-fn read_full<R: Read>(r: &mut R, buf: &mut [u8]) -> io::Result<usize> {
-    let mut n = 0;
-    while n < buf.len() {
-        match r.read(&mut buf[n..]) {
-            Ok(0) => break,
-            Ok(k) => n += k,
-            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(e),
-        }
-    }
-    Ok(n)
-}
-
 /// A YUV4MPEG2 stream reader over any buffered input.
 #[derive(Debug)]
 pub struct Y4mReader<R> {
@@ -358,14 +348,22 @@ impl<R: BufRead> Y4mReader<R> {
             });
         }
         let (w, h) = (self.header.width, self.header.height);
-        let mut data = vec![0u8; w * h];
         let io = |error| SourceError::Io {
             context: format!("{name}: reading frame {k}"),
             error,
         };
-        let got = read_full(&mut self.input, &mut data).map_err(io)?;
+        // Grow with the data that arrives: a header promising a huge frame
+        // in a short file allocates no more than the file holds.
+        let luma = w * h;
+        let mut data = Vec::with_capacity(luma.min(MAX_PREALLOC));
+        let got = self
+            .input
+            .by_ref()
+            .take(luma as u64)
+            .read_to_end(&mut data)
+            .map_err(io)?;
         let total = self.header.frame_bytes();
-        if got < data.len() {
+        if got < luma {
             return Err(SourceError::Truncated {
                 source_name: name.clone(),
                 detail: format!(
@@ -381,7 +379,7 @@ impl<R: BufRead> Y4mReader<R> {
                 source_name: name.clone(),
                 detail: format!(
                     "frame {k} ends after {} of its {total} bytes (in the chroma planes)",
-                    w * h + skipped as usize
+                    luma + skipped as usize
                 ),
             });
         }
@@ -626,6 +624,15 @@ mod tests {
             let msg = e.to_string();
             assert!(msg.contains("t.y4m") && msg.contains(want), "{cut}: {msg}");
         }
+        // The largest frame the header allows, in a short file: an error,
+        // not a gigabyte allocated up front.
+        let mut huge = format!("YUV4MPEG2 W{0} H{0} C444\nFRAME\n", pgm::MAX_SIDE).into_bytes();
+        huge.extend_from_slice(&[7; 10]);
+        let msg = read_all(&huge).unwrap_err().to_string();
+        assert!(
+            msg.contains("frame 0 ends after 10 of its 3221225472 bytes"),
+            "{msg}"
+        );
         // At a frame boundary the stream just ends.
         assert_eq!(read_all(&full[..header + one]).unwrap().len(), 1);
         assert_eq!(read_all(&full[..header]).unwrap().len(), 0);
