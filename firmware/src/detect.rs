@@ -28,11 +28,21 @@
 //! open (rows past the frame are absent, as in the reference).
 //!
 //! Responses are zero where the ring does not fit (a margin of `r + 1`, as in
-//! the reference): only rows and columns `r + 1 ..= len - r - 2` are evaluated.
-//! As the ring reads box rows `c ± r` only, box rows 0 and `h - 1` (the only
-//! ones where the reference's vertical edge replication matters) are never
-//! read and never formed; columns are clamped exactly as the reference's
-//! `box3` (they too are never read, but cost nothing).
+//! the reference): only rows and columns `r + 1 ..= len - r - 2` are evaluated,
+//! and the other columns of a response row are written as zero. As the ring
+//! reads box rows `c ± r` only, box rows 0 and `h - 1` (the only ones where the
+//! reference's vertical edge replication matters) are never read and never
+//! formed; columns are clamped exactly as the reference's `box3` (they too
+//! are never read, but cost nothing).
+//!
+//! # Evaluation order
+//! Every stage runs as whole-row passes over slices (no per-pixel branch or
+//! bounds check), which a compiler maps to SIMD and an FPGA to a pipeline:
+//! the box sums as three 3-tap passes (one per raw row, the clamped edge
+//! columns apart); the responses by blocks of `BLOCK` (64) columns, one pass
+//! over the 25 shifted box-sum lines accumulating `DR`, `SR`, the ring sum
+//! and the local sum in `u16` (exact: see `responses`), then one pass to `R9`
+//! in `i32`; the suppression as described below. Counters are added per row.
 //!
 //! # Non-maximum suppression
 //! A pixel is a candidate when its response is at least the threshold, larger
@@ -40,17 +50,32 @@
 //! window, and not smaller than every response after it (ties go to the first
 //! in raster order, as in the reference). Out-of-frame neighbours are absent
 //! in the reference; here they read as zero, which is the same because the
-//! threshold is positive ([`DetectConfig`] refuses anything else). The test is
-//! separable and pixel-value independent: per centre row, the column maxima of
-//! the `n` rows above and the `n` rows below, then the windowed row maxima of
-//! those two lines and of the centre row's left and right halves.
+//! threshold is positive ([`DetectConfig`] refuses anything else). For
+//! integers `v >= x` is `v > x - 1`, so the whole test is `v > M` with `M` the
+//! maximum of: the threshold minus one, the responses of the `n` rows above
+//! and of the `n` rows before the pixel in its row, and those of the `n` rows
+//! below and the `n` columns after it, minus one. It is separable and
+//! pixel-value independent; per centre row:
+//! 1. `D` = column maxima of the rows above, and of the rows below minus one
+//!    (passes over up to four rows at a time);
+//! 2. the windowed maxima of `D` over `2n + 1` columns, by passes that widen
+//!    the window up to three times each (`ceil(log3(2n + 1))` passes);
+//! 3. the centre row's left and right halves from its column-pair maxima,
+//!    `ceil(n / 2)` shifted taps a side, folded in (right ones minus one);
+//! 4. `v > max(M, threshold - 1)`, tested 16 columns at a time; the (rare)
+//!    columns that pass become candidates one by one, in column order.
+//!
+//! Columns whose window would reach left of column 0 (only when `n > r + 1`)
+//! are tested one at a time on `D` before step 2.
 //!
 //! # RAM (line buffers)
 //! `W * (2 + 6 L + 8)` bytes for `Detector<W, L, CAP>`: two raw rows (`u8`),
 //! `L` rows of box sums (`u16`), `L` rows of responses (`i32`) and two `i32`
-//! scratch lines of the suppression. `L = 2 max(r, n) + 1`
-//! ([`DetectConfig::lines`]). Plus `CAP` candidates of 12 bytes. See
-//! [`line_buffer_bytes`].
+//! scratch lines of the suppression (steps 1 to 3 ping-pong between them).
+//! `L = 2 max(r, n) + 1` ([`DetectConfig::lines`]). Plus `CAP` candidates of
+//! 12 bytes. See [`line_buffer_bytes`]. The response passes keep their four
+//! `u16` accumulators of `BLOCK` columns on the stack (512 bytes, during
+//! [`Detector::push_row`] only).
 
 use heapless::Vec;
 
@@ -192,8 +217,9 @@ pub const fn line_buffer_bytes(w: usize, lines: usize) -> usize {
 /// Per row pushed: `width` box sums (6 adds each); for rows `r+1..=h-r-2`,
 /// `width - 2r - 2` responses (25 box-sum reads, 13 absolute values, about 50
 /// adds and 4 multiplies each) and, `n` rows later, as many suppression tests
-/// (at most `6n + 2` comparisons each, after `2n` comparisons per column for
-/// the column maxima); the last row adds the suppression of `n` rows. Each
+/// (per column about `2n - 1` maxima for `D`, `2 ceil(log3(2n + 1))` for its
+/// window, `2 ceil(n / 2) + 1` for the centre row and 2 for the test); the
+/// last row adds the suppression of `n` rows. Each
 /// candidate found adds one quadratic peak (2 divisions) and one ordered
 /// insertion (at most `CAP` moves). [`DetectWork::bound`] gives the per-frame
 /// counts, which [`Detector::work`] reproduces whatever the pixels hold.
@@ -210,10 +236,8 @@ pub struct Detector<const W: usize, const L: usize, const CAP: usize> {
     boxes: [[BoxSum; W]; L],
     /// Responses, slot `row % L`.
     resp: [[Response; W]; L],
-    /// Column maxima of the `n` response rows above the centre row.
-    above: [Response; W],
-    /// Column maxima of the `n` response rows below the centre row.
-    below: [Response; W],
+    /// Scratch lines of the suppression (window maxima).
+    scratch: [[Response; W]; 2],
     /// Rows pushed since the last reset.
     rows: u16,
     candidates: Vec<Candidate, CAP>,
@@ -341,8 +365,7 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             raw: [[0; W]; 2],
             boxes: [[0; W]; L],
             resp: [[0; W]; L],
-            above: [0; W],
-            below: [0; W],
+            scratch: [[0; W]; 2],
             rows: 0,
             candidates: Vec::new(),
             dropped: 0,
@@ -475,7 +498,6 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     /// `b + 1` (`cur`), columns clamped at the frame edge.
     fn box_row(&mut self, b: usize, cur: &[Sample]) {
         let w = usize::from(self.width);
-        let last = w.saturating_sub(1);
         let p2 = slot::<2>(b.saturating_sub(1)).and_then(|s| self.raw.get(s));
         let p1 = slot::<2>(b).and_then(|s| self.raw.get(s));
         let (Some(p2), Some(p1)) = (p2, p1) else {
@@ -484,160 +506,526 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         let Some(dst) = slot::<L>(b).and_then(|s| self.boxes.get_mut(s)) else {
             return;
         };
-        let v3 = |col: usize| -> BoxSum {
-            let at = |r: &[Sample]| BoxSum::from(r.get(col).copied().unwrap_or(0));
-            at(p2).saturating_add(at(p1)).saturating_add(at(cur))
-        };
-        // Rolling window of column sums: left, middle, right (clamped).
-        let mut left = v3(0);
-        let mut mid = left;
-        for (col, out) in dst.iter_mut().enumerate().take(w) {
-            let right = v3(col.saturating_add(1).min(last));
-            *out = left.saturating_add(mid).saturating_add(right);
-            left = mid;
-            mid = right;
-            self.work.box_sums = self.work.box_sums.saturating_add(1);
-        }
+        box3(dst.get_mut(..w).unwrap_or(&mut []), [p2, p1, cur]);
+        self.work.box_sums = self.work.box_sums.saturating_add(u32::from(self.width));
     }
 
-    /// Responses of row `c` (a valid row: box rows `c - r ..= c + r` exist).
+    /// Responses of row `c` (a valid row: box rows `c - r ..= c + r` exist),
+    /// and zeros in the columns of the row where the ring does not fit.
     fn response_row(&mut self, c: usize) {
         let Some((c0, c1)) = self.valid_cols() else {
             return;
         };
+        let w = usize::from(self.width);
+        let m = c1.saturating_sub(c0).saturating_add(1);
         let boxes = &self.boxes;
-        let row_at = |dy: isize| -> Option<&[BoxSum; W]> {
+        // The box-sum line at `(dx, dy)` from the ring centre, index `t` for
+        // column `c0 + t`, `m` long: valid columns and rows guarantee that
+        // `c0 + dx >= 1`, `c1 + dx <= w - 2` and that box row `c + dy` is
+        // held (`|dx|, |dy| <= r`), so no line comes out short.
+        let line = |(dx, dy): (isize, isize)| -> &[BoxSum] {
             c.checked_add_signed(dy)
                 .and_then(slot::<L>)
                 .and_then(|s| boxes.get(s))
+                .zip(c0.checked_add_signed(dx))
+                .and_then(|(row, from)| row.get(from..from.saturating_add(m)))
+                .unwrap_or(&[])
         };
-        let mut plus: [Option<&[BoxSum; W]>; 8] = [None; 8];
-        let mut minus: [Option<&[BoxSum; W]>; 8] = [None; 8];
-        for ((p, m), &(_, dy)) in plus.iter_mut().zip(minus.iter_mut()).zip(&self.pairs) {
-            *p = row_at(dy);
-            *m = row_at(dy.saturating_neg());
+        let neg = |(dx, dy): (isize, isize)| (dx.saturating_neg(), dy.saturating_neg());
+        // Per group n < 4: samples n, n + 8, n + 4, n + 12.
+        let mut ring: [[&[BoxSum]; 4]; 4] = [[&[]; 4]; 4];
+        for (g, (&p0, &p4)) in ring
+            .iter_mut()
+            .zip(self.pairs.iter().zip(self.pairs.iter().skip(4)))
+        {
+            *g = [line(p0), line(neg(p0)), line(p4), line(neg(p4))];
         }
-        let local = [row_at(-1), row_at(0), row_at(1)];
-        let Some(out) = slot::<L>(c).and_then(|s| self.resp.get_mut(s)) else {
+        let local = LOCAL.map(line);
+        let Some(out) = slot::<L>(c)
+            .and_then(|s| self.resp.get_mut(s))
+            .and_then(|o| o.get_mut(..w))
+        else {
             return;
         };
-        for i in c0..=c1 {
-            let at = |row: Option<&[BoxSum; W]>, dx: isize| -> i32 {
-                row.and_then(|r| i.checked_add_signed(dx).and_then(|col| r.get(col)))
-                    .map_or(0, |&v| i32::from(v))
-            };
-            // Ranges: box sums <= 2295, so every sum below is < 2^19.
-            let mut p = [0i32; 8];
-            let (mut dr, mut ring) = (0i32, 0i32);
-            for (((pk, rp), rm), &(dx, _)) in p.iter_mut().zip(&plus).zip(&minus).zip(&self.pairs) {
-                let a = at(*rp, dx);
-                let b = at(*rm, dx.saturating_neg());
-                dr = dr.saturating_add(a.saturating_sub(b).saturating_abs());
-                *pk = a.saturating_add(b);
-                ring = ring.saturating_add(*pk);
-            }
-            // SR: |I_n + I_{n+8} - I_{n+4} - I_{n+12}| = |p_n - p_{n+4}|, n < 4.
-            let sr = p.iter().zip(p.iter().skip(4)).fold(0i32, |acc, (x, y)| {
-                acc.saturating_add(x.saturating_sub(*y).saturating_abs())
-            });
-            let mut loc = 0i32;
-            for row in local {
-                for dx in -1..=1 {
-                    loc = loc.saturating_add(at(row, dx));
-                }
-            }
-            let mr = ring
-                .saturating_mul(9)
-                .saturating_sub(loc.saturating_mul(16))
-                .saturating_abs();
-            let r9 = sr
-                .saturating_mul(9)
-                .saturating_sub(dr.saturating_mul(9))
-                .saturating_sub(mr);
-            if let Some(o) = out.get_mut(i) {
-                *o = r9;
-            }
-            self.work.responses = self.work.responses.saturating_add(1);
+        let Some((head, rest)) = out.split_at_mut_checked(c0) else {
+            return;
+        };
+        head.fill(0);
+        let Some((dst, tail)) = rest.split_at_mut_checked(m) else {
+            return;
+        };
+        tail.fill(0);
+        let mut t = 0usize;
+        for block in dst.chunks_mut(BLOCK) {
+            responses(&ring, &local, t, block);
+            t = t.saturating_add(BLOCK);
         }
+        self.work.responses = self
+            .work
+            .responses
+            .saturating_add(u32::try_from(m).unwrap_or(u32::MAX));
     }
 
     /// Confirm the local maxima of row `j` (a valid row; response rows up to
     /// `j + n` exist, or lie past the last valid row).
     fn nms_row(&mut self, j: usize) {
-        let Some((c0, c1)) = self.valid_cols() else {
+        let (Some((c0, c1)), Some((r0, r1))) = (self.valid_cols(), self.valid_rows()) else {
             return;
         };
-        let rows = self.valid_rows();
         let n = usize::from(self.cfg.nms_radius);
         let count = c1.saturating_sub(c0).saturating_add(1);
-        for v in self.above.iter_mut().skip(c0).take(count) {
-            *v = 0;
-        }
-        for v in self.below.iter_mut().skip(c0).take(count) {
-            *v = 0;
-        }
-        // Rows outside the valid rows hold zero responses: skipping them is
-        // taking the maximum with 0, which never changes the outcome for a
-        // response at or above the (positive) threshold.
+        self.work.nms_tests = self
+            .work
+            .nms_tests
+            .saturating_add(u32::try_from(count).unwrap_or(u32::MAX));
+        // Every line below covers columns `lo ..= c1`, index `col - lo`. The
+        // response rows are zero in the columns `lo .. c0` (`response_row`),
+        // which is the same as leaving those columns out: a candidate is at
+        // least the (positive) threshold, so a zero never decides a test.
+        let lo = c0.saturating_sub(n);
+        let (tc0, tc1) = (c0.saturating_sub(lo), c1.saturating_sub(lo));
         let resp = &self.resp;
-        let valid_row = |row: Option<usize>| {
-            row.filter(|&r| within(rows, r))
-                .and_then(slot::<L>)
-                .and_then(|s| resp.get(s))
-        };
-        for d in 1..=n {
-            for (dst, row) in [
-                (&mut self.above, j.checked_sub(d)),
-                (&mut self.below, j.checked_add(d)),
-            ] {
-                if let Some(src) = valid_row(row) {
-                    for (t, s) in dst.iter_mut().zip(src).skip(c0).take(count) {
-                        *t = (*t).max(*s);
-                    }
-                }
+        let row = |r: usize| -> Option<&[Response; W]> {
+            if within(Some((r0, r1)), r) {
+                slot::<L>(r).and_then(|s| resp.get(s))
+            } else {
+                None
             }
-        }
-        let Some(centre) = valid_row(Some(j)) else {
+        };
+        let part = |r: usize| row(r).and_then(|x| x.get(lo..=c1));
+        let Some(centre) = row(j) else {
             return;
         };
-        let up = valid_row(j.checked_sub(1));
-        let down = valid_row(j.checked_add(1));
-        let threshold = self.cfg.threshold;
-        let in_cols = |col: &usize| (c0..=c1).contains(col);
-        for i in c0..=c1 {
-            let v = centre.get(i).copied().unwrap_or(0);
-            let lo = i.saturating_sub(n).max(c0);
-            let hi = i.saturating_add(n).min(c1);
-            let wmax = |line: &[Response; W], from: usize, to: usize| {
-                line.iter()
-                    .skip(from)
-                    .take(to.saturating_sub(from))
-                    .fold(0, |m: Response, &x| m.max(x))
+        let cen = centre.get(lo..=c1).unwrap_or(&[]);
+        let up = j.checked_sub(1).and_then(row);
+        let down = j.checked_add(1).and_then(row);
+        let [xa, xb] = &mut self.scratch;
+        let (Some(xa), Some(xb)) = (xa.get_mut(lo..=c1), xb.get_mut(lo..=c1)) else {
+            return;
+        };
+        // D = max(column maxima of the n rows above, column maxima of the n
+        // rows below - 1): `v > D` is `v > above` and `v >= below` at once.
+        let mut above: [&[Response]; L] = [&[]; L];
+        let mut below: [&[Response]; L] = [&[]; L];
+        let (mut na, mut nb) = (0usize, 0usize);
+        for r in j.saturating_sub(n)..j {
+            if let (Some(src), Some(dst)) = (part(r), above.get_mut(na)) {
+                *dst = src;
+                na = na.saturating_add(1);
+            }
+        }
+        for r in j.saturating_add(1)..=j.saturating_add(n) {
+            if let (Some(src), Some(dst)) = (part(r), below.get_mut(nb)) {
+                *dst = src;
+                nb = nb.saturating_add(1);
+            }
+        }
+        column_max(
+            xa,
+            above.get(..na).unwrap_or(&[]),
+            below.get(..nb).unwrap_or(&[]),
+        );
+        let t1 = self.cfg.threshold.saturating_sub(1);
+        let ctx = Confirm {
+            centre,
+            up,
+            down,
+            c0,
+            c1,
+            j,
+        };
+        let (cands, dropped) = (&mut self.candidates, &mut self.dropped);
+        // Columns `k < n` (only when `n > r + 1`): their window reaches left
+        // of column 0, so they are tested here on D, one at a time.
+        let first = tc0.max(n);
+        for t in tc0..first.min(tc1.saturating_add(1)) {
+            let from = t.saturating_sub(n);
+            let to = t.saturating_add(n).min(tc1);
+            let win = xa
+                .get(from..=to)
+                .unwrap_or(&[])
+                .iter()
+                .fold(0, |m: Response, &x| m.max(x));
+            if passes(cen, t, n, tc0, tc1, win.max(t1)) {
+                ctx.confirm(cands, dropped, t.saturating_add(lo));
+            }
+        }
+        // F[t] = max D[t ..= t + 2n] (clipped at c1): the window of column
+        // `lo + t + n`.
+        let in_a = window_max(xa, xb, n.saturating_mul(2).saturating_add(1));
+        let (m, spare): (&mut [Response], &mut [Response]) = if in_a { (xa, xb) } else { (xb, xa) };
+        // Taps of the centre row: the row itself for n = 1, else the maxima
+        // of column pairs S2[t] = max(row[t], row[t + 1]) (clipped at c1).
+        let (taps, tap): (&[Response], usize) = if n == 1 {
+            (cen, 1)
+        } else {
+            fold_taps(spare, cen, &[0, 1], |_, x| x);
+            (spare, 2)
+        };
+        // M[s] = max(F[s], left, right - 1) for the pixel `t = s + n`: the
+        // left taps start at t - n, t - n + tap, ... and t - tap (the last
+        // may overlap the one before: a maximum does not mind), the right
+        // ones at t + 1, t + 1 + tap, ... and t + n + 1 - tap; those past
+        // c1 are absent (clipped), as the row is.
+        let cnt = n.div_ceil(tap);
+        let (mut left, mut right) = ([0usize; L], [0usize; L]);
+        for (i, (l, r)) in left.iter_mut().zip(right.iter_mut()).take(cnt).enumerate() {
+            let step = i.saturating_mul(tap);
+            (*l, *r) = if i.saturating_add(1) == cnt {
+                (
+                    n.saturating_sub(tap),
+                    n.saturating_add(n).saturating_add(1).saturating_sub(tap),
+                )
+            } else {
+                (step, n.saturating_add(1).saturating_add(step))
             };
-            let span_n = hi.saturating_add(1);
-            let m_above = wmax(&self.above, lo, span_n);
-            let m_below = wmax(&self.below, lo, span_n);
-            let m_left = wmax(centre, lo, i);
-            let m_right = wmax(centre, i.saturating_add(1), span_n);
-            self.work.nms_tests = self.work.nms_tests.saturating_add(1);
-            if v >= threshold && v > m_above && v >= m_below && v > m_left && v >= m_right {
-                let h = |col: Option<usize>| {
-                    col.filter(in_cols)
-                        .and_then(|c| centre.get(c))
-                        .copied()
-                        .unwrap_or(0)
-                };
-                let vert =
-                    |r: Option<&[Response; W]>| r.and_then(|r| r.get(i)).copied().unwrap_or(0);
-                let cand = Candidate {
-                    x: coord(i, peak(h(i.checked_sub(1)), v, h(i.checked_add(1)))),
-                    y: coord(j, peak(vert(up), v, vert(down))),
-                    response: v,
-                };
-                if keep(&mut self.candidates, cand) {
-                    self.dropped = self.dropped.saturating_add(1);
+        }
+        for g in left.get(..cnt).unwrap_or(&[]).chunks(4) {
+            fold_taps(m, taps, g, |d, x| d.max(x));
+        }
+        // Maxima of responses (>= -495720): minus one cannot wrap.
+        for g in right.get(..cnt).unwrap_or(&[]).chunks(4) {
+            fold_taps(m, taps, g, |d, x| d.max(x.wrapping_sub(1)));
+        }
+        // The pixels: v > max(M, threshold - 1), LANES at a time; the rare
+        // hits one at a time.
+        let cs = cen.get(first..).unwrap_or(&[]);
+        let ms = m.get(first.saturating_sub(n)..).unwrap_or(&[]);
+        for (b, (cc, mm)) in cs.chunks(LANES).zip(ms.chunks(LANES)).enumerate() {
+            let pass = |(&v, &x): (&Response, &Response)| v > x.max(t1);
+            if cc.iter().zip(mm).fold(false, |h, p| h | pass(p)) {
+                let at = first
+                    .saturating_add(b.saturating_mul(LANES))
+                    .saturating_add(lo);
+                for (k, _) in (at..).zip(cc.iter().zip(mm)).filter(|(_, p)| pass(*p)) {
+                    ctx.confirm(cands, dropped, k);
                 }
             }
+        }
+    }
+}
+
+/// Offsets `(dx, dy)` of the 3x3 neighbourhood.
+const LOCAL: [(isize, isize); 9] = [
+    (-1, -1),
+    (0, -1),
+    (1, -1),
+    (-1, 0),
+    (0, 0),
+    (1, 0),
+    (-1, 1),
+    (0, 1),
+    (1, 1),
+];
+
+/// Columns computed together by the vectorised kernels.
+const LANES: usize = 16;
+
+/// Columns per block of the response passes (four `u16` accumulators of
+/// this many columns on the stack: 512 bytes).
+const BLOCK: usize = 64;
+
+/// `|a - b|` of two unsigned values (one of the two differences is 0).
+#[inline(always)]
+fn abs_diff(a: u16, b: u16) -> u16 {
+    a.saturating_sub(b) | b.saturating_sub(a)
+}
+
+/// Responses of the columns `t .. t + out.len()` of the lines (`out` at most
+/// [`BLOCK`] long), as whole-block passes over per-column accumulators.
+///
+/// Ranges (box sums `<= 2295`): `a + b <= 4590`, `|a - b| <= 2295`, `DR <= 8 *
+/// 2295 = 18360`, `SR <= 4 * 4590 = 18360`, ring sum `<= 16 * 2295 = 36720`,
+/// local sum `<= 9 * 2295 = 20655`: all exact in `u16` (the saturating adds
+/// never saturate). Then in `i32`: `|9 (SR - DR)| <= 165240`, `9 ring <=
+/// 330480`, `16 local <= 330480`, `R9` in `[-495720, 165240]`, all within
+/// `2^19`: the wrapping ops below never wrap.
+fn responses<'a>(
+    ring: &[[&'a [BoxSum]; 4]; 4],
+    local: &[&'a [BoxSum]; 9],
+    t: usize,
+    out: &mut [Response],
+) {
+    let len = out.len().min(BLOCK);
+    // The lines are `m` long and `t + len <= m`: never empty.
+    fn cut(s: &[BoxSum], t: usize, len: usize) -> &[BoxSum] {
+        s.get(t..t.saturating_add(len)).unwrap_or(&[])
+    }
+    let part = |s: &'a [BoxSum]| -> &'a [BoxSum] { cut(s, t, len) };
+    let (mut dr, mut sr, mut sum, mut loc) =
+        ([0u16; BLOCK], [0u16; BLOCK], [0u16; BLOCK], [0u16; BLOCK]);
+    let group = |g: &[&'a [BoxSum]; 4]| {
+        let [a0, b0, a4, b4] = *g;
+        part(a0).iter().zip(part(b0)).zip(part(a4)).zip(part(b4))
+    };
+    let [g0, g1, g2, g3] = ring;
+    let ring = group(g0).zip(group(g1)).zip(group(g2)).zip(group(g3));
+    let three = |r: [&'a [BoxSum]; 3]| {
+        let [x, y, z] = r;
+        part(x).iter().zip(part(y)).zip(part(z))
+    };
+    let [l0, l1, l2] = local_rows(local);
+    let local = three(l0).zip(three(l1)).zip(three(l2));
+    let acc = dr
+        .iter_mut()
+        .zip(sr.iter_mut())
+        .zip(sum.iter_mut())
+        .zip(loc.iter_mut());
+    for ((((dr, sr), sum), loc), ((((q0, q1), q2), q3), ((l0, l1), l2))) in acc.zip(ring.zip(local))
+    {
+        let (mut d, mut s, mut u) = (0u16, 0u16, 0u16);
+        for (((&a0, &b0), &a4), &b4) in [q0, q1, q2, q3] {
+            let (p0, p4) = (a0.saturating_add(b0), a4.saturating_add(b4));
+            d = d
+                .saturating_add(abs_diff(a0, b0))
+                .saturating_add(abs_diff(a4, b4));
+            // |I_n + I_{n+8} - I_{n+4} - I_{n+12}| = |p_n - p_{n+4}|.
+            s = s.saturating_add(abs_diff(p0, p4));
+            u = u.saturating_add(p0).saturating_add(p4);
+        }
+        let mut l = 0u16;
+        for ((&x, &y), &z) in [l0, l1, l2] {
+            l = l.saturating_add(x).saturating_add(y).saturating_add(z);
+        }
+        (*dr, *sr, *sum, *loc) = (d, s, u, l);
+    }
+    let acc = dr.iter().zip(&sr).zip(&sum).zip(&loc);
+    for (o, (((&dr, &sr), &sum), &loc)) in out.iter_mut().zip(acc) {
+        let s9 = i32::from(sr).wrapping_sub(i32::from(dr)).wrapping_mul(9);
+        let mr = i32::from(sum)
+            .wrapping_mul(9)
+            .wrapping_sub(i32::from(loc).wrapping_mul(16));
+        *o = s9.wrapping_sub(mr.wrapping_abs());
+    }
+}
+
+/// The 3x3 neighbourhood's lines by rows of three.
+fn local_rows<'b>(local: &[&'b [BoxSum]; 9]) -> [[&'b [BoxSum]; 3]; 3] {
+    let [a, b, c, d, e, f, g, h, i] = *local;
+    [[a, b, c], [d, e, f], [g, h, i]]
+}
+
+/// 3x3 box sums of the rows `src` into `dst` (all `dst.len()` long), columns
+/// clamped at the edges. Sums of 9 samples: `<= 2295`, exact in `u16`.
+fn box3(dst: &mut [BoxSum], src: [&[Sample]; 3]) {
+    let w = dst.len();
+    let last = w.saturating_sub(1);
+    let v3 = |col: usize| -> BoxSum {
+        src.iter().fold(0, |s: BoxSum, r| {
+            s.saturating_add(BoxSum::from(r.get(col).copied().unwrap_or(0)))
+        })
+    };
+    if let Some(mid) = dst.get_mut(1..last) {
+        for (q, r) in src.iter().enumerate() {
+            let r0 = r.get(..w).unwrap_or(&[]);
+            let r1 = r0.get(1..).unwrap_or(&[]);
+            let r2 = r0.get(2..).unwrap_or(&[]);
+            let it = mid.iter_mut().zip(r0).zip(r1).zip(r2);
+            if q == 0 {
+                for (((d, &x), &y), &z) in it {
+                    *d = BoxSum::from(x)
+                        .saturating_add(BoxSum::from(y))
+                        .saturating_add(BoxSum::from(z));
+                }
+            } else {
+                for (((d, &x), &y), &z) in it {
+                    *d = d
+                        .saturating_add(BoxSum::from(x))
+                        .saturating_add(BoxSum::from(y))
+                        .saturating_add(BoxSum::from(z));
+                }
+            }
+        }
+    }
+    // Edges: v(-1) = v(0), v(w) = v(w - 1).
+    let (v0, v1) = (v3(0), v3(1.min(last)));
+    if let Some(d) = dst.first_mut() {
+        *d = v0.saturating_add(v0).saturating_add(v1);
+    }
+    if last >= 1 {
+        let (a, b) = (v3(last.saturating_sub(1)), v3(last));
+        if let Some(d) = dst.last_mut() {
+            *d = a.saturating_add(b).saturating_add(b);
+        }
+    }
+}
+
+/// `dst = max(column maxima of above, column maxima of below - 1)` (0 where
+/// both are empty), by whole-line passes over groups of up to four rows;
+/// every line as long as `dst`. The lines hold responses (`>= -495720`):
+/// minus one cannot wrap.
+fn column_max(dst: &mut [Response], above: &[&[Response]], below: &[&[Response]]) {
+    let mut groups = above.chunks(4);
+    match groups.next() {
+        Some(g) => fold_rows(dst, g, |_, x| x),
+        None => dst.fill(0),
+    }
+    for g in groups {
+        fold_rows(dst, g, |d, x| d.max(x));
+    }
+    for g in below.chunks(4) {
+        fold_rows(dst, g, |d, x| d.max(x.wrapping_sub(1)));
+    }
+}
+
+/// `dst[t] = f(dst[t], max of rows[..][t])` for one to four rows.
+#[inline(always)]
+fn fold_rows(
+    dst: &mut [Response],
+    rows: &[&[Response]],
+    f: impl Fn(Response, Response) -> Response,
+) {
+    let d = dst.iter_mut();
+    match *rows {
+        [a] => {
+            for (d, &a) in d.zip(a) {
+                *d = f(*d, a);
+            }
+        }
+        [a, b] => {
+            for ((d, &a), &b) in d.zip(a).zip(b) {
+                *d = f(*d, a.max(b));
+            }
+        }
+        [a, b, c] => {
+            for (((d, &a), &b), &c) in d.zip(a).zip(b).zip(c) {
+                *d = f(*d, a.max(b).max(c));
+            }
+        }
+        [a, b, c, e] => {
+            for ((((d, &a), &b), &c), &e) in d.zip(a).zip(b).zip(c).zip(e) {
+                *d = f(*d, a.max(b).max(c.max(e)));
+            }
+        }
+        _ => {}
+    }
+}
+
+/// `dst[s] = f(dst[s], max over the offsets o of src[s + o])` for one to four
+/// ascending offsets; near the end of `src` the taps past it are left out
+/// (and `dst[s]` is kept where none is left).
+#[inline(always)]
+fn fold_taps(
+    dst: &mut [Response],
+    src: &[Response],
+    offs: &[usize],
+    f: impl Fn(Response, Response) -> Response,
+) {
+    let Some(&last) = offs.last() else {
+        return;
+    };
+    let cut = src.len().saturating_sub(last).min(dst.len());
+    let Some((head, tail)) = dst.split_at_mut_checked(cut) else {
+        return;
+    };
+    let at = |o: usize| src.get(o..).unwrap_or(&[]);
+    let d = head.iter_mut();
+    match *offs {
+        [a] => {
+            for (d, &a) in d.zip(at(a)) {
+                *d = f(*d, a);
+            }
+        }
+        [a, b] => {
+            for ((d, &a), &b) in d.zip(at(a)).zip(at(b)) {
+                *d = f(*d, a.max(b));
+            }
+        }
+        [a, b, c] => {
+            for (((d, &a), &b), &c) in d.zip(at(a)).zip(at(b)).zip(at(c)) {
+                *d = f(*d, a.max(b).max(c));
+            }
+        }
+        [a, b, c, e] => {
+            for ((((d, &a), &b), &c), &e) in d.zip(at(a)).zip(at(b)).zip(at(c)).zip(at(e)) {
+                *d = f(*d, a.max(b).max(c.max(e)));
+            }
+        }
+        _ => {}
+    }
+    for (s, d) in (cut..).zip(tail.iter_mut()) {
+        let present = offs.iter().filter_map(|&o| src.get(s.saturating_add(o)));
+        if let Some(&m) = present.max() {
+            *d = f(*d, m);
+        }
+    }
+}
+
+/// Forward window maxima of width `w` over the line in `a`, clipped at its
+/// end: `F[t] = max a[t ..= min(t + w - 1, len - 1)]`, by passes between `a`
+/// and `b` that widen the window from `p` to `q <= 3p` with the taps `0`,
+/// `(q - p) / 2` and `q - p` (or `0`, `q - p` when `q <= 2p`): the windows
+/// overlap, the maximum does not mind. Returns whether `F` ended in `a`.
+fn window_max(a: &mut [Response], b: &mut [Response], w: usize) -> bool {
+    let (mut in_a, mut p) = (true, 1usize);
+    while p < w {
+        let q = w.min(p.saturating_mul(3));
+        let hi = q.saturating_sub(p);
+        let (src, dst) = if in_a { (&*a, &mut *b) } else { (&*b, &mut *a) };
+        if hi <= p {
+            fold_taps(dst, src, &[0, hi], |_, x| x);
+        } else {
+            fold_taps(dst, src, &[0, hi >> 1, hi], |_, x| x);
+        }
+        in_a = !in_a;
+        p = q;
+    }
+    in_a
+}
+
+/// The suppression test of column `t` of the centre line `cen` (index `t`,
+/// valid columns `tc0 ..= tc1`) against `m`, the maximum of the threshold
+/// minus one and the window of the rows above and below: `v > m`, `v` larger
+/// than its `n` left neighbours and not smaller than its `n` right ones.
+fn passes(cen: &[Response], t: usize, n: usize, tc0: usize, tc1: usize, m: Response) -> bool {
+    let v = cen.get(t).copied().unwrap_or(0);
+    let left = cen
+        .get(t.saturating_sub(n).max(tc0)..t)
+        .unwrap_or(&[])
+        .iter()
+        .fold(0, |a: Response, &x| a.max(x));
+    let right = cen
+        .get(t.saturating_add(1)..=t.saturating_add(n).min(tc1))
+        .unwrap_or(&[])
+        .iter()
+        .fold(0, |a: Response, &x| a.max(x));
+    v > m && v > left && v >= right
+}
+
+/// What the candidate of a confirmed pixel of row `j` is made from.
+struct Confirm<'a, const W: usize> {
+    centre: &'a [Response; W],
+    up: Option<&'a [Response; W]>,
+    down: Option<&'a [Response; W]>,
+    c0: usize,
+    c1: usize,
+    j: usize,
+}
+
+impl<const W: usize> Confirm<'_, W> {
+    /// Add the candidate at column `i` (the quadratic peak on the responses
+    /// left and right, above and below; zero outside the valid ones).
+    fn confirm<const CAP: usize>(
+        &self,
+        list: &mut Vec<Candidate, CAP>,
+        dropped: &mut u32,
+        i: usize,
+    ) {
+        let h = |col: Option<usize>| {
+            col.filter(|c| (self.c0..=self.c1).contains(c))
+                .and_then(|c| self.centre.get(c))
+                .copied()
+                .unwrap_or(0)
+        };
+        let vert = |r: Option<&[Response; W]>| r.and_then(|r| r.get(i)).copied().unwrap_or(0);
+        let v = h(Some(i));
+        let cand = Candidate {
+            x: coord(i, peak(h(i.checked_sub(1)), v, h(i.checked_add(1)))),
+            y: coord(self.j, peak(vert(self.up), v, vert(self.down))),
+            response: v,
+        };
+        if keep(list, cand) {
+            *dropped = dropped.saturating_add(1);
         }
     }
 }
@@ -970,6 +1358,168 @@ mod tests {
         run(&mut tiny, &[255; 25], 5);
         assert!(tiny.candidates().is_empty());
         assert_eq!(tiny.work().responses, 0);
+    }
+
+    /// A per-pixel integer transcription of the detector on a whole frame
+    /// (the arithmetic of the module doc, one pixel at a time, no lines):
+    /// candidates in the order `keep` leaves them, and the dropped count.
+    fn oracle<const CAP: usize>(
+        pix: &[u8],
+        w: usize,
+        h: usize,
+        cfg: &DetectConfig,
+    ) -> (StdVec<Candidate>, u32) {
+        let (wi, hi) = (w as i64, h as i64);
+        let px = |x: i64, y: i64| {
+            i64::from(pix[(y.clamp(0, hi - 1) * wi + x.clamp(0, wi - 1)) as usize])
+        };
+        let bx = |x: i64, y: i64| -> i64 {
+            let mut s = 0;
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    s += px(x + dx, y + dy);
+                }
+            }
+            s
+        };
+        let pairs = ring_pairs(cfg.radius);
+        let m = i64::from(cfg.radius) + 1;
+        let valid = |x: i64, y: i64| x >= m && x <= wi - 1 - m && y >= m && y <= hi - 1 - m;
+        let mut resp = std::vec![0i64; w * h];
+        for y in 0..hi {
+            for x in 0..wi {
+                if !valid(x, y) {
+                    continue;
+                }
+                let (mut sr, mut dr, mut ring) = (0, 0, 0);
+                let mut p = [0i64; 8];
+                for (k, &(dx, dy)) in pairs.iter().enumerate() {
+                    let (dx, dy) = (dx as i64, dy as i64);
+                    let (a, b) = (bx(x + dx, y + dy), bx(x - dx, y - dy));
+                    dr += (a - b).abs();
+                    p[k] = a + b;
+                    ring += a + b;
+                }
+                for k in 0..4 {
+                    sr += (p[k] - p[k + 4]).abs();
+                }
+                let mut loc = 0;
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        loc += bx(x + dx, y + dy);
+                    }
+                }
+                resp[(y * wi + x) as usize] = 9 * sr - 9 * dr - (9 * ring - 16 * loc).abs();
+            }
+        }
+        let at = |x: i64, y: i64| -> i64 {
+            if x < 0 || y < 0 || x >= wi || y >= hi {
+                0
+            } else {
+                resp[(y * wi + x) as usize]
+            }
+        };
+        let n = i64::from(cfg.nms_radius);
+        let mut list: Vec<Candidate, CAP> = Vec::new();
+        let mut dropped = 0;
+        for y in 0..hi {
+            for x in 0..wi {
+                let v = at(x, y);
+                if !valid(x, y) || v < i64::from(cfg.threshold) {
+                    continue;
+                }
+                let mut is_max = true;
+                for dy in -n..=n {
+                    for dx in -n..=n {
+                        let o = at(x + dx, y + dy);
+                        let before = dy < 0 || (dy == 0 && dx < 0);
+                        let after = dy > 0 || (dy == 0 && dx > 0);
+                        if (before && o >= v) || (after && o > v) {
+                            is_max = false;
+                        }
+                    }
+                }
+                if is_max {
+                    let g = |dx: i64, dy: i64| at(x + dx, y + dy) as i32;
+                    let v = v as i32;
+                    let c = Candidate {
+                        x: coord(x as usize, peak(g(-1, 0), v, g(1, 0))),
+                        y: coord(y as usize, peak(g(0, -1), v, g(0, 1))),
+                        response: v,
+                    };
+                    if keep(&mut list, c) {
+                        dropped += 1;
+                    }
+                }
+            }
+        }
+        (list.iter().copied().collect(), dropped)
+    }
+
+    /// Random frames (noise, saddles, stripes and checkers that make ties)
+    /// in many sizes and configurations, down to widths below the vectorised
+    /// kernels' chunk and suppression radii past the margin: the streaming
+    /// detector gives the transcription's candidates bit for bit.
+    #[test]
+    fn bit_identical_to_the_per_pixel_transcription() {
+        let mut st = 7u64;
+        let mut checked = 0;
+        for case in 0..240u32 {
+            let w = 5 + (lcg(&mut st) as usize * 76) / 256;
+            let h = 5 + (lcg(&mut st) as usize * 40) / 256;
+            let radius = 1 + u16::from(lcg(&mut st) % 5);
+            let nms_radius = 1 + u16::from(lcg(&mut st) % 6);
+            let threshold = match case % 3 {
+                0 => DetectConfig::DEFAULT_THRESHOLD,
+                1 => 1,
+                _ => 1 + i32::from(lcg(&mut st)) * 40,
+            };
+            let cfg = DetectConfig {
+                radius,
+                threshold,
+                nms_radius,
+            };
+            let mut pix: StdVec<u8> = std::vec![128; w * h];
+            match case % 4 {
+                0 => pix.iter_mut().for_each(|v| *v = lcg(&mut st)),
+                1 => {
+                    let s = 2 + (lcg(&mut st) % 6) as usize;
+                    for (k, v) in pix.iter_mut().enumerate() {
+                        *v = if ((k % w) / s + (k / w) / s) % 2 == 0 {
+                            40
+                        } else {
+                            220
+                        };
+                    }
+                }
+                2 => {
+                    for (k, v) in pix.iter_mut().enumerate() {
+                        *v = if (k % w) % 3 == 0 { 255 } else { 0 };
+                    }
+                }
+                _ => {
+                    for _ in 0..4 {
+                        let half = 2 + (lcg(&mut st) % 8) as usize;
+                        if w > 2 * half + 1 && h > 2 * half + 1 {
+                            let cx = half + (lcg(&mut st) as usize) % (w - 2 * half);
+                            let cy = half + (lcg(&mut st) as usize) % (h - 2 * half);
+                            saddle(&mut pix, w, cx, cy, half, lcg(&mut st));
+                        }
+                    }
+                    for v in pix.iter_mut() {
+                        *v = v.saturating_add(lcg(&mut st) % 16).saturating_sub(8);
+                    }
+                }
+            }
+            let mut det = Detector::<80, 13, 24>::new(w as u16, h as u16, cfg).unwrap();
+            run(&mut det, &pix, w);
+            let (want, dropped) = oracle::<24>(&pix, w, h, &cfg);
+            assert_eq!(det.candidates(), &want[..], "case {case}: {w}x{h} {cfg:?}");
+            assert_eq!(det.dropped(), dropped, "case {case}");
+            assert_eq!(det.work(), DetectWork::bound(w as u16, h as u16, &cfg));
+            checked += want.len();
+        }
+        assert!(checked > 500, "{checked}");
     }
 
     #[test]

@@ -7,7 +7,9 @@
 //! What each entry times:
 //! - `detect 640x480`: the reference `detect` on the frame's intensities, and
 //!   the firmware `Detector<640, 9, 1000>` (boxed, reset each frame) fed its
-//!   480 rows;
+//!   480 rows; and the firmware on a checkerboard of 8 px squares with
+//!   random levels (its worst case: thousands of candidates for 1000
+//!   places);
 //! - `one marker`: the reference `estimate_at` seeded at the window centre (no
 //!   detector), the reference `estimate_frame` on the 75x75 window (detector
 //!   included), and the firmware pipeline `estimate_frame_fixed` on the same
@@ -40,6 +42,7 @@ use std::hint::black_box;
 const FLOAT: &str = "f64 reference";
 const FLOAT_WINDOW: &str = "f64 reference, whole window";
 const FIXED: &str = "fixed firmware";
+const FIXED_WORST: &str = "fixed firmware, checkerboard (worst case)";
 
 fn frame() -> quadmark_host::synth::Scene {
     render(&SceneConfig {
@@ -77,6 +80,42 @@ fn bench_detect(c: &mut Criterion) {
         b.iter(|| detect(black_box(&pix), 640, 480, &cfg))
     });
     g.bench_function(FIXED, |b| b.iter(|| run_fixed(&mut det)));
+    // Worst case for the firmware: a checkerboard of 8 px squares, every
+    // square's level drawn at random (dark or bright by parity), so that
+    // nearly every corner passes the threshold with its own response: far
+    // more candidates than the capacity, most of them inserted and evicted.
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut level = |bright: bool| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        let v = (state >> 56) as u8 / 4;
+        if bright {
+            191 + v
+        } else {
+            v
+        }
+    };
+    let levels: Vec<u8> = (0..80 * 60)
+        .map(|k| level((k % 80 + k / 80) % 2 == 1))
+        .collect();
+    let board: Vec<u8> = (0..640 * 480)
+        .map(|k| levels[(k / 640 / 8) * 80 + (k % 640) / 8])
+        .collect();
+    let run_board = |det: &mut Detector<640, 9, 1000>| {
+        det.reset();
+        for row in board.chunks_exact(640) {
+            det.push_row(black_box(row)).expect("640 samples a row");
+        }
+        det.candidates().len()
+    };
+    let kept = run_board(&mut det);
+    eprintln!(
+        "detect 640x480, checkerboard: {kept} firmware candidates kept, {} dropped, work {:?}",
+        det.dropped(),
+        det.work()
+    );
+    g.bench_function(FIXED_WORST, |b| b.iter(|| run_board(&mut det)));
     g.finish();
 }
 
