@@ -14,7 +14,11 @@
 //!   on a fixed-capacity vertex array;
 //! - each polygon intersected with a disk by the triangle fan from the origin
 //!   (each edge splits where it crosses the circle: inner pieces give their
-//!   triangle, outer pieces the circular sector they subtend);
+//!   triangle; the outer pieces between the boundary's exit from the disk
+//!   and its next entry give one circular sector between those two points,
+//!   the sum of the sectors they subtend);
+//! - a square clear of both axes (all corners strictly in one quadrant)
+//!   skips the quadrant clips, which would return it whole or empty;
 //! - sector angles by a 16-step CORDIC and one division for the residual
 //!   ([`atan2`]), square roots by a bitwise integer square root with a fixed
 //!   number of steps.
@@ -37,8 +41,9 @@
 //! # Work bound
 //! Fast path: one affine map and a few compares. Exact path: 4 corner maps,
 //! at most 3 polygons of at most [`MAX_VERTS`] edges, each edge at most one
-//! square root (32 steps), 2 divisions and 2 [`atan2`] (16 steps and a
-//! division each) per disk.
+//! square root (32 steps) and 2 divisions per disk, and one [`atan2`] (16
+//! steps and a division) per exit–entry pair of crossings (one for a pixel
+//! crossed by one circle).
 
 use crate::error::Error;
 use crate::format::{sin_cos_fine, Coord, Cover, FineAngle, Length, Level, Local};
@@ -520,6 +525,10 @@ impl Poly {
 
     /// Twice the signed area of the intersection with the disk `|q|^2 < r2`
     /// (`r2` with 30 fraction bits), raw [`LocalArea`](crate::format::LocalArea).
+    ///
+    /// # Work bound
+    /// At most [`MAX_VERTS`] edge cuts ([`edge_cut`]) and one circular sector
+    /// per crossing pair (see [`DiskWalk`]).
     fn disk_area2(&self, r2: i64) -> i64 {
         if self.n < 3 {
             return 0;
@@ -528,13 +537,13 @@ impl Poly {
             // Convex and every vertex inside: wholly inside.
             return self.area2();
         }
-        let mut a: i64 = 0;
+        let mut walk = DiskWalk::new(r2);
         for k in 0..MAX_VERTS {
             if k < self.n {
-                a = a.saturating_add(edge_disk_area2(self.vert(k), self.next(k), r2));
+                walk.edge(&edge_cut(self.vert(k), self.next(k), r2));
             }
         }
-        a
+        walk.area2()
     }
 }
 
@@ -546,33 +555,63 @@ fn sector2(p: P2, q: P2, r2: i64) -> i64 {
     mul_shr(r2, atan2(cross(p, q), dot(p, q)), 30)
 }
 
-/// Twice the signed area of triangle `(0, a, b)` intersected with the disk
-/// `|q|^2 < r2`, raw [`LocalArea`](crate::format::LocalArea).
+/// How one polygon edge `a -> b` meets the disk `|q|^2 < r2`.
+#[derive(Debug, Clone, Copy)]
+struct EdgeCut {
+    /// The endpoints lie inside the disk.
+    a_in: bool,
+    b_in: bool,
+    /// The inside piece `[s1, s2]` of the segment (30 fraction bits; `s1 ==
+    /// s2` when none of it is inside) and its end points.
+    s1: i64,
+    s2: i64,
+    p1: P2,
+    p2: P2,
+}
+
+impl EdgeCut {
+    /// The boundary enters the disk on this edge (at `p1`).
+    fn enters(&self) -> bool {
+        !self.a_in && (self.b_in || self.s1 < self.s2)
+    }
+    /// The boundary leaves the disk on this edge (at `p2`).
+    fn leaves(&self) -> bool {
+        !self.b_in && (self.a_in || self.s1 < self.s2)
+    }
+}
+
+/// The inside piece of segment `a -> b` in the disk `|q|^2 < r2`.
 ///
 /// The line `a + t (b - a)` meets the circle at
 /// `t = (-(a.d) -+ sqrt(disc)) / |d|^2`, `disc = |d|^2 r^2 - (a x d)^2`
 /// (Lagrange's identity, free of cancellation). With `s1 <= s2` those roots
-/// clamped to `[0, 1]`, the pieces `[0, s1]` and `[s2, 1]` lie outside and
-/// give sectors, `[s1, s2]` lies inside and gives its triangle. A crossing
-/// point rounded along the segment changes the sum only to second order
-/// (the triangle and the sector it trades have equal derivatives there).
-fn edge_disk_area2(a: P2, b: P2, r2: i64) -> i64 {
-    edge_disk_pieces(a, b, r2).0
-}
-
-/// [`edge_disk_area2`] and the inside piece `[s1, s2]` of the segment (30
-/// fraction bits; `s1 == s2` when none of it is inside).
-fn edge_disk_pieces(a: P2, b: P2, r2: i64) -> (i64, i64, i64) {
+/// clamped to `[0, 1]`, `[s1, s2]` lies inside. A crossing point rounded
+/// along the segment changes the area only to second order (the triangle
+/// and the sector it trades have equal derivatives there).
+///
+/// # Work bound
+/// At most one square root (32 steps) and two `i128` divisions.
+fn edge_cut(a: P2, b: P2, r2: i64) -> EdgeCut {
     let r2_q60 = r2 << 30;
     let (a_in, b_in) = (norm2(a) <= r2_q60, norm2(b) <= r2_q60);
+    let mut cut = EdgeCut {
+        a_in,
+        b_in,
+        s1: 0,
+        s2: 0,
+        p1: a,
+        p2: a,
+    };
     if a_in && b_in {
         // The disk is convex: the whole segment lies inside.
-        return (cross(a, b), 0, ONE_Q30);
+        cut.s2 = ONE_Q30;
+        cut.p2 = b;
+        return cut;
     }
     let d = (b.0.saturating_sub(a.0), b.1.saturating_sub(a.1));
     let qa = norm2(d);
     if qa == 0 {
-        return (0, 0, 0);
+        return cut;
     }
     let hb = dot(a, d);
     let cr = cross(a, d);
@@ -581,7 +620,7 @@ fn edge_disk_pieces(a: P2, b: P2, r2: i64) -> (i64, i64, i64) {
         .saturating_sub(shr_round(i128::from(cr).saturating_mul(i128::from(cr)), 60));
     if disc <= 0 {
         // The line misses the disk: the whole segment lies outside.
-        return (sector2(a, b, r2), 0, 0);
+        return cut;
     }
     let sq = i128::from(isqrt_u64(u64::try_from(disc).unwrap_or(u64::MAX))) << 30;
     let nhb = i128::from(hb).saturating_neg();
@@ -608,11 +647,64 @@ fn edge_disk_pieces(a: P2, b: P2, r2: i64) -> (i64, i64, i64) {
             a.1.saturating_add(mul_shr(d.1, s, 30)),
         )
     };
-    let (p1, p2) = (at(s1), at(s2));
-    let area = sector2(a, p1, r2)
-        .saturating_add(cross(p1, p2))
-        .saturating_add(sector2(p2, b, r2));
-    (area, s1, s2)
+    cut.s1 = s1;
+    cut.s2 = s2.max(s1);
+    cut.p1 = at(s1);
+    cut.p2 = at(cut.s2);
+    cut
+}
+
+/// Twice the area of (convex polygon ∩ disk), accumulated edge by edge in
+/// boundary order: the triangle `(0, p1, p2)` of every inside piece, and for
+/// every stretch of the boundary outside the disk, from the point where it
+/// leaves to the point where it re-enters, the circular sector between the
+/// two (the sectors of the triangle fan over the outside pieces, summed:
+/// their angles add up to the angle between the stretch's ends, which is
+/// below pi for a pixel-sized polygon). A polygon that misses the disk has
+/// no crossing and no area. One sector per crossing pair instead of one per
+/// outside piece: a pixel crossed by one circle takes one `atan2`.
+struct DiskWalk {
+    r2: i64,
+    area: i64,
+    /// Where the boundary last left the disk, not yet re-entered.
+    open: Option<P2>,
+    /// Where it first entered before any exit was seen (closes the cycle).
+    first_entry: Option<P2>,
+}
+
+impl DiskWalk {
+    fn new(r2: i64) -> Self {
+        DiskWalk {
+            r2,
+            area: 0,
+            open: None,
+            first_entry: None,
+        }
+    }
+
+    fn edge(&mut self, c: &EdgeCut) {
+        if c.enters() {
+            match self.open.take() {
+                Some(exit) => self.area = self.area.saturating_add(sector2(exit, c.p1, self.r2)),
+                None => {
+                    if self.first_entry.is_none() {
+                        self.first_entry = Some(c.p1);
+                    }
+                }
+            }
+        }
+        self.area = self.area.saturating_add(cross(c.p1, c.p2));
+        if c.leaves() {
+            self.open = Some(c.p2);
+        }
+    }
+
+    fn area2(&self) -> i64 {
+        match (self.open, self.first_entry) {
+            (Some(exit), Some(entry)) => self.area.saturating_add(sector2(exit, entry, self.r2)),
+            _ => self.area,
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------
@@ -629,8 +721,9 @@ pub const N_POSE: usize = 5;
 pub const POSE_UNIT_SHIFT: [u32; N_POSE] = [7, 7, 17, 7, 7];
 
 /// The velocity of a local point per unit of each pose parameter, raw Q.40
-/// local units (`|v| <= 2^-9 / S_MIN * 2` for positions and scales, below
-/// `2^31` raw).
+/// local units: `|v| <= 2^-9 / S_MIN * 2` (below `2^31` raw) for positions
+/// and scales; for `theta`, `|q| pi 2^-15 s_max / s_min < 2 pi 2^-15 2^9`
+/// (below `2^37` raw) over the whole [`S_MIN`]..[`S_MAX`] range.
 type Vel = [P2; N_POSE];
 
 /// A [`Poly`] whose vertices carry their velocities, and whose edges know
@@ -767,45 +860,51 @@ impl PolyV {
             return (0, g);
         }
         let inside = r2.is_none_or(|r2| self.p.max_norm2() <= r2 << 30);
-        let mut area: i64 = 0;
+        let mut walk = DiskWalk::new(r2.unwrap_or(0));
         for k in 0..MAX_VERTS {
             if k >= self.p.n {
                 continue;
             }
             let (a, b) = (self.p.vert(k), self.p.next(k));
-            let (ak, s1, s2) = match r2 {
-                Some(r2) if !inside => edge_disk_pieces(a, b, r2),
-                _ => (cross(a, b), 0, ONE_Q30),
+            let (s1, s2) = match r2 {
+                Some(r2) if !inside => {
+                    let c = edge_cut(a, b, r2);
+                    walk.edge(&c);
+                    (c.s1, c.s2)
+                }
+                _ => (0, ONE_Q30),
             };
-            area = area.saturating_add(ak);
             if !self.moving.get(k).copied().unwrap_or(false) || s2 <= s1 {
                 continue;
             }
             let d = (b.0.saturating_sub(a.0), b.1.saturating_sub(a.1));
+            // Ranges (no operation below can wrap): an edge of a pixel-sized
+            // polygon is shorter than twice the reach, |d| < 2^30 raw; a
+            // velocity component is below 2^37 raw (see `Vel`), so a
+            // velocity difference is below 2^38; `0 <= s1 <= s2 <= 2^30`.
+            // Hence |v . n| < 2 * 2^38 * 2^30 = 2^69, each flux term below
+            // 2^69 * 2^31 = 2^100, and the sum over at most 3 polygons of
+            // `MAX_VERTS` edges below 2^105: every i128 operation is exact.
             let nrm = (i128::from(d.1), i128::from(d.0).saturating_neg());
             let ds = i128::from(s2.saturating_sub(s1));
             let ds2 = i128::from(s2.saturating_mul(s2).saturating_sub(s1.saturating_mul(s1)) >> 30);
             let (va, vb) = (self.vel_at(k), self.next_vel(k));
             for ((gj, x), y) in g.iter_mut().zip(va).zip(vb) {
-                let dot_n = |v: P2| {
+                let dot_n = |v: (i64, i64)| {
                     i128::from(v.0)
-                        .saturating_mul(nrm.0)
-                        .saturating_add(i128::from(v.1).saturating_mul(nrm.1))
+                        .wrapping_mul(nrm.0)
+                        .wrapping_add(i128::from(v.1).wrapping_mul(nrm.1))
                 };
                 let (an, dn) = (
                     dot_n(x),
-                    dot_n((y.0.saturating_sub(x.0), y.1.saturating_sub(x.1))),
+                    dot_n((y.0.wrapping_sub(x.0), y.1.wrapping_sub(x.1))),
                 );
                 *gj = gj
-                    .saturating_add(an.saturating_mul(ds).saturating_mul(2) >> 30)
-                    .saturating_add(dn.saturating_mul(ds2) >> 30);
+                    .wrapping_add(an.wrapping_mul(ds).wrapping_mul(2) >> 30)
+                    .wrapping_add(dn.wrapping_mul(ds2) >> 30);
             }
         }
-        let area = if inside && r2.is_some() {
-            self.p.area2()
-        } else {
-            area
-        };
+        let area = if inside { self.p.area2() } else { walk.area2() };
         (area, g)
     }
 }
@@ -1067,6 +1166,13 @@ impl MarkerFrame {
         let ring = quad.disk_area2(R2_RING_Q30);
         let sectors = if r2 >= self.t_sec_out {
             0
+        } else if let Some(white) = self.one_quadrant(corners) {
+            // No axis crosses the square: it lies in one quadrant.
+            if white {
+                quad.disk_area2(R2_SECTOR_Q30)
+            } else {
+                0
+            }
         } else {
             let q1 = quad.clip(Half::UPos).clip(Half::VPos);
             let q3 = quad.clip(Half::UNeg).clip(Half::VNeg);
@@ -1078,6 +1184,27 @@ impl MarkerFrame {
             area,
             ring,
         )
+    }
+
+    /// `Some(white)` when all four corners lie strictly on one side of both
+    /// axes (the square lies in one quadrant, white for `u v > 0`), `None`
+    /// when an axis may cross it. The clips of such a square give the
+    /// square itself or nothing, so the shortcut changes no bit.
+    fn one_quadrant(&self, corners: [P2; 4]) -> Option<bool> {
+        let side = |f: fn(&P2) -> i64| {
+            let pos = corners.iter().all(|c| f(c) > 0);
+            let neg = corners.iter().all(|c| f(c) < 0);
+            if pos {
+                Some(true)
+            } else if neg {
+                Some(false)
+            } else {
+                None
+            }
+        };
+        let u = side(|c| c.0)?;
+        let v = side(|c| c.1)?;
+        Some(u == v)
     }
 
     fn ratio(num: i64, den: i64) -> i64 {
@@ -1150,9 +1277,21 @@ impl MarkerFrame {
         let corners = self.corners(i, j);
         let quad = PolyV::quad(corners, corners.map(|c| self.velocity(c)));
         let (area, d_area) = quad.disk_area2_grad(None);
-        let (ring, d_ring) = quad.disk_area2_grad(Some(R2_RING_Q30));
+        // A square wholly inside the ring disk: the disk part is the square.
+        let (ring, d_ring) = if quad.p.max_norm2() <= R2_RING_Q30 << 30 {
+            (area, d_area)
+        } else {
+            quad.disk_area2_grad(Some(R2_RING_Q30))
+        };
         let (sectors, d_sec) = if r2 >= self.t_sec_out {
             (0, [0i128; N_POSE])
+        } else if let Some(white) = self.one_quadrant(corners) {
+            // In one quadrant: the clips give the square or nothing.
+            if white {
+                quad.disk_area2_grad(Some(R2_SECTOR_Q30))
+            } else {
+                (0, [0i128; N_POSE])
+            }
         } else {
             let q1 = quad.clip(Half::UPos).clip(Half::VPos);
             let q3 = quad.clip(Half::UNeg).clip(Half::VNeg);

@@ -214,18 +214,25 @@ pub struct RefineConfig {
 
 impl RefineConfig {
     /// Defaults for markers of diameter `d_min..=d_max` px: semi-axes within
-    /// `[0.4 d_min, 0.6 d_max]`, centre within 3 px of the start, 2 passes of
-    /// 8 Gauss–Newton iterations and 8 generations (the Monte Carlo shows the
-    /// evolutionary step changes no error measurably after Gauss–Newton;
-    /// the paper used 1000 with a weaker gradient step).
+    /// `[0.4 d_min, 0.6 d_max]`, centre within 3 px of the start, one pass
+    /// of 6 Gauss–Newton iterations and 4 generations: 18 model evaluations.
+    ///
+    /// The Monte Carlo (300 trials per setting, paper protocol, fixed engine)
+    /// chose them: (passes, iterations, generations) = (2, 8, 8), (1, 6, 8),
+    /// (1, 5, 4) all give position 1.04–1.05x and rotation 1.09–1.10x the
+    /// CRLB at sigma 0.2 and 1.01x / 1.05x at sigma 0.02; (1, 4, 4) lets the
+    /// rotation at sigma 0.02 slip to 1.23x, (1, 3, 4) to 4.9x. Six
+    /// iterations keep one of margin. The evolutionary step changes no error
+    /// measurably after Gauss–Newton (the paper used 1000 generations with a
+    /// weaker gradient step); it stays as the paper's safety net.
     ///
     /// # Work bound
     /// Constant: two multiplications.
     pub fn for_diameters(d_min: Length, d_max: Length) -> Self {
         RefineConfig {
-            passes: 2,
-            gn_iters: 8,
-            es_gens: 8,
+            passes: 1,
+            gn_iters: 6,
+            es_gens: 4,
             mutation_prob: MUTATION_PROB_03,
             mutation_scale: EsScale::lit("2"),
             seed: 0x5eed,
@@ -291,7 +298,7 @@ impl WorkCount {
 /// `passes * (gn_iters * (JACOBIAN_EVALS + 1) + E) + JACOBIAN_EVALS` model
 /// evaluations, `E = 1 + es_gens` when `es_gens > 0` else 0, each over
 /// `box_side()^2` pixels. The default configuration on `d = 24..48`:
-/// `2 (8 * 2 + 41) + 1 = 115` evaluations of `85^2` pixels.
+/// `1 (6 * 2 + 5) + 1 = 18` evaluations of `85^2` pixels.
 ///
 /// # Errors
 /// As [`RefineConfig::box_half`].
@@ -475,30 +482,80 @@ impl PixelBox {
     fn pixels(&self) -> u32 {
         u32::try_from(self.side.saturating_mul(self.side)).unwrap_or(u32::MAX)
     }
-    /// `(bit index, column, row)` of every box pixel, row by row.
-    fn each(&self) -> impl Iterator<Item = (usize, i32, i32)> + '_ {
-        (0..MAX_SIDE).take(self.side).flat_map(move |r| {
-            (0..MAX_SIDE).take(self.side).map(move |c| {
-                (
-                    r.saturating_mul(MAX_SIDE).saturating_add(c),
-                    self.x0.saturating_add(c as i32),
-                    self.y0.saturating_add(r as i32),
-                )
-            })
-        })
+
+    /// The rows and columns of the box (box indices) that a pixel square
+    /// inside the mask of pose `p` can occupy: centres within `ceil(1.3
+    /// max(sx, sy)) + 1` px of the marker centre along each axis. Every
+    /// other box pixel lies outside the mask, is no fit pixel and has zero
+    /// white-share derivatives (a fast path decides it), so skipping it
+    /// changes no sum.
+    ///
+    /// # Work bound
+    /// Constant: one multiplication.
+    fn mask_span(&self, p: &Pose) -> Span {
+        let s = i64::from(p.sx.max(p.sy).to_bits());
+        // 1.3 s (Length raw, 16 fraction bits) rounded up to pixels, plus one.
+        let half = (mul_shr(s, R_MASK_Q30, 30).saturating_add(0xffff) >> 16).saturating_add(1);
+        let side = i64::try_from(self.side).unwrap_or(0);
+        let range = |c: Coord, origin: i32| {
+            let centre = i64::from(c.saturating_add(Coord::lit("0.5")).floor().to_num::<i32>())
+                .saturating_sub(i64::from(origin));
+            let lo = centre.saturating_sub(half).clamp(0, side);
+            let hi = centre
+                .saturating_add(half)
+                .saturating_add(1)
+                .clamp(lo, side);
+            (lo as usize, hi as usize)
+        };
+        let (c0, c1) = range(p.x, self.x0);
+        let (r0, r1) = range(p.y, self.y0);
+        Span { r0, r1, c0, c1 }
     }
+
+    /// `(bit index, column, row)` of every box pixel of `span`, row by row.
+    fn each(&self, span: Span) -> impl Iterator<Item = (usize, i32, i32)> + '_ {
+        (0..MAX_SIDE)
+            .take(span.r1)
+            .skip(span.r0)
+            .flat_map(move |r| {
+                (0..MAX_SIDE).take(span.c1).skip(span.c0).map(move |c| {
+                    (
+                        r.saturating_mul(MAX_SIDE).saturating_add(c),
+                        self.x0.saturating_add(c as i32),
+                        self.y0.saturating_add(r as i32),
+                    )
+                })
+            })
+    }
+}
+
+/// Box rows `r0..r1` and columns `c0..c1` (box indices, `c1 <= side`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+struct Span {
+    r0: usize,
+    r1: usize,
+    c0: usize,
+    c1: usize,
 }
 
 /// The fit pixels of the box, one bit each.
 #[derive(Debug, Clone)]
 struct PixelSet {
     bits: [u32; SET_WORDS],
+    /// The box pixels outside `span` are not in the set.
+    span: Span,
 }
 
 impl PixelSet {
     const fn new() -> Self {
         PixelSet {
             bits: [0; SET_WORDS],
+            span: Span {
+                r0: 0,
+                r1: 0,
+                c0: 0,
+                c1: 0,
+            },
         }
     }
     fn put(&mut self, k: usize, on: bool) {
@@ -592,12 +649,13 @@ fn jacobian_pass<W: Window>(
     let mut nrm = Normal::new();
     let base = MarkerFrame::new(&pose_of(v));
     let curve = Curve::new(&params_of(v).contrast);
+    *set = PixelSet::new();
     let (Ok(base), Ok(curve)) = (base, curve) else {
         // Unreachable inside the bounds of a valid configuration: no fit set.
-        *set = PixelSet::new();
         return nrm;
     };
-    for (k, i, j) in bx.each() {
+    set.span = bx.mask_span(&pose_of(v));
+    for (k, i, j) in bx.each(set.span) {
         let (m0, inside, dm) = base.white_grad_raw(i, j);
         let o = if inside { win.sample(i, j) } else { None };
         set.put(k, o.is_some());
@@ -680,11 +738,11 @@ fn cost_pass<W: Window>(
         return i64::MAX;
     };
     let mut ss: i64 = 0;
-    for (k, i, j) in bx.each() {
-        let m = f.white_raw(i, j);
+    for (k, i, j) in bx.each(set.span) {
         if !set.has(k) {
             continue;
         }
+        let m = f.white_raw(i, j);
         let Some(o) = win.sample(i, j) else { continue };
         let r = curve.apply_raw(m).saturating_sub(i64::from(o) << 22);
         ss = ss.saturating_add(sq_level(r));
@@ -711,8 +769,10 @@ fn set_pass<W: Window>(
         *set = PixelSet::new();
         return i64::MAX;
     };
+    *set = PixelSet::new();
+    set.span = bx.mask_span(&pose_of(v));
     let mut ss: i64 = 0;
-    for (k, i, j) in bx.each() {
+    for (k, i, j) in bx.each(set.span) {
         let (m, inside) = f.white_inside_raw(i, j);
         let o = if inside { win.sample(i, j) } else { None };
         set.put(k, o.is_some());

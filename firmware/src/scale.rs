@@ -295,22 +295,41 @@ impl<W: Window> Scorer<'_, W> {
             i64::from(self.seed.x.to_bits()),
             i64::from(self.seed.y.to_bits()),
         );
+        // Only the box pixels a square inside the rung's mask can occupy:
+        // centres within ceil(1.3 max(sx, sy)) + 1 px of the seed (every
+        // other pixel is no fit pixel, so skipping it changes no sum).
+        let reach =
+            (mul_shr(sx.max(sy), R_MASK_Q30, 30).saturating_add(0xffff) >> 16).saturating_add(1);
+        let side = i64::try_from(self.side).unwrap_or(0);
+        let span = |c: i64, origin: i32| {
+            let centre = (c.saturating_add(1 << 15) >> 16).saturating_sub(i64::from(origin));
+            let lo = centre.saturating_sub(reach).clamp(0, side);
+            let hi = centre
+                .saturating_add(reach)
+                .saturating_add(1)
+                .clamp(lo, side);
+            (lo as usize, hi as usize)
+        };
+        let ((c0, c1), (r0, r1)) = (span(cx, self.x0), span(cy, self.y0));
+        // Ranges (the sums below cannot wrap): |dx|, |dy| < 2^7 px (the box
+        // is at most MAX_SIDE wide) = 2^23 raw, |sin|, |cos| <= 2^30 raw, so
+        // |du|, |dv| < 2^54 and the wedge products stay below 2^84; per
+        // pixel w <= 2^30, o <= 255, and at most 2^14 pixels: sw < 2^44,
+        // sww < 2^74, swo < 2^52, so < 2^22, soo < 2^30.
         let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) =
-            (0i128, 0i128, 0i128, 0i128, 0i128, 0i128);
-        for r in (0..MAX_SIDE).take(self.side) {
+            (0i64, 0i64, 0i64, 0i128, 0i64, 0i64);
+        for r in (0..MAX_SIDE).take(r1).skip(r0) {
             let j = self.y0.saturating_add(r as i32);
-            for c in (0..MAX_SIDE).take(self.side) {
+            let dy = (i64::from(j) << 16).saturating_sub(cy);
+            for c in (0..MAX_SIDE).take(c1).skip(c0) {
                 let i = self.x0.saturating_add(c as i32);
                 let dx = (i64::from(i) << 16).saturating_sub(cx);
-                let dy = (i64::from(j) << 16).saturating_sub(cy);
                 // Rotated offsets, 46 fraction bits.
-                let du =
-                    i128::from(cs.saturating_mul(dx).saturating_add(sn.saturating_mul(dy))).abs();
-                let dv =
-                    i128::from(cs.saturating_mul(dy).saturating_sub(sn.saturating_mul(dx))).abs();
+                let du = i128::from(cs.wrapping_mul(dx).wrapping_add(sn.wrapping_mul(dy))).abs();
+                let dv = i128::from(cs.wrapping_mul(dy).wrapping_sub(sn.wrapping_mul(dx))).abs();
                 let keep = match wedge {
-                    Wedge::U => dv.saturating_mul(1 << 30) <= TAN_WEDGE_Q30.saturating_mul(du),
-                    Wedge::V => du.saturating_mul(1 << 30) <= TAN_WEDGE_Q30.saturating_mul(dv),
+                    Wedge::U => dv.wrapping_mul(1 << 30) <= TAN_WEDGE_Q30.wrapping_mul(du),
+                    Wedge::V => du.wrapping_mul(1 << 30) <= TAN_WEDGE_Q30.wrapping_mul(dv),
                     Wedge::All => true,
                 };
                 if !keep {
@@ -323,15 +342,22 @@ impl<W: Window> Scorer<'_, W> {
                 let Some(o) = self.win.sample(i, j) else {
                     continue;
                 };
-                let (w, o) = (i128::from(w), i128::from(o));
-                n = n.saturating_add(1);
-                sw = sw.saturating_add(w);
-                so = so.saturating_add(o);
-                sww = sww.saturating_add(w.saturating_mul(w));
-                swo = swo.saturating_add(w.saturating_mul(o));
-                soo = soo.saturating_add(o.saturating_mul(o));
+                let o = i64::from(o);
+                n = n.wrapping_add(1);
+                sw = sw.wrapping_add(w);
+                so = so.wrapping_add(o);
+                sww = sww.wrapping_add(i128::from(w).wrapping_mul(i128::from(w)));
+                swo = swo.wrapping_add(w.wrapping_mul(o));
+                soo = soo.wrapping_add(o.wrapping_mul(o));
             }
         }
+        let (n, sw, so, swo, soo) = (
+            i128::from(n),
+            i128::from(sw),
+            i128::from(so),
+            i128::from(swo),
+            i128::from(soo),
+        );
         if n < MIN_RUNG_PIXELS {
             return None;
         }
