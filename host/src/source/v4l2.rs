@@ -10,6 +10,10 @@
 //! buffer is checked against the layout (a short one is
 //! [`SourceError::WrongSize`]) and its luma copied out row by row.
 //!
+//! - **Newest frame** (default, `latest=1`): when processing is slower than
+//!   the camera, the queued buffers hold ever older frames; the source then
+//!   takes the newest filled buffer and skips the older ones, so latency
+//!   stays about one frame. Skipped frames count as dropped.
 //! - **Sequence numbers**: the driver's `sequence` field, extended to 64
 //!   bits; gaps are counted as dropped frames ([`SequenceCounter`]).
 //! - **Timestamps**: a buffer flagged `V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC`
@@ -69,6 +73,7 @@ pub struct V4l2Source {
     fps: Option<f64>,
     buffers: u32,
     timeout: Duration,
+    latest: bool,
     counter: SequenceCounter,
     error_buffers: u64,
     frames: u64,
@@ -251,6 +256,7 @@ pub fn open(spec: &str, opts: &V4l2Options) -> Result<V4l2Source, SourceError> {
         fps,
         buffers: opts.buffers,
         timeout: opts.timeout,
+        latest: opts.latest,
         counter: SequenceCounter::new(),
         error_buffers: 0,
         frames: 0,
@@ -291,18 +297,26 @@ impl V4l2Source {
     }
 }
 
-impl FrameSource for V4l2Source {
-    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
-        if let Some(detail) = &self.disconnected {
-            return Err(SourceError::Disconnected {
-                source_name: self.path.clone(),
-                detail: detail.clone(),
-            });
-        }
-        let Some(stream) = self.stream.as_mut() else {
-            return Ok(None);
-        };
+impl V4l2Source {
+    /// Whether the driver has another filled buffer ready (poll, no wait).
+    fn ready(&self) -> bool {
+        /// `POLLIN`.
+        const POLLIN: i16 = 0x001;
+        self.stream
+            .as_ref()
+            .is_some_and(|s| s.handle().poll(POLLIN, 0).is_ok_and(|n| n > 0))
+    }
+
+    /// Requeue the buffer handed out last, wait for the next filled one
+    /// (skipping buffers the driver flags as corrupt) and copy its luma out.
+    fn dequeue_one(&mut self) -> Result<Frame, SourceError> {
         loop {
+            let Some(stream) = self.stream.as_mut() else {
+                return Err(SourceError::Disconnected {
+                    source_name: self.path.clone(),
+                    detail: "the stream is closed".to_string(),
+                });
+            };
             let (buf, meta) = match CaptureStream::next(stream) {
                 Ok(x) => x,
                 Err(e) if e.kind() == io::ErrorKind::TimedOut => {
@@ -364,14 +378,39 @@ impl FrameSource for V4l2Source {
                         detail,
                     },
                 })?;
-            self.frames += 1;
-            return Ok(Some(Frame {
+            return Ok(Frame {
                 image,
                 sequence: step.sequence,
                 captured,
                 name: format!("{}#{}", self.path, step.sequence),
-            }));
+            });
         }
+    }
+}
+
+impl FrameSource for V4l2Source {
+    fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
+        if let Some(detail) = &self.disconnected {
+            return Err(SourceError::Disconnected {
+                source_name: self.path.clone(),
+                detail: detail.clone(),
+            });
+        }
+        if self.stream.is_none() {
+            return Ok(None);
+        }
+        let mut frame = self.dequeue_one()?;
+        if self.latest {
+            // Newer frames waiting: take the newest (at most one round of
+            // the buffers); the skipped ones show as sequence gaps.
+            let mut skipped = 0;
+            while skipped < self.buffers && self.ready() {
+                frame = self.dequeue_one()?;
+                skipped += 1;
+            }
+        }
+        self.frames += 1;
+        Ok(Some(frame))
     }
 
     fn describe(&self) -> String {
@@ -381,7 +420,7 @@ impl FrameSource for V4l2Source {
             .map(|f| format!(", {f:.3} fps"))
             .unwrap_or_default();
         format!(
-            "{} ({} {}): {}x{} {}, bytesperline {}, sizeimage {}{fps}, {} mmap buffers",
+            "{} ({} {}): {}x{} {}, bytesperline {}, sizeimage {}{fps}, {} mmap buffers{}",
             self.path,
             self.driver,
             self.card,
@@ -390,7 +429,8 @@ impl FrameSource for V4l2Source {
             l.format,
             l.bytes_per_line,
             l.size_image,
-            self.buffers
+            self.buffers,
+            if self.latest { ", newest frame" } else { "" }
         )
     }
 

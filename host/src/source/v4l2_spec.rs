@@ -19,6 +19,7 @@
 //! | `fps` | frames per second to ask for | the driver's current rate |
 //! | `bytesperline` | a row stride to ask for (drivers may ignore it or round it; the one they report is always honoured) | the driver's choice |
 //! | `buffers` | mmap buffers to request (1..=32) | 4 |
+//! | `latest` | `1`: hand out the newest filled buffer, skipping (and counting as dropped) older ones; `0`: every buffer in order | 1 |
 //! | `timeout` | seconds to wait for a frame before giving up | 5 |
 
 use super::luma::PixelFormat;
@@ -42,6 +43,11 @@ pub struct V4l2Options {
     pub buffers: u32,
     /// How long to wait for one frame before reporting the device stalled.
     pub timeout: Duration,
+    /// Hand out the newest frame the driver has filled, skipping older
+    /// ones still queued (counted as dropped): the lowest latency when
+    /// processing is slower than the camera. `false` hands out every
+    /// buffer in order (until the driver runs out of them and drops).
+    pub latest: bool,
 }
 
 impl Default for V4l2Options {
@@ -54,6 +60,7 @@ impl Default for V4l2Options {
             bytes_per_line: None,
             buffers: 4,
             timeout: Duration::from_secs(5),
+            latest: true,
         }
     }
 }
@@ -126,6 +133,13 @@ pub fn parse_spec(spec: &str, base: &V4l2Options) -> Result<(String, V4l2Options
                 }
                 opts.buffers = n;
             }
+            "latest" => {
+                opts.latest = match value {
+                    "1" | "true" | "yes" | "on" => true,
+                    "0" | "false" | "no" | "off" => false,
+                    _ => return Err(format!("latest={value:?}: expected 0 or 1")),
+                }
+            }
             "timeout" => {
                 let secs = value
                     .parse::<f64>()
@@ -136,7 +150,7 @@ pub fn parse_spec(spec: &str, base: &V4l2Options) -> Result<(String, V4l2Options
             }
             _ => {
                 return Err(format!(
-                    "unknown setting {key:?} (known: format, width, height, size, fps, bytesperline, buffers, timeout)"
+                    "unknown setting {key:?} (known: format, width, height, size, fps, bytesperline, buffers, latest, timeout)"
                 ))
             }
         }
@@ -179,7 +193,9 @@ mod tests {
         assert_eq!(o.bytes_per_line, Some(1408));
         assert_eq!(o.buffers, 6);
         assert_eq!(o.timeout, Duration::from_millis(500));
-        let (_, o) = parse_spec("0,width=320,height=240,fps=60,format=auto", &o).unwrap();
+        assert!(o.latest);
+        let (_, o) = parse_spec("0,width=320,height=240,fps=60,format=auto,latest=0", &o).unwrap();
+        assert!(!o.latest);
         assert_eq!(
             (o.width, o.height, o.fps, o.format),
             (Some(320), Some(240), Some(60), None)
@@ -200,6 +216,7 @@ mod tests {
             ("0,buffers=99", "buffers"),
             ("0,timeout=nan", "timeout"),
             ("0,zoom=2", "zoom"),
+            ("0,latest=maybe", "latest"),
             ("/dev/vi\0deo0", "NUL"),
         ] {
             let e = parse_spec(spec, &d).unwrap_err();
