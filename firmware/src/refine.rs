@@ -108,7 +108,7 @@ type Mat9 = [[i64; N]; N];
 pub const UNIT_SHIFT: [u32; N] = [7, 7, 17, 7, 7, 22, 22, 22, 22];
 
 /// Largest box side, pixels: the capacity of the fit-set bitmap.
-pub const MAX_SIDE: usize = 128;
+pub const MAX_SIDE: usize = 160;
 const SET_WORDS: usize = MAX_SIDE * MAX_SIDE / 32;
 
 /// Fewest fit pixels for a step or a result: twice the parameter count.

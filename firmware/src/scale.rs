@@ -42,7 +42,7 @@ use crate::refine::WorkCount;
 /// Most coarse rungs a ladder may have.
 pub const MAX_RUNGS: usize = 64;
 /// Largest box side, pixels.
-pub const MAX_SIDE: usize = 128;
+pub const MAX_SIDE: usize = 160;
 /// Fewest fit pixels a rung needs (the reference's 20).
 pub const MIN_RUNG_PIXELS: i128 = 20;
 /// `tan(25 deg)` with 30 fraction bits: the half-angle of the wedges.
@@ -311,11 +311,11 @@ impl<W: Window> Scorer<'_, W> {
             (lo as usize, hi as usize)
         };
         let ((c0, c1), (r0, r1)) = (span(cx, self.x0), span(cy, self.y0));
-        // Ranges (the sums below cannot wrap): |dx|, |dy| < 2^7 px (the box
-        // is at most MAX_SIDE wide) = 2^23 raw, |sin|, |cos| <= 2^30 raw, so
-        // |du|, |dv| < 2^54 and the wedge products stay below 2^84; per
-        // pixel w <= 2^30, o <= 255, and at most 2^14 pixels: sw < 2^44,
-        // sww < 2^74, swo < 2^52, so < 2^22, soo < 2^30.
+        // Ranges (the sums below cannot wrap): |dx|, |dy| < 2^8 px (the box
+        // is at most MAX_SIDE = 160 wide) = 2^24 raw, |sin|, |cos| <= 2^30
+        // raw, so |du|, |dv| < 2^55 and the wedge products stay below 2^85;
+        // per pixel w <= 2^30, o <= 255, and at most 2^15 pixels: sw < 2^45,
+        // sww < 2^75, swo < 2^53, so < 2^23, soo < 2^31.
         let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) =
             (0i64, 0i64, 0i64, 0i128, 0i64, 0i64);
         for r in (0..MAX_SIDE).take(r1).skip(r0) {

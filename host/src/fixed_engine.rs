@@ -12,8 +12,10 @@ use quadmark_firmware::refine::Fit;
 
 /// Widest frame the host build of the pipeline takes, samples.
 pub const MAX_WIDTH: usize = 2048;
-/// Ring rows of the host build (enough for diameters up to about 80 px).
-pub const RING_ROWS: usize = 136;
+/// Ring rows of the host build: enough for diameters up to 96 px (the
+/// refinement box of `d_max = 96` is 159 px: semi-axes up to `0.6 d_max`,
+/// the quiet zone at 1.3 of them, 3 px of shift).
+pub const RING_ROWS: usize = 162;
 /// Detector line buffers (enough for `d_min` up to 64 px).
 pub const LINES: usize = 23;
 /// Candidates per frame the detector keeps.
@@ -43,7 +45,7 @@ pub enum FixedEngineError {
     #[error("the fixed-point engine's thread panicked")]
     Panicked,
     /// The firmware refused the configuration or a row.
-    #[error("firmware: {0} (this build's pixel boxes hold 128 px: diameters up to about 75 px)")]
+    #[error("firmware: {0} (this build's pixel boxes hold 160 px: diameters up to 96 px)")]
     Firmware(quadmark_firmware::error::Error),
 }
 

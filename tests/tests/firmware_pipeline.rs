@@ -214,3 +214,35 @@ fn border_cut_and_clipped_markers_match_the_reference_behaviour() {
         "{pos} {rot} {scale}"
     );
 }
+
+/// The top of the documented diameter range: markers of 80–94 px with the
+/// pipeline configured for 16–96 px (refinement boxes of 159 px, a ring of
+/// 162 rows) are found and measured to a small fraction of a pixel.
+#[test]
+fn large_markers_up_to_96_px_are_measured() {
+    let s = render(&SceneConfig {
+        width: 320,
+        height: 240,
+        markers: 2,
+        d_min: 80.0,
+        d_max: 94.0,
+        sigma: 0.05,
+        seed: 5,
+        ..SceneConfig::default()
+    });
+    assert!(!s.truth.is_empty());
+    let (fixed, stats) = estimate_frame_fixed(&s.image, 16.0, 96.0, 32).unwrap();
+    assert_eq!(fixed.len(), s.truth.len(), "{stats:?}");
+    for t in &s.truth {
+        let (_, pos, rot, scale) = nearest(t, &fixed).expect("found");
+        eprintln!(
+            "d {:.1}: {pos:.4} px {rot:.3} deg {scale:.5}",
+            t.pose.diameter()
+        );
+        assert!(
+            pos < 0.02 && rot < 0.1 && scale < 0.002,
+            "d {:.1}: {pos} px {rot} deg {scale}",
+            t.pose.diameter()
+        );
+    }
+}
