@@ -24,19 +24,50 @@
 //! 0.00275 deg, low).
 //!
 //! # Arithmetic
-//! Pixel offsets from the trial centre are [`Coord`] (exact: integer pixel
-//! minus Q16.16 centre minus Q16.16 grid offset). The rotated offsets
-//! `du = c dx + s dy`, `dv = -s dx + c dy` take [`Trig`] (Q2.30) times Q16.16
-//! into `i64` (Q.46, exact) and are rounded half up to Q.30. Coverages are
-//! [`Cover`] (Q2.30), the per-angle reciprocals `1/a` and `1/(2ab)` are Q.30
-//! (computed once per angle, so a pixel costs no division), every product is
-//! rounded half up to Q.30. `lo`, `hi` are [`Level`] (Q10.22 grey levels,
-//! rounded to nearest); the model value is rounded half up to Q.22; each
-//! residual's exact square (Q.44) is rounded half up to Q.22 and summed into
-//! a [`SumSq`] (grey levels squared; divide by `255^2` for the reference's
-//! intensity units). The hot loop stays in `i64` (no `i128`), which is why it
-//! has its own two rounding helpers. See the operator table in
-//! [`crate::format`].
+//! The score of a grid point is defined pixel by pixel, and it is the
+//! formula below bit for bit whichever way it is summed. Pixel offsets
+//! from the trial centre are [`Coord`] (exact: integer pixel minus Q16.16
+//! centre minus Q16.16 grid offset). Their projections on the two line
+//! normals, `du = c dx + s dy`, `dv = -s dx + c dy`, take [`Trig`] (Q2.30)
+//! times Q16.16 into `i64` (Q.46, exact) and are rounded half up to Q.30.
+//! Coverages are [`Cover`] (Q2.30), the per-angle reciprocals `1/a` and
+//! `1/(2ab)` are Q.30 (computed once per angle, so a pixel costs no
+//! division), every product is rounded half up to Q.30. `lo`, `hi` are
+//! [`Level`] (Q10.22 grey levels, rounded to nearest); the model value is
+//! rounded half up to Q.22; each residual's exact square (Q.44) is rounded
+//! half up to Q.22 and summed into a [`SumSq`] (grey levels squared; divide
+//! by `255^2` for the reference's intensity units). Everything stays in
+//! `i64` (no `i128`); the hot loops use wrapping operations, each with its
+//! range proof beside it, that never wrap (so they equal the saturating
+//! ones). See the operator table in [`crate::format`].
+//!
+//! # Summation
+//! The projections are linear: `du = round((P - U) / 2^16)` with `P = c px
+//! \+ s py` (the pixel's, Q.46, once per orientation) and `U = c ox + s oy`
+//! (the grid offset's, once per grid point), exactly as `c (px - ox) + s (py
+//! \- oy)`. A line cuts a pixel (`0 < a < 1`) only inside a band `0 < du +
+//! floor((|c| + |s|) / 2) < |c| + |s|` (Q.30) about 1.4 px wide; elsewhere
+//! the coverage is exactly 0 or 1, the model value exactly `lo` or `hi`,
+//! and the pixel's rounded square is one of two per-pixel constants `q0`,
+//! `q1`. So per orientation the window is sorted twice, by `P` and by `V`
+//! (`core`'s unstable sort, `O(N log N)`), and per grid point:
+//!
+//! - the *quadrant sum*: every pixel scored as uncut, `q1` where it lies on
+//!   the same side of both lines (`P >= U` and `V' >= V`, or both `<`), `q0`
+//!   elsewhere. It is kept from one grid point to the next: the pixels that
+//!   change sides lie between the old and the new partition point of the
+//!   sorted lists, and each adds `+-(q1 - q0)`;
+//! - plus, for every pixel a line cuts (a contiguous run of each sorted
+//!   list, found by walking its two ends), its exact rounded square minus
+//!   its quadrant term; a pixel both lines cut is taken from the first
+//!   list only.
+//!
+//! Every term is an integer below `2^41` and at most `2^18` pixels exist
+//! (window radius at most 256 px), so the `i64` sums are exact and equal
+//! [`Grid::score_at`]'s direct per-pixel sum at every grid point (a unit
+//! test checks all of them against the formula as it was before this
+//! summation). The winner is then the same as the direct scan's, ties to the
+//! first in loop order included.
 //!
 //! # Window storage
 //! The window is a `heapless::Vec` of `N` pixels. A disk of radius `R`
@@ -47,16 +78,28 @@
 //! `N = 134` holds the default window of `d_min = 24` (5.81 px, 106 pixels
 //! typical), `N = 623` that of `d_min = 48` (13.37 px); the largest window
 //! radius `N` allows is `sqrt(N / pi) - 0.7071` px.
+//!
+//! # RAM
+//! Per pixel of `N`: the window (12 bytes: offsets and sample) and the two
+//! sorted band lists of the current orientation (40 bytes each: the two
+//! Q.46 projections, `q0`, `q1` and `lo - value`), 92 bytes in all:
+//! 12.0 KiB for `N = 134`, 56 KiB for `N = 623`.
 
 use heapless::Vec;
 
 use crate::capture::Window;
 use crate::error::Error;
-use crate::format::{sin_cos, Angle, Coord, Cover, Length, Level, Ratio, Sample, SumSq, Trig};
+#[cfg(test)]
+use crate::format::Cover;
+use crate::format::{sin_cos, Angle, Coord, Length, Level, Ratio, Sample, SumSq, Trig};
 use crate::model::{div_round, sat64};
 
 /// `1.0` in Q.30.
 const ONE_Q30: i64 = 1 << 30;
+
+/// The largest window radius and `half_range`, pixels: every projection
+/// then stays below `2^54.01` in Q.46 and `2^28.01` in its Q.20 floor.
+const MAX_EXTENT_PX: i32 = 256;
 
 /// Fraction bits of [`Level`].
 const LEVEL_FRAC: u32 = Level::FRAC_NBITS;
@@ -110,7 +153,17 @@ impl GridConfig {
         }
         let num = i64::from(self.half_range.to_bits())
             .saturating_mul(i64::from(k).saturating_mul(2).saturating_sub(last));
-        div64(num, last)
+        // Nearest, ties away from zero (as `div64`), in i64: |num| < 2^48.
+        let half = last >> 1;
+        if num >= 0 {
+            num.saturating_add(half).checked_div(last).unwrap_or(0)
+        } else {
+            num.saturating_neg()
+                .saturating_add(half)
+                .checked_div(last)
+                .unwrap_or(0)
+                .saturating_neg()
+        }
     }
 }
 
@@ -190,28 +243,81 @@ struct WindowPixel {
     value: Sample,
 }
 
+/// A window pixel as an orientation's band list holds it: its projections on
+/// the list's own line normal and on the other line's normal (Q.46, exact:
+/// [`Trig`] x [`Coord`]), `l = lo - value` ([`Level`] bits, `|l| < 2^30`),
+/// and its squared residuals where the model is black (`q0`, `w = 0`) and
+/// white (`q1`, `w = 1`), [`SumSq`] bits below `2^40`.
+#[derive(Debug, Clone, Copy, Default)]
+struct BandPixel {
+    own: i64,
+    other: i64,
+    q0: i64,
+    q1: i64,
+    l: i32,
+}
+
+impl BandPixel {
+    /// Its squared residual where no line cuts it: `q1` on the white
+    /// quadrants, `q0` on the black.
+    #[inline(always)]
+    fn side_sq(&self, white: bool) -> i64 {
+        if white {
+            self.q1
+        } else {
+            self.q0
+        }
+    }
+
+    /// The change of the quadrant sum when it turns `white` (or black):
+    /// `q(new) - q(old)`, below `2^40` in magnitude.
+    #[inline(always)]
+    fn flip(&self, white: bool) -> i64 {
+        if white {
+            self.q1.wrapping_sub(self.q0)
+        } else {
+            self.q0.wrapping_sub(self.q1)
+        }
+    }
+}
+
 /// Per-orientation constants, Q.30 in `i64`: the unit normal `(c, s)` of the
-/// first line (the second is `(-s, c)`), `a = max(|c|, |s|)`, `b = min`, and
-/// the reciprocals `1/a`, `1/(2ab)` (0 when `b = 0`).
+/// first line (the second is `(-s, c)`), `a = max(|c|, |s|)`, `b = min`,
+/// `ab = a + b`, `hb = floor(ab / 2)`, and the reciprocals `1/a`, `1/(2ab)`
+/// (0 when `b = 0`).
 #[derive(Debug, Clone, Copy)]
 struct Rotation {
     c: i64,
     s: i64,
     a: i64,
     b: i64,
+    ab: i64,
+    hb: i64,
     inv_a: i64,
     inv_2ab: i64,
 }
 
-/// `v / 2^k` rounded half up.
-fn shr_round(v: i64, k: u32) -> i64 {
-    let half = 1i64.checked_shl(k.saturating_sub(1)).unwrap_or(0);
-    v.saturating_add(half) >> k
+/// `a * b` of Q.30 values, rounded half up to Q.30, for `|a b| < 2^62`
+/// (every caller states its range): then neither the product nor the
+/// rounding add can wrap, and the result equals the saturating
+/// `shr_round(a.saturating_mul(b), 30)`.
+#[inline(always)]
+fn mul_q30(a: i64, b: i64) -> i64 {
+    a.wrapping_mul(b).wrapping_add(1 << 29) >> 30
 }
 
-/// `a * b` of Q.30 values, rounded half up to Q.30.
-fn mul_q30(a: i64, b: i64) -> i64 {
-    shr_round(a.saturating_mul(b), 30)
+/// A Q.46 projection difference rounded half up to Q.30, for `|v| < 2^62`
+/// (the add cannot wrap).
+#[inline(always)]
+fn q46_to_q30(v: i64) -> i64 {
+    v.wrapping_add(1 << 15) >> 16
+}
+
+/// The square of a residual `e` ([`Level`] bits, `|e| < 2^31`: the square is
+/// below `2^62`, exact) rounded half up to Q.22: [`SumSq`] bits.
+#[inline(always)]
+fn sq_round(e: i64) -> i64 {
+    e.wrapping_mul(e).wrapping_add(1 << 21) >> 22
 }
 
 impl Rotation {
@@ -233,41 +339,133 @@ impl Rotation {
                 .unwrap_or(0);
             i64::try_from(q).unwrap_or(i64::MAX)
         };
+        let ab = a.saturating_add(b);
         Rotation {
             c,
             s,
             a,
             b,
+            ab,
+            hb: ab >> 1,
             inv_a,
             inv_2ab,
         }
+    }
+
+    /// The projections of the offset `(dx, dy)` ([`Coord`] bits) on the two
+    /// line normals, `(c dx + s dy, c dy - s dx)`, Q.46, exact for
+    /// `|dx|, |dy| < 2^31` LSB (`|c|, |s| <= 2^30`: each product below
+    /// `2^61`, the sums below `2^62`).
+    #[inline(always)]
+    fn project(&self, dx: i64, dy: i64) -> (i64, i64) {
+        (
+            self.c
+                .saturating_mul(dx)
+                .saturating_add(self.s.saturating_mul(dy)),
+            self.c
+                .saturating_mul(dy)
+                .saturating_sub(self.s.saturating_mul(dx)),
+        )
     }
 
     /// Area of the unit pixel square on the positive side of a line with
     /// this rotation's `(a, b)`, the pixel centre at signed distance `d`
     /// (Q.30 px) from it: the reference's `halfplane_coverage` (the
     /// trapezoidal profile of a square swept across a line), Q.30 in `[0, 1]`.
+    #[cfg(test)]
     fn coverage(&self, d: i64) -> Cover {
-        let (a, b) = (self.a, self.b);
-        let ab = a.saturating_add(b);
-        let t = d.saturating_add(ab >> 1);
-        let v = if t <= 0 {
+        // In [0, 2^30]: fits the i32 bits of Q2.30.
+        Cover::from_bits(i32::try_from(self.cover_bits(d)).unwrap_or(0))
+    }
+
+    /// [`Rotation::coverage`] as `i64` bits, for `|d| < 2^40` (the window and
+    /// the grid offsets lie within 512 px: `t` cannot wrap).
+    #[inline(always)]
+    fn cover_bits(&self, d: i64) -> i64 {
+        let t = d.wrapping_add(self.hb);
+        if t <= 0 {
             0
-        } else if t >= ab {
+        } else if t >= self.ab {
             ONE_Q30
-        } else if b == 0 {
-            mul_q30(t, self.inv_a)
-        } else if t < b {
+        } else {
+            self.cover_cut(t)
+        }
+    }
+
+    /// The coverage at `t = d + hb` strictly inside `(0, ab)`, where the
+    /// line cuts the pixel.
+    ///
+    /// From here 0 < t < ab < 2^31, 2^29.5 < a <= 2^30, b <= 2^29.5:
+    /// t * inv_a < 2^31 * 2^30.5; t * t < b^2 <= 2^59 in the corners, and
+    /// round(t^2 / 2^30) * inv_2ab <= (b^2 / 2^30 + 1) * 2^90 / (2ab) < 2^59
+    /// \+ 2^59.5 (b >= 1 LSB there): all products below 2^62. Each branch
+    /// lands in `[0, 2^30]` (the corners in `[0, 2^29]` and `[2^29, 2^30]`,
+    /// the ramp from `(b - b/2) / a >= 0` to `(a - floor(b/2)) / a`, whose
+    /// rounding cannot pass `2^30`), so the reference's clamp to `[0, 1]` is
+    /// the identity here.
+    #[inline(always)]
+    fn cover_cut(&self, t: i64) -> i64 {
+        // With b = 0 (0 and 90 deg) the ramp `t <= a = ab` holds throughout
+        // and reads t / a, the reference's `b < 1e-12` branch.
+        let (a, b) = (self.a, self.b);
+        if t < b {
             mul_q30(mul_q30(t, t), self.inv_2ab)
         } else if t <= a {
-            mul_q30(t.saturating_sub(b >> 1), self.inv_a)
+            mul_q30(t.wrapping_sub(b >> 1), self.inv_a)
         } else {
-            let s = ab.saturating_sub(t);
-            ONE_Q30.saturating_sub(mul_q30(mul_q30(s, s), self.inv_2ab))
-        };
-        // In [0, 2^30] after the clamp: fits the i32 bits of Q2.30.
-        Cover::from_bits(v.clamp(0, ONE_Q30) as i32)
+            let s = self.ab.wrapping_sub(t);
+            ONE_Q30.wrapping_sub(mul_q30(mul_q30(s, s), self.inv_2ab))
+        }
     }
+
+    /// The white share `w = 1 - a - b + 2 round(a b)` of a pixel with
+    /// coverages `ca`, `cb` (Q.30 in `[0, 1]`): in `[-2^30, 3 * 2^30]`
+    /// whatever the rounding (in fact `[0, 2^30]` up to an LSB).
+    #[inline(always)]
+    fn white_share(&self, ca: i64, cb: i64) -> i64 {
+        ONE_Q30
+            .wrapping_sub(ca)
+            .wrapping_sub(cb)
+            .wrapping_add(mul_q30(ca, cb).wrapping_mul(2))
+    }
+
+    /// [`model_sq`] of the pixel at Q.30 distances `du`, `dv` from the two
+    /// lines.
+    fn pixel_sq(&self, du: i64, dv: i64, l: i64, span: i64) -> i64 {
+        model_sq(
+            self.white_share(self.cover_bits(du), self.cover_bits(dv)),
+            l,
+            span,
+        )
+    }
+}
+
+/// The squared residual of one pixel ([`SumSq`] bits): the model `lo + (hi -
+/// lo) w` for the white share `w` ([`Rotation::white_share`], `|w| <= 3 *
+/// 2^30`), `l = lo - value` and `span = hi - lo` ([`Level`] bits, `|l|, span
+/// < 2^30`): `span * w < 2^62`, and the model minus the sample, `e`, is
+/// below `2^31` in magnitude.
+#[inline(always)]
+fn model_sq(w: i64, l: i64, span: i64) -> i64 {
+    sq_round(l.wrapping_add(mul_q30(span, w)))
+}
+
+/// The partition point of `pred` (true on a prefix of `xs`, false on the
+/// rest), walked from `start`: at most `xs.len()` steps, a few when `start`
+/// is near it.
+#[inline(always)]
+fn walk<T>(xs: &[T], start: usize, pred: impl Fn(&T) -> bool) -> usize {
+    let mut i = start.min(xs.len());
+    while let Some(x) = i.checked_sub(1).and_then(|j| xs.get(j)) {
+        if pred(x) {
+            break;
+        }
+        i = i.saturating_sub(1);
+    }
+    while xs.get(i).is_some_and(&pred) {
+        i = i.saturating_add(1);
+    }
+    i
 }
 
 /// `x` rounded to the nearest integer, half away from zero (as `f64::round`).
@@ -280,15 +478,27 @@ fn round_coord(x: Coord) -> Option<i32> {
 /// # Work bound
 /// A search reads at most `(2 ceil(window) + 3)^2` samples, scans a 256-bin
 /// histogram twice, and makes exactly [`grid_work`] `= positions^2 * angles`
-/// window evaluations, each over the window's pixels (at most
-/// [`window_capacity`]): per pixel 4 multiplies for the rotation, 2
-/// coverages (2 comparisons and at most 2 multiplies each), 3 multiplies for
-/// the model value and the squared residual. Orientation setup: 2 divisions
-/// per angle. [`Grid::evaluations`] counts them.
+/// window evaluations ([`Grid::evaluations`] counts them), summed as the
+/// module docs describe. Per orientation: 2 divisions, 4 multiplies per
+/// window pixel for its projections, two sorts of the `n` window pixels
+/// (`O(n log n)` comparisons) and one pass over them. Per grid point: 4
+/// multiplies for the offset's projections, 6 partition walks over the
+/// sorted lists (at most `n` steps each; a few where consecutive grid points
+/// are 0.1 px apart), 1 add per pixel that changes sides, and the exact
+/// squared residual (at most 2 coverages of 2 comparisons and 2 multiplies,
+/// 4 multiplies for the model and its square) of each pixel a line cuts: at
+/// most `n`, in practice about `2 (|c| + |s|) 2 window` (27 of the 106
+/// pixels of `d_min = 24`). These counts depend on where the lines fall
+/// among the pixel centres (the candidate's sub-pixel position and the
+/// orientation), never on the sample values.
 #[derive(Debug, Clone)]
 pub struct Grid<const N: usize> {
     cfg: GridConfig,
     window: Vec<WindowPixel, N>,
+    /// The window pixels of the orientation, sorted by their projection on
+    /// the first line's normal (`band_u`) and on the second's (`band_v`).
+    band_u: Vec<BandPixel, N>,
+    band_v: Vec<BandPixel, N>,
     /// Levels of the loaded window ([`Level`] bits); `None` before a
     /// search, or after one that found no window.
     levels: Option<(i64, i64)>,
@@ -311,6 +521,8 @@ impl<const N: usize> Grid<N> {
             || cfg.half_range < Coord::ZERO
             || (cfg.positions == 1 && cfg.half_range != Coord::ZERO)
             || cfg.window <= Length::ZERO
+            || cfg.window > Length::from_bits(MAX_EXTENT_PX << 16)
+            || cfg.half_range > Coord::from_bits(MAX_EXTENT_PX << 16)
             || window_capacity(cfg.window) > N
             || evals.is_none()
         {
@@ -319,6 +531,8 @@ impl<const N: usize> Grid<N> {
         Ok(Grid {
             cfg,
             window: Vec::new(),
+            band_u: Vec::new(),
+            band_v: Vec::new(),
             levels: None,
             evaluations: 0,
         })
@@ -437,20 +651,7 @@ impl<const N: usize> Grid<N> {
         let (lo, hi) = (mean(s_lo, n_lo), mean(s_hi, n_hi));
         self.levels = Some((lo, hi));
 
-        let mut best: Option<(SumSq, GridPoint)> = None;
-        for ka in 0..self.cfg.angles {
-            let rot = Rotation::new(self.angle(ka));
-            for ky in 0..self.cfg.positions {
-                let oy = self.cfg.offset(ky);
-                for kx in 0..self.cfg.positions {
-                    let score = self.score(&rot, self.cfg.offset(kx), oy, lo, hi);
-                    self.evaluations = self.evaluations.saturating_add(1);
-                    if best.is_none_or(|(b, _)| score < b) {
-                        best = Some((score, GridPoint { kx, ky, ka }));
-                    }
-                }
-            }
-        }
+        let best = self.scan(lo, hi, |_, _| {})?;
         let Some((score, point)) = best else {
             return Ok(None);
         };
@@ -511,43 +712,197 @@ impl<const N: usize> Grid<N> {
 
     /// Sum of squared residuals of the model centred at the candidate plus
     /// `(ox, oy)` ([`Coord`] bits) with rotation `rot`, levels `lo`, `hi`
-    /// ([`Level`] bits).
+    /// ([`Level`] bits): the definition the search's decomposition
+    /// reproduces exactly.
     fn score(&self, rot: &Rotation, ox: i64, oy: i64, lo: i64, hi: i64) -> SumSq {
         let span = hi.saturating_sub(lo);
+        let (u, v) = rot.project(ox, oy);
         let mut acc = 0i64;
         for p in &self.window {
-            // Q16.16 offsets from the trial centre; |.| < 2^6 px.
-            let dx = i64::from(p.dx.to_bits()).saturating_sub(ox);
-            let dy = i64::from(p.dy.to_bits()).saturating_sub(oy);
-            // Q2.30 x Q16.16 = Q.46 (< 2^52), to Q.30.
-            let du = shr_round(
-                rot.c
-                    .saturating_mul(dx)
-                    .saturating_add(rot.s.saturating_mul(dy)),
-                16,
+            let (pu, pv) = rot.project(i64::from(p.dx.to_bits()), i64::from(p.dy.to_bits()));
+            let l = lo.saturating_sub(i64::from(p.value) << LEVEL_FRAC);
+            let sq = rot.pixel_sq(
+                q46_to_q30(pu.saturating_sub(u)),
+                q46_to_q30(pv.saturating_sub(v)),
+                l,
+                span,
             );
-            let dv = shr_round(
-                rot.c
-                    .saturating_mul(dy)
-                    .saturating_sub(rot.s.saturating_mul(dx)),
-                16,
-            );
-            let ca = i64::from(rot.coverage(du).to_bits());
-            let cb = i64::from(rot.coverage(dv).to_bits());
-            // w = ab + (1-a)(1-b) = 1 - a - b + 2ab, in [0, 1].
-            let w = ONE_Q30
-                .saturating_sub(ca)
-                .saturating_sub(cb)
-                .saturating_add(mul_q30(ca, cb).saturating_mul(2));
-            // span < 2^30 and w <= 2^30: the product stays below 2^60.
-            let model = lo.saturating_add(mul_q30(span, w));
-            let e = model.saturating_sub(i64::from(p.value).saturating_mul(1 << LEVEL_FRAC));
-            // |e| < 2^30: the exact square (Q.44) is below 2^60.
-            let sq = i64::try_from(e.unsigned_abs().saturating_mul(e.unsigned_abs()))
-                .unwrap_or(i64::MAX);
-            acc = acc.saturating_add(shr_round(sq, LEVEL_FRAC));
+            acc = acc.saturating_add(sq);
         }
         SumSq::from_bits(acc)
+    }
+
+    /// Every grid point scored on the loaded window (levels `lo`, `hi`,
+    /// [`Level`] bits); the lowest score and its point, the first in the
+    /// loop order `ka`, `ky`, `kx` on ties. `None` when the grid is empty.
+    /// `visit` sees every grid point's score, in loop order.
+    ///
+    /// # Errors
+    /// [`Error::BadConfig`] if the window outgrows `N` (ruled out by
+    /// [`Grid::new`]).
+    fn scan(
+        &mut self,
+        lo: i64,
+        hi: i64,
+        mut visit: impl FnMut(GridPoint, SumSq),
+    ) -> Result<Option<(SumSq, GridPoint)>, Error> {
+        let span = hi.saturating_sub(lo);
+        let mut best: Option<(SumSq, GridPoint)> = None;
+        for ka in 0..self.cfg.angles {
+            let rot = Rotation::new(self.angle(ka));
+            self.load_orientation(&rot, lo, span)?;
+            let (hb, ab) = (rot.hb, rot.ab);
+            // The quadrant sum: every pixel scored as if no line cut it,
+            // white where it lies on the same side of both lines (`own >=
+            // u`, `other >= v`), at the last grid point scored.
+            let (u0, v0) = rot.project(self.cfg.offset(0), self.cfg.offset(0));
+            let mut v_ref = v0;
+            let mut quad = 0i64;
+            for p in &self.band_u {
+                // At most 2^18 pixels of q < 2^40: below 2^58.
+                quad = quad.wrapping_add(p.side_sq((p.own >= u0) == (p.other >= v0)));
+            }
+            // Partition points: the pixels on the negative side of each line.
+            let mut neg_u = walk(&self.band_u, 0, |p| p.own < u0);
+            let mut neg_v = walk(&self.band_v, 0, |p| p.own < v0);
+            let (mut u_lo, mut u_hi, mut v_lo, mut v_hi) = (0usize, 0usize, 0usize, 0usize);
+            for ky in 0..self.cfg.positions {
+                let oy = self.cfg.offset(ky);
+                let (s_oy, c_oy) = (rot.s.saturating_mul(oy), rot.c.saturating_mul(oy));
+                for kx in 0..self.cfg.positions {
+                    // The offset's projections (as `project`): |c|, |s| <=
+                    // 2^30 and |offsets| <= 2^24 (256 px): each product
+                    // below 2^54, no wrap.
+                    let ox = self.cfg.offset(kx);
+                    let u = rot.c.wrapping_mul(ox).wrapping_add(s_oy);
+                    let v = c_oy.wrapping_sub(rot.s.wrapping_mul(ox));
+                    // `t = round((own - u) / 2^16) + hb = (own - ut) >>
+                    // 16` with `ut = u - 2^15 - hb 2^16`: adding a multiple
+                    // of 2^16 commutes with the floor. |ut| < 2^55.
+                    let hb16 = hb << 16;
+                    let (ut, vt) = (
+                        u.wrapping_sub(1 << 15).wrapping_sub(hb16),
+                        v.wrapping_sub(1 << 15).wrapping_sub(hb16),
+                    );
+                    // The band edges: `t > 0` from `own >= ut + 2^16` on,
+                    // `t >= ab` from `own >= ut + ab 2^16` on (ab < 2^31).
+                    let ab16 = ab << 16;
+                    let (u_cut, u_full) = (ut.wrapping_add(1 << 16), ut.wrapping_add(ab16));
+                    let (v_cut, v_full) = (vt.wrapping_add(1 << 16), vt.wrapping_add(ab16));
+                    // Move the first line from the last point's u to u (the
+                    // second at v_ref), then the second from v_ref to v: the pixels
+                    // that change sides flip between black and white. The
+                    // change of a flip: q(new) - q(old), each below 2^40.
+                    let n = walk(&self.band_u, neg_u, |p| p.own < u);
+                    for p in self.band_u.get(neg_u..n).unwrap_or(&[]) {
+                        // Now negative on line 1.
+                        quad = quad.wrapping_add(p.flip(p.other < v_ref));
+                    }
+                    for p in self.band_u.get(n..neg_u).unwrap_or(&[]) {
+                        quad = quad.wrapping_add(p.flip(p.other >= v_ref));
+                    }
+                    neg_u = n;
+                    let n = walk(&self.band_v, neg_v, |p| p.own < v);
+                    for p in self.band_v.get(neg_v..n).unwrap_or(&[]) {
+                        quad = quad.wrapping_add(p.flip(p.other < u));
+                    }
+                    for p in self.band_v.get(n..neg_v).unwrap_or(&[]) {
+                        quad = quad.wrapping_add(p.flip(p.other >= u));
+                    }
+                    neg_v = n;
+                    v_ref = v;
+                    // The pixels a line cuts: their exact square replaces the
+                    // quadrant's. Those cut by the first line (whatever the
+                    // second does) from `band_u`, the rest from `band_v`.
+                    // Projection differences stay below 2^55 (window and
+                    // offsets within 256 px): no wrap.
+                    let mut acc = quad;
+                    u_lo = walk(&self.band_u, u_lo, |p| p.own < u_cut);
+                    u_hi = walk(&self.band_u, u_hi, |p| p.own < u_full);
+                    for p in self.band_u.get(u_lo..u_hi).unwrap_or(&[]) {
+                        let ca = rot.cover_cut(p.own.wrapping_sub(ut) >> 16);
+                        let t2 = p.other.wrapping_sub(vt) >> 16;
+                        // Where the second line does not cut the pixel, its
+                        // coverage is 0 (w = 1 - a, the pixel on its negative
+                        // side) or 1 (w = a): `model_sq`'s w with cb = 0, 1.
+                        let (w, side2) = if t2 <= 0 {
+                            (ONE_Q30.wrapping_sub(ca), false)
+                        } else if t2 >= ab {
+                            (ca, true)
+                        } else {
+                            (rot.white_share(ca, rot.cover_cut(t2)), p.other >= v)
+                        };
+                        let sq = model_sq(w, i64::from(p.l), span);
+                        let white = (p.own >= u) == side2;
+                        // Each term below 2^41 in magnitude, at most 2^18.
+                        acc = acc.wrapping_add(sq.wrapping_sub(p.side_sq(white)));
+                    }
+                    v_lo = walk(&self.band_v, v_lo, |p| p.own < v_cut);
+                    v_hi = walk(&self.band_v, v_hi, |p| p.own < v_full);
+                    for p in self.band_v.get(v_lo..v_hi).unwrap_or(&[]) {
+                        let t1 = p.other.wrapping_sub(ut) >> 16;
+                        // Those the first line cuts were scored above.
+                        let side1 = if t1 <= 0 {
+                            false
+                        } else if t1 >= ab {
+                            true
+                        } else {
+                            continue;
+                        };
+                        let cb = rot.cover_cut(p.own.wrapping_sub(vt) >> 16);
+                        let w = if side1 { cb } else { ONE_Q30.wrapping_sub(cb) };
+                        let sq = model_sq(w, i64::from(p.l), span);
+                        let white = side1 == (p.own >= v);
+                        acc = acc.wrapping_add(sq.wrapping_sub(p.side_sq(white)));
+                    }
+                    let score = SumSq::from_bits(acc);
+                    visit(GridPoint { kx, ky, ka }, score);
+                    self.evaluations = self.evaluations.saturating_add(1);
+                    if best.is_none_or(|(b, _)| score < b) {
+                        best = Some((score, GridPoint { kx, ky, ka }));
+                    }
+                }
+            }
+        }
+        Ok(best)
+    }
+
+    /// The per-orientation band lists: every window pixel's projections,
+    /// sorted by the first line's (`band_u`) and by the second's (`band_v`).
+    fn load_orientation(&mut self, rot: &Rotation, lo: i64, span: i64) -> Result<(), Error> {
+        self.band_u.clear();
+        self.band_v.clear();
+        for p in &self.window {
+            let (pu, pv) = rot.project(i64::from(p.dx.to_bits()), i64::from(p.dy.to_bits()));
+            // |l| < 2^30: lo and the sample both lie in [0, 255 * 2^22].
+            let l = i32::try_from(lo.saturating_sub(i64::from(p.value) << LEVEL_FRAC)).unwrap_or(0);
+            let (q0, q1) = (
+                sq_round(i64::from(l)),
+                sq_round(i64::from(l).saturating_add(span)),
+            );
+            let px = BandPixel {
+                own: pu,
+                other: pv,
+                q0,
+                q1,
+                l,
+            };
+            let ok = self.band_u.push(px).is_ok()
+                && self
+                    .band_v
+                    .push(BandPixel {
+                        own: pv,
+                        other: pu,
+                        ..px
+                    })
+                    .is_ok();
+            if !ok {
+                return Err(Error::BadConfig);
+            }
+        }
+        self.band_u.sort_unstable_by_key(|p| p.own);
+        self.band_v.sort_unstable_by_key(|p| p.own);
+        Ok(())
     }
 }
 
@@ -612,6 +967,104 @@ mod tests {
             }
         }
         Frame { w, h, pix }
+    }
+
+    /// The per-pixel formula as it stood before the decomposition
+    /// (saturating `i64` throughout), the bit-exact reference of `score`.
+    fn old_score<const N: usize>(g: &Grid<N>, p: GridPoint) -> i64 {
+        fn shr_round(v: i64, k: u32) -> i64 {
+            let half = 1i64.checked_shl(k.saturating_sub(1)).unwrap_or(0);
+            v.saturating_add(half) >> k
+        }
+        fn mul_q30(a: i64, b: i64) -> i64 {
+            shr_round(a.saturating_mul(b), 30)
+        }
+        fn coverage(r: &Rotation, d: i64) -> i64 {
+            let (a, b) = (r.a, r.b);
+            let ab = a.saturating_add(b);
+            let t = d.saturating_add(ab >> 1);
+            let v = if t <= 0 {
+                0
+            } else if t >= ab {
+                ONE_Q30
+            } else if b == 0 {
+                mul_q30(t, r.inv_a)
+            } else if t < b {
+                mul_q30(mul_q30(t, t), r.inv_2ab)
+            } else if t <= a {
+                mul_q30(t.saturating_sub(b >> 1), r.inv_a)
+            } else {
+                let s = ab.saturating_sub(t);
+                ONE_Q30.saturating_sub(mul_q30(mul_q30(s, s), r.inv_2ab))
+            };
+            v.clamp(0, ONE_Q30)
+        }
+        let (lo, hi) = g.levels.unwrap();
+        let rot = Rotation::new(g.angle(p.ka));
+        let (ox, oy) = (g.cfg.offset(p.kx), g.cfg.offset(p.ky));
+        let span = hi.saturating_sub(lo);
+        let mut acc = 0i64;
+        for p in &g.window {
+            let dx = i64::from(p.dx.to_bits()).saturating_sub(ox);
+            let dy = i64::from(p.dy.to_bits()).saturating_sub(oy);
+            let du = shr_round(
+                rot.c
+                    .saturating_mul(dx)
+                    .saturating_add(rot.s.saturating_mul(dy)),
+                16,
+            );
+            let dv = shr_round(
+                rot.c
+                    .saturating_mul(dy)
+                    .saturating_sub(rot.s.saturating_mul(dx)),
+                16,
+            );
+            let ca = coverage(&rot, du);
+            let cb = coverage(&rot, dv);
+            let w = ONE_Q30
+                .saturating_sub(ca)
+                .saturating_sub(cb)
+                .saturating_add(mul_q30(ca, cb).saturating_mul(2));
+            let model = lo.saturating_add(mul_q30(span, w));
+            let e = model.saturating_sub(i64::from(p.value).saturating_mul(1 << LEVEL_FRAC));
+            let sq = i64::try_from(e.unsigned_abs().saturating_mul(e.unsigned_abs()))
+                .unwrap_or(i64::MAX);
+            acc = acc.saturating_add(shr_round(sq, LEVEL_FRAC));
+        }
+        acc
+    }
+
+    /// The search's decomposition (quadrant sums plus the pixels the lines
+    /// cut) gives, at every grid point, exactly the direct per-pixel sum,
+    /// which is bit for bit the formula before the decomposition.
+    #[test]
+    fn decomposed_scores_equal_the_direct_definition() {
+        let mut checked = 0usize;
+        for (d_min, deg, lo, hi, fx, fy) in [
+            (24.0, 40.0, 30.0, 220.0, 0.55, 0.3),
+            (24.0, 0.0, 10.0, 250.0, 0.0, 0.0),
+            (24.0, 90.0, 100.0, 140.0, 0.25, 0.75),
+            (30.0, 13.7, 0.0, 255.0, 0.91, 0.07),
+            (36.0, 121.0, 60.0, 61.0, 0.5, 0.5),
+            (24.0, 170.0, 255.0, 0.0, 0.33, 0.66),
+        ] {
+            let cfg = GridConfig::for_diameters(Length::from_num(d_min));
+            let mut g = Grid::<400>::new(cfg).unwrap();
+            let frame = model_frame(15.0 + fx, 16.0 + fy, deg, lo, hi);
+            let (x0, y0) = (q(15.3 + 0.1 * fx), q(15.8 + 0.2 * fy));
+            let r = g.search(&frame, x0, y0).unwrap().unwrap();
+            let (l, h) = g.levels.unwrap();
+            let mut all = StdVec::new();
+            let best = g.scan(l, h, |p, s| all.push((p, s))).unwrap().unwrap();
+            assert_eq!(best, (r.score, r.point));
+            assert_eq!(all.len(), grid_work(&cfg) as usize);
+            for (p, s) in all {
+                assert_eq!(g.score_at(p), Some(s), "{p:?}");
+                assert_eq!(old_score(&g, p), s.to_bits(), "{p:?}");
+                checked += 1;
+            }
+        }
+        assert_eq!(checked, 6 * 3969);
     }
 
     #[test]
