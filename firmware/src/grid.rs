@@ -450,6 +450,115 @@ fn model_sq(w: i64, l: i64, span: i64) -> i64 {
     sq_round(l.wrapping_add(mul_q30(span, w)))
 }
 
+/// A line at one grid point, as thresholds on a pixel's Q.46 projection
+/// `P` on its normal: `t = (P - t) >> 16` is the coverage argument `du +
+/// hb` (Q.30), the line cuts the pixel for `cut <= P < full`, and the
+/// pixel lies on its positive side for `P >= at`.
+struct CutLine {
+    t: i64,
+    cut: i64,
+    full: i64,
+    at: i64,
+}
+
+/// `xs[a..b]`, empty where that is out of range.
+#[inline(always)]
+fn run(xs: &[BandPixel], a: usize, b: usize) -> &[BandPixel] {
+    xs.get(a..b).unwrap_or(&[])
+}
+
+/// Over a run of `band_u` (pixels the first line cuts, all on its side
+/// `side1`): each pixel's exact squared residual minus its quadrant term.
+/// The differences `P - t` stay below 2^55 (window and offsets within
+/// 256 px): no wrap; each term is below 2^41 in magnitude, at most 2^18.
+#[inline(always)]
+fn cut_first(
+    rot: &Rotation,
+    run: &[BandPixel],
+    side1: bool,
+    first: &CutLine,
+    second: &CutLine,
+    span: i64,
+) -> i64 {
+    let mut acc = 0i64;
+    for p in run {
+        let ca = rot.cover_cut(p.own.wrapping_sub(first.t) >> 16);
+        // Where the second line does not cut the pixel, its coverage is 0
+        // (w = 1 - a, the pixel on its negative side) or 1 (w = a):
+        // `white_share` with cb = 0, 1.
+        let (w, side2) = if p.other < second.cut {
+            (ONE_Q30.wrapping_sub(ca), false)
+        } else if p.other >= second.full {
+            (ca, true)
+        } else {
+            let cb = rot.cover_cut(p.other.wrapping_sub(second.t) >> 16);
+            (rot.white_share(ca, cb), p.other >= second.at)
+        };
+        let sq = model_sq(w, i64::from(p.l), span);
+        acc = acc.wrapping_add(sq.wrapping_sub(p.side_sq(side1 == side2)));
+    }
+    acc
+}
+
+/// Over a run of `band_v` (pixels the second line cuts, all on its side
+/// `side2`): the same for those the first line does not cut (the others
+/// are [`cut_first`]'s). Ranges as there.
+#[inline(always)]
+fn cut_second(
+    rot: &Rotation,
+    run: &[BandPixel],
+    side2: bool,
+    first: &CutLine,
+    second: &CutLine,
+    span: i64,
+) -> i64 {
+    let mut acc = 0i64;
+    for p in run {
+        let side1 = if p.other < first.cut {
+            false
+        } else if p.other >= first.full {
+            true
+        } else {
+            continue;
+        };
+        let cb = rot.cover_cut(p.own.wrapping_sub(second.t) >> 16);
+        let w = if side1 { cb } else { ONE_Q30.wrapping_sub(cb) };
+        let sq = model_sq(w, i64::from(p.l), span);
+        acc = acc.wrapping_add(sq.wrapping_sub(p.side_sq(side1 == side2)));
+    }
+    acc
+}
+
+/// Moves a line: `neg` is the partition point of `own < at` in `xs` (sorted
+/// by `own`) for the line's previous position, and becomes the one for `at`.
+/// The pixels in between change sides of the line, with the other line at
+/// `other_at`: returns the change of the quadrant sum, `q(new) - q(old)`
+/// summed over them (each term below 2^40, at most 2^18 of them). At most
+/// `xs.len()` steps, one per pixel that changes sides.
+#[inline(always)]
+fn move_line(xs: &[BandPixel], neg: &mut usize, at: i64, other_at: i64) -> i64 {
+    let mut d = 0i64;
+    let mut k = (*neg).min(xs.len());
+    // Now on the positive side: white where also on the other's positive.
+    while let Some(p) = k.checked_sub(1).and_then(|j| xs.get(j)) {
+        if p.own < at {
+            break;
+        }
+        d = d.wrapping_add(p.flip(p.other >= other_at));
+        k = k.saturating_sub(1);
+    }
+    // Now on the negative side.
+    while let Some(p) = xs.get(k) {
+        if p.own >= at {
+            break;
+        }
+        d = d.wrapping_add(p.flip(p.other < other_at));
+        k = k.saturating_add(1);
+    }
+    *neg = k;
+    d
+}
+
 /// The partition point of `pred` (true on a prefix of `xs`, false on the
 /// rest), walked from `start`: at most `xs.len()` steps, a few when `start`
 /// is near it.
@@ -793,68 +902,71 @@ impl<const N: usize> Grid<N> {
                     // second at v_ref), then the second from v_ref to v: the pixels
                     // that change sides flip between black and white. The
                     // change of a flip: q(new) - q(old), each below 2^40.
-                    let n = walk(&self.band_u, neg_u, |p| p.own < u);
-                    for p in self.band_u.get(neg_u..n).unwrap_or(&[]) {
-                        // Now negative on line 1.
-                        quad = quad.wrapping_add(p.flip(p.other < v_ref));
-                    }
-                    for p in self.band_u.get(n..neg_u).unwrap_or(&[]) {
-                        quad = quad.wrapping_add(p.flip(p.other >= v_ref));
-                    }
-                    neg_u = n;
-                    let n = walk(&self.band_v, neg_v, |p| p.own < v);
-                    for p in self.band_v.get(neg_v..n).unwrap_or(&[]) {
-                        quad = quad.wrapping_add(p.flip(p.other < u));
-                    }
-                    for p in self.band_v.get(n..neg_v).unwrap_or(&[]) {
-                        quad = quad.wrapping_add(p.flip(p.other >= u));
-                    }
-                    neg_v = n;
+                    let moved = move_line(&self.band_u, &mut neg_u, u, v_ref)
+                        .wrapping_add(move_line(&self.band_v, &mut neg_v, v, u));
+                    // Below 2^58 (every pixel's q), as the sums below.
+                    quad = quad.wrapping_add(moved);
                     v_ref = v;
                     // The pixels a line cuts: their exact square replaces the
                     // quadrant's. Those cut by the first line (whatever the
                     // second does) from `band_u`, the rest from `band_v`.
                     // Projection differences stay below 2^55 (window and
                     // offsets within 256 px): no wrap.
-                    let mut acc = quad;
                     u_lo = walk(&self.band_u, u_lo, |p| p.own < u_cut);
                     u_hi = walk(&self.band_u, u_hi, |p| p.own < u_full);
-                    for p in self.band_u.get(u_lo..u_hi).unwrap_or(&[]) {
-                        let ca = rot.cover_cut(p.own.wrapping_sub(ut) >> 16);
-                        let t2 = p.other.wrapping_sub(vt) >> 16;
-                        // Where the second line does not cut the pixel, its
-                        // coverage is 0 (w = 1 - a, the pixel on its negative
-                        // side) or 1 (w = a): `model_sq`'s w with cb = 0, 1.
-                        let (w, side2) = if t2 <= 0 {
-                            (ONE_Q30.wrapping_sub(ca), false)
-                        } else if t2 >= ab {
-                            (ca, true)
-                        } else {
-                            (rot.white_share(ca, rot.cover_cut(t2)), p.other >= v)
-                        };
-                        let sq = model_sq(w, i64::from(p.l), span);
-                        let white = (p.own >= u) == side2;
-                        // Each term below 2^41 in magnitude, at most 2^18.
-                        acc = acc.wrapping_add(sq.wrapping_sub(p.side_sq(white)));
-                    }
                     v_lo = walk(&self.band_v, v_lo, |p| p.own < v_cut);
                     v_hi = walk(&self.band_v, v_hi, |p| p.own < v_full);
-                    for p in self.band_v.get(v_lo..v_hi).unwrap_or(&[]) {
-                        let t1 = p.other.wrapping_sub(ut) >> 16;
-                        // Those the first line cuts were scored above.
-                        let side1 = if t1 <= 0 {
-                            false
-                        } else if t1 >= ab {
-                            true
-                        } else {
-                            continue;
-                        };
-                        let cb = rot.cover_cut(p.own.wrapping_sub(vt) >> 16);
-                        let w = if side1 { cb } else { ONE_Q30.wrapping_sub(cb) };
-                        let sq = model_sq(w, i64::from(p.l), span);
-                        let white = side1 == (p.own >= v);
-                        acc = acc.wrapping_add(sq.wrapping_sub(p.side_sq(white)));
-                    }
+                    // `u_cut < u < u_full` (hb >= 2^29, ab - hb >= 2^29):
+                    // u_lo <= neg_u <= u_hi, and the run splits into the
+                    // pixels on the negative side of the line and the rest.
+                    let (cut_u, cut_v) = (
+                        CutLine {
+                            t: ut,
+                            cut: u_cut,
+                            full: u_full,
+                            at: u,
+                        },
+                        CutLine {
+                            t: vt,
+                            cut: v_cut,
+                            full: v_full,
+                            at: v,
+                        },
+                    );
+                    // Each run's sum: terms below 2^41, at most 2^18 of them.
+                    let acc = quad
+                        .wrapping_add(cut_first(
+                            &rot,
+                            run(&self.band_u, u_lo, neg_u),
+                            false,
+                            &cut_u,
+                            &cut_v,
+                            span,
+                        ))
+                        .wrapping_add(cut_first(
+                            &rot,
+                            run(&self.band_u, neg_u, u_hi),
+                            true,
+                            &cut_u,
+                            &cut_v,
+                            span,
+                        ))
+                        .wrapping_add(cut_second(
+                            &rot,
+                            run(&self.band_v, v_lo, neg_v),
+                            false,
+                            &cut_u,
+                            &cut_v,
+                            span,
+                        ))
+                        .wrapping_add(cut_second(
+                            &rot,
+                            run(&self.band_v, neg_v, v_hi),
+                            true,
+                            &cut_u,
+                            &cut_v,
+                            span,
+                        ));
                     let score = SumSq::from_bits(acc);
                     visit(GridPoint { kx, ky, ka }, score);
                     self.evaluations = self.evaluations.saturating_add(1);
