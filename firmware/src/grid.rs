@@ -30,7 +30,7 @@
 //! centre minus Q16.16 grid offset). Their projections on the two line
 //! normals, `du = c dx + s dy`, `dv = -s dx + c dy`, take [`Trig`] (Q2.30)
 //! times Q16.16 into `i64` (Q.46, exact) and are rounded half up to Q.30.
-//! Coverages are [`Cover`] (Q2.30), the per-angle reciprocals `1/a` and
+//! Coverages are [`Cover`](crate::format::Cover) (Q2.30), the per-angle reciprocals `1/a` and
 //! `1/(2ab)` are Q.30 (computed once per angle, so a pixel costs no
 //! division), every product is rounded half up to Q.30. `lo`, `hi` are
 //! [`Level`] (Q10.22 grey levels, rounded to nearest); the model value is
@@ -49,11 +49,12 @@
 //! floor((|c| + |s|) / 2) < |c| + |s|` (Q.30) about 1.4 px wide; elsewhere
 //! the coverage is exactly 0 or 1, the model value exactly `lo` or `hi`,
 //! and the pixel's rounded square is one of two per-pixel constants `q0`,
-//! `q1`. So per orientation the window is sorted twice, by `P` and by `V`
-//! (`core`'s unstable sort, `O(N log N)`), and per grid point:
+//! `q1`. So per orientation the window is sorted twice, by `P` and by the
+//! second line's `Q = c py - s px` (`core`'s unstable sort, `O(N log N)`),
+//! and per grid point, with `V = c oy - s ox`:
 //!
 //! - the *quadrant sum*: every pixel scored as uncut, `q1` where it lies on
-//!   the same side of both lines (`P >= U` and `V' >= V`, or both `<`), `q0`
+//!   the same side of both lines (`P >= U` and `Q >= V`, or both `<`), `q0`
 //!   elsewhere. It is kept from one grid point to the next: the pixels that
 //!   change sides lie between the old and the new partition point of the
 //!   sorted lists, and each adds `+-(q1 - q0)`;
@@ -63,7 +64,7 @@
 //!   list only.
 //!
 //! Every term is an integer below `2^41` and at most `2^18` pixels exist
-//! (window radius at most 256 px), so the `i64` sums are exact and equal
+//! ([`Grid::new`] refuses a window radius or `half_range` above 256 px), so the `i64` sums are exact and equal
 //! [`Grid::score_at`]'s direct per-pixel sum at every grid point (a unit
 //! test checks all of them against the formula as it was before this
 //! summation). The winner is then the same as the direct scan's, ties to the
@@ -564,17 +565,15 @@ fn move_line(xs: &[BandPixel], neg: &mut usize, at: i64, other_at: i64) -> i64 {
 /// is near it.
 #[inline(always)]
 fn walk<T>(xs: &[T], start: usize, pred: impl Fn(&T) -> bool) -> usize {
-    let mut i = start.min(xs.len());
-    while let Some(x) = i.checked_sub(1).and_then(|j| xs.get(j)) {
-        if pred(x) {
-            break;
-        }
-        i = i.saturating_sub(1);
+    let i = start.min(xs.len());
+    let (head, tail) = xs.split_at_checked(i).unwrap_or((xs, &[]));
+    // Back over the elements before `i` that fail, else on over those that
+    // hold (both counts at most `xs.len()`, so the sums cannot wrap).
+    let back = head.iter().rev().take_while(|x| !pred(x)).count();
+    if back > 0 {
+        return i.saturating_sub(back);
     }
-    while xs.get(i).is_some_and(&pred) {
-        i = i.saturating_add(1);
-    }
-    i
+    i.saturating_add(tail.iter().take_while(|x| pred(x)).count())
 }
 
 /// `x` rounded to the nearest integer, half away from zero (as `f64::round`).
@@ -619,7 +618,8 @@ impl<const N: usize> Grid<N> {
     ///
     /// # Errors
     /// [`Error::BadConfig`] when `positions` or `angles` is 0, `half_range` is
-    /// negative (or not 0 with one position), `window` is not positive, its
+    /// negative (or not 0 with one position), `window` is not positive,
+    /// `window` or `half_range` exceeds 256 px (the summation's ranges), its
     /// [`window_capacity`] exceeds `N`, or the evaluations overflow `u32`.
     pub fn new(cfg: GridConfig) -> Result<Self, Error> {
         let evals = u32::from(cfg.positions)
@@ -1177,6 +1177,21 @@ mod tests {
             }
         }
         assert_eq!(checked, 6 * 3969);
+    }
+
+    /// The RAM the module docs state: 92 bytes per pixel of `N`.
+    #[test]
+    fn ram_per_pixel_is_as_documented() {
+        use core::mem::size_of;
+        assert_eq!(size_of::<WindowPixel>(), 12);
+        assert_eq!(size_of::<BandPixel>(), 40);
+        let per_pixel = size_of::<WindowPixel>() + 2 * size_of::<BandPixel>();
+        assert_eq!(per_pixel, 92);
+        let grid = size_of::<Grid<134>>();
+        assert!(
+            grid >= 134 * per_pixel && grid < 134 * per_pixel + 128,
+            "{grid}"
+        );
     }
 
     #[test]
