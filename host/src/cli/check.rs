@@ -30,7 +30,7 @@ pub struct CheckArgs {
     #[arg(long, value_name = "PX")]
     pub d_min: Option<f64>,
     /// Largest marker diameter to look for, pixels (the fixed engine's buffers
-    /// cover up to about 75) [default: 72; for a synthetic source 1.2 times its dmax].
+    /// cover up to 96) [default: 96; for a synthetic source 1.2 times its dmax].
     #[arg(long, value_name = "PX")]
     pub d_max: Option<f64>,
     /// Stop after N frames.
@@ -131,7 +131,7 @@ fn progress(limit: Option<u64>) -> ProgressBar {
 
 /// Run `quadmark check`.
 pub fn run(args: &CheckArgs) -> Result<ExitCode> {
-    let (d_min, d_max) = super::diameters(&args.source, args.d_min, args.d_max, (16.0, 72.0));
+    let (d_min, d_max) = super::diameters(&args.source, args.d_min, args.d_max, (16.0, 96.0));
     let tol = tolerances(args);
     let jobs = args
         .jobs

@@ -26,7 +26,7 @@ pub struct StreamArgs {
     #[arg(long, value_name = "PX")]
     pub d_min: Option<f64>,
     /// Largest marker diameter to look for, pixels (the fixed engine covers up to
-    /// about 75) [default: 96; for a synthetic source 1.2 times its dmax].
+    /// 96) [default: 96; for a synthetic source 1.2 times its dmax].
     #[arg(long, value_name = "PX")]
     pub d_max: Option<f64>,
     /// Stop after N frames.
