@@ -170,7 +170,7 @@ struct DetectArgs {
     #[arg(long)]
     json: bool,
     /// The estimator.
-    #[arg(long, value_enum, default_value_t = Engine::Float)]
+    #[arg(long, value_enum, default_value_t = Engine::Fixed)]
     engine: Engine,
     /// Smallest marker diameter to look for, pixels.
     #[arg(long, default_value_t = 16.0, value_name = "PX")]
@@ -188,6 +188,9 @@ struct DetectArgs {
 
 #[derive(Debug, Args)]
 struct DemoArgs {
+    /// The estimator.
+    #[arg(long, value_enum, default_value_t = Engine::Fixed)]
+    engine: Engine,
     /// Seed of the synthetic frame (the same seed draws the same frame).
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -425,13 +428,12 @@ fn demo(args: &DemoArgs) -> Result<ExitCode> {
     )?;
 
     let t0 = Instant::now();
-    let est = estimate_frame(
-        img,
-        &EstimatorConfig::for_diameters(DEMO_D_RANGE.0, DEMO_D_RANGE.1),
-    );
+    let markers = args
+        .engine
+        .run(img, DEMO_D_RANGE.0, DEMO_D_RANGE.1)
+        .map_err(anyhow::Error::msg)?;
     let elapsed = t0.elapsed();
 
-    let markers: Vec<MarkerRecord> = est.iter().map(report::marker_record).collect();
     let poses: Vec<Pose> = markers.iter().map(report::record_pose).collect();
     let truth_poses: Vec<Pose> = scene.truth.iter().map(|p| p.pose).collect();
     let rec = report::frame_record(name, img.width, img.height, markers);
@@ -442,6 +444,14 @@ fn demo(args: &DemoArgs) -> Result<ExitCode> {
     emit(&mut io::stdout().lock(), &line)?;
 
     let m = report::match_to_truth(&poses, &truth_poses);
+    eprintln!(
+        "engine: {} (--engine {} for the other)",
+        args.engine.name(),
+        match args.engine {
+            Engine::Fixed => "float",
+            Engine::Float => "fixed",
+        }
+    );
     eprint!("{}", demo_summary(&cfg, &rec, &m, &truth_poses, elapsed));
     eprintln!(
         "wrote {}, demo.truth.json, demo.json, demo.overlay.png (truth magenta, estimates green/red/blue)",

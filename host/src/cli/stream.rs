@@ -19,7 +19,7 @@ const STATUS_EVERY: Duration = Duration::from_secs(1);
 #[derive(Debug, Args)]
 pub struct StreamArgs {
     /// The estimator.
-    #[arg(long, value_enum, default_value_t = Engine::Float)]
+    #[arg(long, value_enum, default_value_t = Engine::Fixed)]
     pub engine: Engine,
     /// Smallest marker diameter to look for, pixels [default: 16; for a
     /// synthetic source 0.8 times its dmin].
