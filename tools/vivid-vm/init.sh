@@ -12,6 +12,8 @@ mount -t devtmpfs devtmpfs /dev
 echo 1 >/proc/sys/kernel/printk
 
 say() { echo "QMVM: $*"; }
+# Lines in a file so far (0 before it exists).
+lines() { if [ -e "$1" ]; then wc -l <"$1"; else echo 0; fi; }
 uptime_s() { cut -d' ' -f1 /proc/uptime; }
 
 say "booted in $(uptime_s) s, kernel $(uname -r)"
@@ -80,29 +82,32 @@ run auto "$dev,size=320x180" --frames 5 --d-min 16 --d-max 48
 # node); a device another process is streaming from.
 run missing /dev/video9 --frames 5
 run notcapture /dev/video1 --frames 5
-quadmark stream "$dev,format=GREY,size=320x180" --frames 100000 --d-min 16 --d-max 24 >/out/holder.jsonl 2>/out/holder.err &
+: >/out/holder.jsonl
+quadmark stream "$dev,format=GREY,size=320x180" --frames 100000 --d-min 16 --d-max 24 >>/out/holder.jsonl 2>/out/holder.err &
 holder=$!
 i=0
-while [ "$(wc -l </out/holder.jsonl)" -lt 2 ] && [ $i -lt 100 ]; do sleep 0.1; i=$((i + 1)); done
+while [ "$(lines /out/holder.jsonl)" -lt 2 ] && [ $i -lt 300 ]; do sleep 0.1; i=$((i + 1)); done
 run busy "$dev,format=GREY,size=320x180" --frames 5
 kill "$holder" 2>/dev/null
 wait "$holder" 2>/dev/null
 
 # A disconnect in the middle of a stream: unbind the vivid instance once
 # frames flow. The frames before it must be on stdout.
+: >/out/disconnect.jsonl
 (
     quadmark stream "$dev,format=GREY,size=320x180" --frames 100000 --d-min 16 --d-max 24 \
-        --stats /out/disconnect.stats.json >/out/disconnect.jsonl 2>/out/disconnect.err
+        --stats /out/disconnect.stats.json >>/out/disconnect.jsonl 2>/out/disconnect.err
     echo $? >/out/disconnect.rc
 ) &
 runner=$!
 i=0
-while [ "$(wc -l </out/disconnect.jsonl)" -lt 5 ] && [ $i -lt 200 ]; do sleep 0.1; i=$((i + 1)); done
+while [ "$(lines /out/disconnect.jsonl)" -lt 5 ] && [ $i -lt 300 ]; do sleep 0.1; i=$((i + 1)); done
+say "disconnect: unbinding vivid after $(lines /out/disconnect.jsonl) frames"
 echo vivid.0 >/sys/bus/platform/drivers/vivid/unbind || say "ERROR unbind failed"
 i=0
 while [ ! -e /out/disconnect.rc ] && [ $i -lt 200 ]; do sleep 0.1; i=$((i + 1)); done
 [ -e /out/disconnect.rc ] || { say "ERROR stream did not end after the disconnect"; kill -9 "$runner"; echo 124 >/out/disconnect.rc; }
-say "disconnect: rc $(cat /out/disconnect.rc), $(wc -l </out/disconnect.jsonl) lines, $(tail -n 1 /out/disconnect.err)"
+say "disconnect: rc $(cat /out/disconnect.rc), $(lines /out/disconnect.jsonl) lines, $(tail -n 1 /out/disconnect.err)"
 
 uptime_s >/out/uptime
 say "done at $(uptime_s) s, sending results"

@@ -80,7 +80,15 @@ if [ ! -e "$kroot/.unpacked" ]; then
     note "unpacking $(basename "$deb")"
     rm -rf "$kroot"
     mkdir -p "$kroot"
-    dpkg-deb -x "$deb" "$kroot" || die "dpkg-deb -x $deb failed"
+    # Only the kernel, the module indexes and the media drivers (vivid's
+    # whole chain lives under drivers/media): a tenth of the package. The
+    # patterns for the other module folder do not match: tar complains.
+    dpkg-deb --fsys-tarfile "$deb" |
+        tar -x -C "$kroot" --wildcards './boot/vmlinuz-*' \
+            './lib/modules/*/modules.*' './lib/modules/*/kernel/drivers/media/*' \
+            './usr/lib/modules/*/modules.*' './usr/lib/modules/*/kernel/drivers/media/*' \
+            2>/dev/null || true
+    ls "$kroot"/boot/vmlinuz-* >/dev/null 2>&1 || die "no vmlinuz unpacked from $deb"
     # Newer Debian kernels install modules under /usr/lib/modules.
     if [ ! -d "$kroot/lib/modules" ] && [ -d "$kroot/usr/lib/modules" ]; then
         ln -s usr/lib "$kroot/lib"
@@ -91,8 +99,9 @@ kver="$(ls "$kroot/lib/modules" | head -n 1)"
 [ -n "$kver" ] || die "no modules in $deb"
 vmlinuz="$(ls "$kroot"/boot/vmlinuz-* | head -n 1)"
 [ -f "$vmlinuz" ] || die "no vmlinuz in $deb"
-if [ ! -e "$kroot/lib/modules/$kver/modules.dep" ]; then
+if [ ! -e "$kroot/.depmod" ]; then
     depmod -b "$kroot" "$kver" || die "depmod failed"
+    touch "$kroot/.depmod"
 fi
 chain="$(modprobe -d "$kroot" -S "$kver" --show-depends vivid)" || die "modprobe --show-depends vivid failed"
 
