@@ -4,16 +4,71 @@
 //! with the values pinned on x86-64, then exits through semihosting with
 //! status 0 when every digest matches and 1 otherwise. Run with
 //! `cargo run --release` from this folder (QEMU `mps2-an386`).
+//!
+//! It also counts the Cortex-M4 instructions the pipeline takes on the test
+//! vector: the runner gives QEMU `-icount shift=0` (virtual time advances one
+//! step per instruction), SysTick measures virtual time, and a delay loop of
+//! known length (`cortex_m::asm::delay(n)`: `n + 1` iterations of `subs` and
+//! `bne`) calibrates ticks to instructions. Instructions, not cycles: QEMU
+//! models no pipeline, flash wait states or caches.
 #![no_std]
 #![no_main]
 
+use core::sync::atomic::{AtomicU32, Ordering};
+use cortex_m::peripheral::{syst::SystClkSource, SYST};
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hprintln};
 use quadmark_firmware::selftest;
 
+/// SysTick wraps (24-bit down-counter) since it was started.
+static WRAPS: AtomicU32 = AtomicU32::new(0);
+
+#[exception]
+fn SysTick() {
+    WRAPS.fetch_add(1, Ordering::Relaxed);
+}
+
+/// SysTick ticks since it was started (wraps included).
+fn ticks() -> u64 {
+    loop {
+        let w = WRAPS.load(Ordering::Relaxed);
+        let v = SYST::get_current();
+        if WRAPS.load(Ordering::Relaxed) == w {
+            return (u64::from(w) << 24) | u64::from(0x00ff_ffff - v);
+        }
+    }
+}
+
+/// Instructions of the calibration loop.
+const CAL_LOOPS: u32 = 4_000_000;
+
 #[entry]
 fn main() -> ! {
-    let pipeline = match selftest::pipeline_digest() {
+    if let Some(mut cp) = cortex_m::Peripherals::take() {
+        cp.SYST.set_clock_source(SystClkSource::Core);
+        cp.SYST.set_reload(0x00ff_ffff);
+        cp.SYST.clear_current();
+        cp.SYST.enable_interrupt();
+        cp.SYST.enable_counter();
+    }
+    // Let the counter load its reload value (it starts at 0 after the clear).
+    cortex_m::asm::delay(100);
+    let t0 = ticks();
+    cortex_m::asm::delay(CAL_LOOPS);
+    let t1 = ticks();
+    let pipeline = selftest::pipeline_digest();
+    let t2 = ticks();
+    // delay(n) runs n + 1 iterations of two instructions.
+    let cal_insns = 2 * (u64::from(CAL_LOOPS) + 1);
+    let cal_ticks = t1.saturating_sub(t0).max(1);
+    let insns = t2.saturating_sub(t1) * cal_insns / cal_ticks;
+    hprintln!(
+        "pipeline on the 96x96 vector (detector, 1 marker estimated): {} Cortex-M4 instructions ({} SysTick ticks at {} instructions per tick)",
+        insns,
+        t2.saturating_sub(t1),
+        cal_insns / cal_ticks
+    );
+    let pipeline = match pipeline {
         Ok((digest, markers)) => {
             hprintln!("pipeline: {} marker(s) in the 96x96 vector", markers);
             digest
