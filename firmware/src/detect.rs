@@ -40,9 +40,10 @@
 //! bounds check), which a compiler maps to SIMD and an FPGA to a pipeline:
 //! the box sums as three 3-tap passes (one per raw row, the clamped edge
 //! columns apart); the responses by blocks of `BLOCK` (64) columns, one pass
-//! over the 25 shifted box-sum lines accumulating `DR`, `SR`, the ring sum
-//! and the local sum in `u16` (exact: see `responses`), then one pass to `R9`
-//! in `i32`; the suppression as described below. Counters are added per row.
+//! over the 25 shifted box-sum lines accumulating `SR - DR` (as maxima, see
+//! `responses`), the ring sum and the local sum, exact in 16 bits, then one
+//! pass to `R9` in `i32`; the suppression as described below. Counters are
+//! added per row.
 //!
 //! # Non-maximum suppression
 //! A pixel is a candidate when its response is at least the threshold, larger
@@ -53,17 +54,23 @@
 //! threshold is positive ([`DetectConfig`] refuses anything else). For
 //! integers `v >= x` is `v > x - 1`, so the whole test is `v > M` with `M` the
 //! maximum of: the threshold minus one, the responses of the `n` rows above
-//! and of the `n` rows before the pixel in its row, and those of the `n` rows
-//! below and the `n` columns after it, minus one. It is separable and
-//! pixel-value independent; per centre row:
-//! 1. `D` = column maxima of the rows above, and of the rows below minus one
-//!    (passes over up to four rows at a time);
+//! and of the `n` columns before the pixel in its row, and those of the `n`
+//! rows below and of the pixel's row (itself included: `v > v - 1`), minus
+//! one, all within the window. It is separable and pixel-value independent;
+//! per centre row:
+//! 1. `D` = column maxima of the rows above, and of the rows below and the
+//!    centre row minus one (passes over up to five rows at a time);
 //! 2. the windowed maxima of `D` over `2n + 1` columns, by passes that widen
-//!    the window up to three times each (`ceil(log3(2n + 1))` passes);
-//! 3. the centre row's left and right halves from its column-pair maxima,
-//!    `ceil(n / 2)` shifted taps a side, folded in (right ones minus one);
-//! 4. `v > max(M, threshold - 1)`, tested 16 columns at a time; the (rare)
-//!    columns that pass become candidates one by one, in column order.
+//!    the window up to three times each (`ceil(log3(2n + 1))` passes; for
+//!    `n <= 4` the last one is left to step 4);
+//! 3. for `n > 4` only: the centre row's left half from its column-pair
+//!    maxima, `ceil(n / 2)` shifted taps, folded into the window maxima;
+//! 4. the test, `v` above each remaining term (for `n <= 4`: the taps of the
+//!    last widening, the `n` columns before the pixel and the threshold minus
+//!    one; no maximum is formed), as flags in the second scratch line; the
+//!    (rare) columns that pass become candidates one by one, in column order.
+//!    The last columns, whose taps run past the row's end, are tested one at
+//!    a time with the taps that remain.
 //!
 //! Columns whose window would reach left of column 0 (only when `n > r + 1`)
 //! are tested one at a time on `D` before step 2.
@@ -74,7 +81,7 @@
 //! scratch lines of the suppression (steps 1 to 3 ping-pong between them).
 //! `L = 2 max(r, n) + 1` ([`DetectConfig::lines`]). Plus `CAP` candidates of
 //! 12 bytes. See [`line_buffer_bytes`]. The response passes keep their four
-//! `u16` accumulators of `BLOCK` columns on the stack (512 bytes, during
+//! `u16` accumulators of `BLOCK` columns on the stack (384 bytes, during
 //! [`Detector::push_row`] only).
 
 use heapless::Vec;
@@ -217,9 +224,9 @@ pub const fn line_buffer_bytes(w: usize, lines: usize) -> usize {
 /// Per row pushed: `width` box sums (6 adds each); for rows `r+1..=h-r-2`,
 /// `width - 2r - 2` responses (25 box-sum reads, 13 absolute values, about 50
 /// adds and 4 multiplies each) and, `n` rows later, as many suppression tests
-/// (per column about `2n - 1` maxima for `D`, `2 ceil(log3(2n + 1))` for its
-/// window, `2 ceil(n / 2) + 1` for the centre row and 2 for the test); the
-/// last row adds the suppression of `n` rows. Each
+/// (per column about `2n + 1` maxima for `D`, `2 ceil(log3(2n + 1))` for its
+/// window and, for `n <= 4`, 8 comparisons for the test); the last row adds
+/// the suppression of `n` rows. Each
 /// candidate found adds one quadratic peak (2 divisions) and one ordered
 /// insertion (at most `CAP` moves). [`DetectWork::bound`] gives the per-frame
 /// counts, which [`Detector::work`] reproduces whatever the pixels hold.
@@ -614,11 +621,19 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
                 na = na.saturating_add(1);
             }
         }
+        // The centre row with the rows below, minus one: `v >= ` each of its
+        // window's responses (itself too); the strict part, its left half,
+        // comes in step 3.
+        let centre_part = part(j);
         for r in j.saturating_add(1)..=j.saturating_add(n) {
             if let (Some(src), Some(dst)) = (part(r), below.get_mut(nb)) {
                 *dst = src;
                 nb = nb.saturating_add(1);
             }
+        }
+        if let (Some(src), Some(dst)) = (centre_part, below.get_mut(nb)) {
+            *dst = src;
+            nb = nb.saturating_add(1);
         }
         column_max(
             xa,
@@ -652,7 +667,70 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         }
         // F[t] = max D[t ..= t + 2n] (clipped at c1): the window of column
         // `lo + t + n`.
-        let in_a = window_max(xa, xb, n.saturating_mul(2).saturating_add(1));
+        let w2 = n.saturating_mul(2).saturating_add(1);
+        if n <= 4 {
+            // The last widening of the window and the left half of the
+            // centre row go straight into the test: v > each of its taps.
+            let (in_a, [f0, f1, f2]) = window_max(xa, xb, w2, true);
+            let (fp, flags): (&[Response], &mut [Response]) =
+                if in_a { (xa, xb) } else { (xb, xa) };
+            // Columns `first ..= last` have every tap in the line (the
+            // window's last tap `t - n + f2 <= tc1`); the others, past it,
+            // are tested one at a time with the taps that remain.
+            let last = tc1.saturating_add(n).saturating_sub(f2).min(tc1);
+            let s0 = first.saturating_sub(n);
+            let count = last.saturating_add(1).saturating_sub(first);
+            fn from(line: &[Response], at: usize) -> &[Response] {
+                line.get(at..).unwrap_or(&[])
+            }
+            let at = |line, off: usize| from(line, s0.saturating_add(off));
+            let c = |o: usize| at(cen, o.min(n.saturating_sub(1)));
+            let taps = [at(fp, f0), at(fp, f1), at(fp, f2), c(0), c(1), c(2), c(3)];
+            let [x0, x1, x2, x3, x4, x5, x6] = taps;
+            let it = x0.iter().zip(x1).zip(x2).zip(x3).zip(x4).zip(x5).zip(x6);
+            let v = cen.get(first..).unwrap_or(&[]);
+            let flags = flags.get_mut(..count).unwrap_or(&mut []);
+            for ((o, &v), ((((((&x0, &x1), &x2), &x3), &x4), &x5), &x6)) in
+                flags.iter_mut().zip(v).zip(it)
+            {
+                let pass = (v > t1)
+                    & (v > x0)
+                    & (v > x1)
+                    & (v > x2)
+                    & (v > x3)
+                    & (v > x4)
+                    & (v > x5)
+                    & (v > x6);
+                *o = Response::from(pass);
+            }
+            for (b, chunk) in flags.chunks(LANES).enumerate() {
+                if chunk.iter().fold(0, |a, &x| a | x) != 0 {
+                    let at = first
+                        .saturating_add(b.saturating_mul(LANES))
+                        .saturating_add(lo);
+                    for (k, _) in (at..).zip(chunk).filter(|(_, &x)| x != 0) {
+                        ctx.confirm(cands, dropped, k);
+                    }
+                }
+            }
+            let from = if count > 0 {
+                last.saturating_add(1)
+            } else {
+                first
+            };
+            for t in from..=tc1 {
+                let s = t.saturating_sub(n);
+                let win = [f0, f1, f2]
+                    .iter()
+                    .filter_map(|&o| fp.get(s.saturating_add(o)))
+                    .fold(0, |m: Response, &x| m.max(x));
+                if passes(cen, t, n, tc0, tc1, win.max(t1)) {
+                    ctx.confirm(cands, dropped, t.saturating_add(lo));
+                }
+            }
+            return;
+        }
+        let (in_a, _) = window_max(xa, xb, w2, false);
         let (m, spare): (&mut [Response], &mut [Response]) = if in_a { (xa, xb) } else { (xb, xa) };
         // Taps of the centre row: the row itself for n = 1, else the maxima
         // of column pairs S2[t] = max(row[t], row[t + 1]) (clipped at c1).
@@ -662,37 +740,26 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             fold_taps(spare, cen, &[0, 1], |_, x| x);
             (spare, 2)
         };
-        // M[s] = max(F[s], left, right - 1) for the pixel `t = s + n`: the
-        // left taps start at t - n, t - n + tap, ... and t - tap (the last
-        // may overlap the one before: a maximum does not mind), the right
-        // ones at t + 1, t + 1 + tap, ... and t + n + 1 - tap; those past
-        // c1 are absent (clipped), as the row is.
+        // M[s] = max(F[s], left, threshold - 1) for the pixel `t = s + n`:
+        // the left taps start at t - n, t - n + tap, ... and t - tap (the
+        // last may overlap the one before: a maximum does not mind).
         let cnt = n.div_ceil(tap);
-        let (mut left, mut right) = ([0usize; L], [0usize; L]);
-        for (i, (l, r)) in left.iter_mut().zip(right.iter_mut()).take(cnt).enumerate() {
-            let step = i.saturating_mul(tap);
-            (*l, *r) = if i.saturating_add(1) == cnt {
-                (
-                    n.saturating_sub(tap),
-                    n.saturating_add(n).saturating_add(1).saturating_sub(tap),
-                )
+        let mut left = [0usize; L];
+        for (i, l) in left.iter_mut().take(cnt).enumerate() {
+            *l = if i.saturating_add(1) == cnt {
+                n.saturating_sub(tap)
             } else {
-                (step, n.saturating_add(1).saturating_add(step))
+                i.saturating_mul(tap)
             };
         }
         for g in left.get(..cnt).unwrap_or(&[]).chunks(4) {
-            fold_taps(m, taps, g, |d, x| d.max(x));
+            fold_taps(m, taps, g, |d, x| d.max(x).max(t1));
         }
-        // Maxima of responses (>= -495720): minus one cannot wrap.
-        for g in right.get(..cnt).unwrap_or(&[]).chunks(4) {
-            fold_taps(m, taps, g, |d, x| d.max(x.wrapping_sub(1)));
-        }
-        // The pixels: v > max(M, threshold - 1), LANES at a time; the rare
-        // hits one at a time.
+        // The pixels: v > M, LANES at a time; the rare hits one at a time.
         let cs = cen.get(first..).unwrap_or(&[]);
         let ms = m.get(first.saturating_sub(n)..).unwrap_or(&[]);
         for (b, (cc, mm)) in cs.chunks(LANES).zip(ms.chunks(LANES)).enumerate() {
-            let pass = |(&v, &x): (&Response, &Response)| v > x.max(t1);
+            let pass = |(&v, &x): (&Response, &Response)| v > x;
             if cc.iter().zip(mm).fold(false, |h, p| h | pass(p)) {
                 let at = first
                     .saturating_add(b.saturating_mul(LANES))
@@ -719,27 +786,26 @@ const LOCAL: [(isize, isize); 9] = [
 ];
 
 /// Columns computed together by the vectorised kernels.
-const LANES: usize = 16;
+const LANES: usize = 32;
 
-/// Columns per block of the response passes (four `u16` accumulators of
-/// this many columns on the stack: 512 bytes).
+/// Columns per block of the response passes (three 16-bit accumulators of
+/// this many columns on the stack: 384 bytes).
 const BLOCK: usize = 64;
-
-/// `|a - b|` of two unsigned values (one of the two differences is 0).
-#[inline(always)]
-fn abs_diff(a: u16, b: u16) -> u16 {
-    a.saturating_sub(b) | b.saturating_sub(a)
-}
 
 /// Responses of the columns `t .. t + out.len()` of the lines (`out` at most
 /// [`BLOCK`] long), as whole-block passes over per-column accumulators.
 ///
-/// Ranges (box sums `<= 2295`): `a + b <= 4590`, `|a - b| <= 2295`, `DR <= 8 *
-/// 2295 = 18360`, `SR <= 4 * 4590 = 18360`, ring sum `<= 16 * 2295 = 36720`,
-/// local sum `<= 9 * 2295 = 20655`: all exact in `u16` (the saturating adds
-/// never saturate). Then in `i32`: `|9 (SR - DR)| <= 165240`, `9 ring <=
-/// 330480`, `16 local <= 330480`, `R9` in `[-495720, 165240]`, all within
-/// `2^19`: the wrapping ops below never wrap.
+/// With `|u - v| = 2 max(u, v) - u - v`, `DR = 2 sum_k max(I_k, I_{k+8}) -
+/// ring` and `SR = 2 sum_n max(p_n, p_{n+4}) - ring` (`p_k = I_k + I_{k+8}`,
+/// `ring = sum_k p_k`), so `SR - DR = 2 H` with `H = sum_n max(p_n, p_{n+4}) -
+/// sum_k max(I_k, I_{k+8})`: three maxima and no absolute value per group.
+///
+/// Ranges (box sums `<= 2295`): `p <= 4590`, both sums of `H` `<= 18360`, so
+/// `H` and its partial sums lie in `[-22950, 22950]`, exact in `i16`; ring sum
+/// `<= 16 * 2295 = 36720` and local sum `<= 9 * 2295 = 20655`, exact in `u16`
+/// (the saturating ops never saturate). Then in `i32`: `|18 H| <= 330480`,
+/// `9 ring <= 330480`, `16 local <= 330480`, `R9` in `[-495720, 165240]`, all
+/// within `2^19`: the wrapping ops below never wrap.
 fn responses<'a>(
     ring: &[[&'a [BoxSum]; 4]; 4],
     local: &[&'a [BoxSum]; 9],
@@ -752,8 +818,7 @@ fn responses<'a>(
         s.get(t..t.saturating_add(len)).unwrap_or(&[])
     }
     let part = |s: &'a [BoxSum]| -> &'a [BoxSum] { cut(s, t, len) };
-    let (mut dr, mut sr, mut sum, mut loc) =
-        ([0u16; BLOCK], [0u16; BLOCK], [0u16; BLOCK], [0u16; BLOCK]);
+    let (mut half, mut sum, mut loc) = ([0i16; BLOCK], [0u16; BLOCK], [0u16; BLOCK]);
     let group = |g: &[&'a [BoxSum]; 4]| {
         let [a0, b0, a4, b4] = *g;
         part(a0).iter().zip(part(b0)).zip(part(a4)).zip(part(b4))
@@ -766,32 +831,29 @@ fn responses<'a>(
     };
     let [l0, l1, l2] = local_rows(local);
     let local = three(l0).zip(three(l1)).zip(three(l2));
-    let acc = dr
-        .iter_mut()
-        .zip(sr.iter_mut())
-        .zip(sum.iter_mut())
-        .zip(loc.iter_mut());
-    for ((((dr, sr), sum), loc), ((((q0, q1), q2), q3), ((l0, l1), l2))) in acc.zip(ring.zip(local))
-    {
-        let (mut d, mut s, mut u) = (0u16, 0u16, 0u16);
+    let acc = half.iter_mut().zip(sum.iter_mut()).zip(loc.iter_mut());
+    for (((half, sum), loc), ((((q0, q1), q2), q3), ((l0, l1), l2))) in acc.zip(ring.zip(local)) {
+        let (mut h, mut u) = (0i16, 0u16);
         for (((&a0, &b0), &a4), &b4) in [q0, q1, q2, q3] {
+            // Box sums are below 2^15: exact as i16.
+            let (a0, b0, a4, b4) = (a0 as i16, b0 as i16, a4 as i16, b4 as i16);
             let (p0, p4) = (a0.saturating_add(b0), a4.saturating_add(b4));
-            d = d
-                .saturating_add(abs_diff(a0, b0))
-                .saturating_add(abs_diff(a4, b4));
-            // |I_n + I_{n+8} - I_{n+4} - I_{n+12}| = |p_n - p_{n+4}|.
-            s = s.saturating_add(abs_diff(p0, p4));
-            u = u.saturating_add(p0).saturating_add(p4);
+            h = h
+                .saturating_add(p0.max(p4))
+                .saturating_sub(a0.max(b0))
+                .saturating_sub(a4.max(b4));
+            // 0 <= p <= 4590: exact as u16.
+            u = u.saturating_add(p0 as u16).saturating_add(p4 as u16);
         }
         let mut l = 0u16;
         for ((&x, &y), &z) in [l0, l1, l2] {
             l = l.saturating_add(x).saturating_add(y).saturating_add(z);
         }
-        (*dr, *sr, *sum, *loc) = (d, s, u, l);
+        (*half, *sum, *loc) = (h, u, l);
     }
-    let acc = dr.iter().zip(&sr).zip(&sum).zip(&loc);
-    for (o, (((&dr, &sr), &sum), &loc)) in out.iter_mut().zip(acc) {
-        let s9 = i32::from(sr).wrapping_sub(i32::from(dr)).wrapping_mul(9);
+    let acc = half.iter().zip(&sum).zip(&loc);
+    for (o, ((&half, &sum), &loc)) in out.iter_mut().zip(acc) {
+        let s9 = i32::from(half).wrapping_mul(18);
         let mr = i32::from(sum)
             .wrapping_mul(9)
             .wrapping_sub(i32::from(loc).wrapping_mul(16));
@@ -851,11 +913,11 @@ fn box3(dst: &mut [BoxSum], src: [&[Sample]; 3]) {
 }
 
 /// `dst = max(column maxima of above, column maxima of below - 1)` (0 where
-/// both are empty), by whole-line passes over groups of up to four rows;
+/// both are empty), by whole-line passes over groups of up to five rows;
 /// every line as long as `dst`. The lines hold responses (`>= -495720`):
 /// minus one cannot wrap.
 fn column_max(dst: &mut [Response], above: &[&[Response]], below: &[&[Response]]) {
-    let mut groups = above.chunks(4);
+    let mut groups = above.chunks(5);
     match groups.next() {
         Some(g) => fold_rows(dst, g, |_, x| x),
         None => dst.fill(0),
@@ -863,12 +925,12 @@ fn column_max(dst: &mut [Response], above: &[&[Response]], below: &[&[Response]]
     for g in groups {
         fold_rows(dst, g, |d, x| d.max(x));
     }
-    for g in below.chunks(4) {
+    for g in below.chunks(5) {
         fold_rows(dst, g, |d, x| d.max(x.wrapping_sub(1)));
     }
 }
 
-/// `dst[t] = f(dst[t], max of rows[..][t])` for one to four rows.
+/// `dst[t] = f(dst[t], max of rows[..][t])` for one to five rows.
 #[inline(always)]
 fn fold_rows(
     dst: &mut [Response],
@@ -895,6 +957,11 @@ fn fold_rows(
         [a, b, c, e] => {
             for ((((d, &a), &b), &c), &e) in d.zip(a).zip(b).zip(c).zip(e) {
                 *d = f(*d, a.max(b).max(c.max(e)));
+            }
+        }
+        [a, b, c, e, g] => {
+            for (((((d, &a), &b), &c), &e), &g) in d.zip(a).zip(b).zip(c).zip(e).zip(g) {
+                *d = f(*d, a.max(b).max(c.max(e)).max(g));
             }
         }
         _ => {}
@@ -954,23 +1021,39 @@ fn fold_taps(
 /// Forward window maxima of width `w` over the line in `a`, clipped at its
 /// end: `F[t] = max a[t ..= min(t + w - 1, len - 1)]`, by passes between `a`
 /// and `b` that widen the window from `p` to `q <= 3p` with the taps `0`,
-/// `(q - p) / 2` and `q - p` (or `0`, `q - p` when `q <= 2p`): the windows
-/// overlap, the maximum does not mind. Returns whether `F` ended in `a`.
-fn window_max(a: &mut [Response], b: &mut [Response], w: usize) -> bool {
+/// `(q - p) / 2` and `q - p` (or `0`, `q - p`, `q - p` when `q <= 2p`): the
+/// windows overlap, the maximum does not mind. With `keep_last` the last
+/// widening is not applied but returned (its taps). Returns whether the
+/// result ended in `a`.
+fn window_max(
+    a: &mut [Response],
+    b: &mut [Response],
+    w: usize,
+    keep_last: bool,
+) -> (bool, [usize; 3]) {
     let (mut in_a, mut p) = (true, 1usize);
     while p < w {
         let q = w.min(p.saturating_mul(3));
         let hi = q.saturating_sub(p);
+        let taps = if hi <= p {
+            [0, hi, hi]
+        } else {
+            [0, hi >> 1, hi]
+        };
+        if keep_last && q == w {
+            return (in_a, taps);
+        }
         let (src, dst) = if in_a { (&*a, &mut *b) } else { (&*b, &mut *a) };
-        if hi <= p {
+        let [_, mid, hi] = taps;
+        if mid == hi {
             fold_taps(dst, src, &[0, hi], |_, x| x);
         } else {
-            fold_taps(dst, src, &[0, hi >> 1, hi], |_, x| x);
+            fold_taps(dst, src, &[0, mid, hi], |_, x| x);
         }
         in_a = !in_a;
         p = q;
     }
-    in_a
+    (in_a, [0; 3])
 }
 
 /// The suppression test of column `t` of the centre line `cen` (index `t`,
