@@ -327,9 +327,12 @@ fn detect(args: &DetectArgs) -> Result<ExitCode> {
         };
         if let Some(dir) = &args.overlay {
             let file = overlay_path(dir, path, &mut used_names);
-            let poses: Vec<Pose> = markers.iter().map(report::record_pose).collect();
-            if let Err(e) =
-                overlay::render(&img, &poses, &[]).and_then(|o| overlay::save_png(&o, &file))
+            let poses: Vec<(Pose, f64)> = markers
+                .iter()
+                .map(|m| (report::record_pose(m), m.l2))
+                .collect();
+            if let Err(e) = overlay::render_with_l2(&img, &poses, &[])
+                .and_then(|o| overlay::save_png(&o, &file))
             {
                 msg.error(&format!("{}: {e}", path.display()));
                 failed += 1;
@@ -435,12 +438,21 @@ fn demo(args: &DemoArgs) -> Result<ExitCode> {
     let elapsed = t0.elapsed();
 
     let poses: Vec<Pose> = markers.iter().map(report::record_pose).collect();
+    let markers_l2: Vec<f64> = markers.iter().map(|m| m.l2).collect();
     let truth_poses: Vec<Pose> = scene.truth.iter().map(|p| p.pose).collect();
     let rec = report::frame_record(name, img.width, img.height, markers);
     let line = serde_json::to_string(&rec)?;
     write_text(&dir.join("demo.json"), &line)?;
     let overlay_path = dir.join("demo.overlay.png");
-    overlay::save_png(&overlay::render(img, &poses, &truth_poses)?, &overlay_path)?;
+    let labelled: Vec<(Pose, f64)> = poses
+        .iter()
+        .zip(&markers_l2)
+        .map(|(p, l2)| (*p, *l2))
+        .collect();
+    overlay::save_png(
+        &overlay::render_with_l2(img, &labelled, &truth_poses)?,
+        &overlay_path,
+    )?;
     emit(&mut io::stdout().lock(), &line)?;
 
     let m = report::match_to_truth(&poses, &truth_poses);

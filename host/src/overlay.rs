@@ -5,7 +5,8 @@
 //! Each pose is drawn with the model of MARKER.md §2, `p = c + R(theta) diag(sx, sy) q`
 //! (`y` grows down): a cross at the centre, the `u` half-axis `q = (1, 0)` and
 //! the `v` half-axis `q = (0, 1)` in two colours, the outer ring `|q| = 1`, and
-//! the fit mask `|q| = 1.3` dashed. Drawing is clipped to the image: poses
+//! the fit mask `|q| = 1.3` dashed, and (for estimates) the fit residual `l2`
+//! written beside the mask in a 3x5-pixel digit font. Drawing is clipped to the image: poses
 //! partly or wholly outside it, huge or not finite, never panic and cost a
 //! bounded amount of work.
 
@@ -253,6 +254,85 @@ pub fn render(frame: &Gray8, detected: &[Pose], truth: &[Pose]) -> Result<RgbIma
     Ok(img)
 }
 
+/// [`render`] with each estimate's `l2` written to the upper right of its
+/// mask (yellow digits, [`LABEL_SCALE`] screen pixels per font pixel).
+///
+/// # Errors
+/// As [`render`].
+pub fn render_with_l2(
+    frame: &Gray8,
+    detected: &[(Pose, f64)],
+    truth: &[Pose],
+) -> Result<RgbImage, OverlayError> {
+    let poses: Vec<Pose> = detected.iter().map(|(p, _)| *p).collect();
+    let mut img = render(frame, &poses, truth)?;
+    for (p, l2) in detected {
+        let reach = R_MASK * p.sx.abs().max(p.sy.abs());
+        let (x, y) = (p.x + 0.71 * reach + 2.0, p.y - 0.71 * reach - 12.0);
+        if x.is_finite() && y.is_finite() && l2.is_finite() {
+            text(
+                &mut img,
+                x.round() as i64,
+                y.round() as i64,
+                &format!("{l2:.3}"),
+                LABEL,
+            );
+        }
+    }
+    Ok(img)
+}
+
+/// Colour of the `l2` labels.
+pub const LABEL: Rgb<u8> = Rgb([255, 230, 0]);
+/// Screen pixels per font pixel of the labels.
+pub const LABEL_SCALE: i64 = 2;
+
+/// The 3x5 glyph of `c` (rows top to bottom, 3 bits each, high bit left), or
+/// `None` for a character the font lacks (drawn as a gap).
+fn glyph(c: char) -> Option<[u8; 5]> {
+    Some(match c {
+        '0' => [0b111, 0b101, 0b101, 0b101, 0b111],
+        '1' => [0b010, 0b110, 0b010, 0b010, 0b111],
+        '2' => [0b111, 0b001, 0b111, 0b100, 0b111],
+        '3' => [0b111, 0b001, 0b011, 0b001, 0b111],
+        '4' => [0b101, 0b101, 0b111, 0b001, 0b001],
+        '5' => [0b111, 0b100, 0b111, 0b001, 0b111],
+        '6' => [0b111, 0b100, 0b111, 0b101, 0b111],
+        '7' => [0b111, 0b001, 0b010, 0b010, 0b010],
+        '8' => [0b111, 0b101, 0b111, 0b101, 0b111],
+        '9' => [0b111, 0b101, 0b111, 0b001, 0b111],
+        '.' => [0b000, 0b000, 0b000, 0b000, 0b010],
+        '-' => [0b000, 0b000, 0b111, 0b000, 0b000],
+        _ => return None,
+    })
+}
+
+/// Write `s` with its top-left corner at `(x, y)`, clipped to the image
+/// (at most 32 characters: bounded work).
+pub fn text(img: &mut RgbImage, x: i64, y: i64, s: &str, c: Rgb<u8>) {
+    for (k, ch) in s.chars().take(32).enumerate() {
+        let Some(rows) = glyph(ch) else { continue };
+        let x0 = x.saturating_add((k as i64) * 4 * LABEL_SCALE);
+        for (r, bits) in rows.iter().enumerate() {
+            for col in 0..3i64 {
+                if bits & (0b100 >> col) == 0 {
+                    continue;
+                }
+                for dy in 0..LABEL_SCALE {
+                    for dx in 0..LABEL_SCALE {
+                        put(
+                            img,
+                            x0.saturating_add(col * LABEL_SCALE + dx),
+                            y.saturating_add(r as i64 * LABEL_SCALE + dy),
+                            c,
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Save an image as PNG.
 ///
 /// # Errors
@@ -271,6 +351,40 @@ pub fn save_png(img: &RgbImage, path: &Path) -> Result<(), OverlayError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn l2_labels_are_drawn_beside_the_mask_and_clipped() {
+        let frame = Gray8::filled(120, 80, 128);
+        let p = Pose {
+            x: 40.0,
+            y: 50.0,
+            theta: 0.0,
+            sx: 10.0,
+            sy: 10.0,
+        };
+        let img = render_with_l2(&frame, &[(p, 1.25)], &[]).unwrap();
+        let label: Vec<(u32, u32)> = img
+            .enumerate_pixels()
+            .filter(|(_, _, c)| **c == LABEL)
+            .map(|(x, y, _)| (x, y))
+            .collect();
+        // "1.250": 4 digits and a dot, each a few font pixels of 2x2.
+        assert!(label.len() >= 4 * 7 * 4, "{}", label.len());
+        let reach = R_MASK * 10.0;
+        for &(x, y) in &label {
+            assert!(f64::from(x) > 40.0 + 0.7 * reach, "label at {x}");
+            assert!(f64::from(y) < 50.0 - 0.7 * reach + 1.0, "label at {y}");
+        }
+        // Off-image labels and non-finite values draw nothing and do not panic.
+        let far = Pose { x: 1e9, ..p };
+        let img = render_with_l2(&frame, &[(far, 1.0), (p, f64::NAN)], &[]).unwrap();
+        assert_eq!(
+            img.enumerate_pixels()
+                .filter(|(_, _, c)| **c == LABEL)
+                .count(),
+            0
+        );
+    }
 
     const BLACK: Rgb<u8> = Rgb([0, 0, 0]);
     const RED: Rgb<u8> = Rgb([255, 0, 0]);
