@@ -142,6 +142,33 @@ fn stream_synthetic_lines_and_stats_files() {
 }
 
 #[test]
+fn stream_writes_one_overlay_per_frame() {
+    let dir = TempDir::new("stream-overlay");
+    let ov = dir.path("ov");
+    let out = quadmark(&["stream", "--overlay", s(&ov), SMALL]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert_eq!(records(&out).len(), 4);
+    let mut names: Vec<String> = std::fs::read_dir(&ov)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names.len(), 4, "{names:?}");
+    assert!(names
+        .iter()
+        .all(|n| n.starts_with("frame-") && n.ends_with(".overlay.png")));
+    // An overlay folder that cannot be created is a clear error before any frame.
+    let blocker = dir.path("file");
+    std::fs::write(&blocker, b"x").unwrap();
+    let bad = blocker.join("sub");
+    fails(
+        &["stream", "--overlay", s(&bad), SMALL],
+        1,
+        &["overlay folder"],
+    );
+}
+
+#[test]
 fn stream_reads_y4m_and_folders() {
     let dir = TempDir::new("y4m");
     let (src, frames) = small_frames(3);

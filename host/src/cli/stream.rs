@@ -5,6 +5,8 @@ use crate::{emit, Engine};
 use anyhow::{Context, Result};
 use clap::Args;
 use quadmark_host::latency::{self, FrameTiming, RunInfo, Summary};
+use quadmark_host::overlay;
+use quadmark_host::reference::model::Pose;
 use quadmark_host::report;
 use quadmark_host::source::{self, FrameSource};
 use std::io::{self, IsTerminal, Write};
@@ -36,6 +38,12 @@ pub struct StreamArgs {
     /// latency histogram beside it (FILE with the extension .svg).
     #[arg(long, value_name = "FILE")]
     pub stats: Option<PathBuf>,
+    /// Also write an overlay PNG per frame into DIR (created if missing),
+    /// `frame-SEQUENCE.overlay.png`: each pose drawn with its l2. Written
+    /// after the frame's JSON line, outside the measured latency; a write
+    /// error stops the stream like a source error.
+    #[arg(long, value_name = "DIR")]
+    pub overlay: Option<PathBuf>,
     /// The frame source: FILE.pgm, a folder of *.pgm (name order), FILE.y4m,
     /// `synthetic[:N][,w=..,h=..,markers=..,dmin=..,dmax=..,sigma=..,seed=..,fps=..]`,
     /// or `/dev/videoN[,key=value...]` (builds with the v4l2 feature).
@@ -129,6 +137,10 @@ pub fn run(args: &StreamArgs) -> Result<ExitCode> {
         src.describe(),
         args.engine.name()
     );
+    if let Some(dir) = &args.overlay {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create overlay folder {}", dir.display()))?;
+    }
     let mut out = io::stdout().lock();
     let mut timings: Vec<FrameTiming> = Vec::new();
     let mut status = Status::new();
@@ -157,6 +169,14 @@ pub fn run(args: &StreamArgs) -> Result<ExitCode> {
         };
         let t_out = Instant::now();
         let n_markers = markers.len();
+        let labelled: Vec<(Pose, f64)> = if args.overlay.is_some() {
+            markers
+                .iter()
+                .map(|m| (report::record_pose(m), m.l2))
+                .collect()
+        } else {
+            Vec::new()
+        };
         let rec = report::frame_record(frame.name, frame.image.width, frame.image.height, markers);
         let line = serde_json::to_string(&rec).context("cannot encode a JSON line")?;
         if !emit(&mut out, &line)? {
@@ -173,6 +193,15 @@ pub fn run(args: &StreamArgs) -> Result<ExitCode> {
             fixed,
         });
         status.tick(&timings, src.dropped());
+        if let Some(dir) = &args.overlay {
+            let file = dir.join(format!("frame-{:06}.overlay.png", frame.sequence));
+            if let Err(e) = overlay::render_with_l2(&frame.image, &labelled, &[])
+                .and_then(|o| overlay::save_png(&o, &file))
+            {
+                failure = Some(e.to_string());
+                break;
+            }
+        }
     }
     let fps = status.finish(&timings, src.dropped());
     if let Some(path) = &args.stats {
