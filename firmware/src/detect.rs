@@ -38,7 +38,7 @@
 //! # Evaluation order
 //! Every stage runs as whole-row passes over slices (no per-pixel branch or
 //! bounds check), which a compiler maps to SIMD and an FPGA to a pipeline:
-//! the box sums as three 3-tap passes (one per raw row, the clamped edge
+//! the box sums as one 9-tap pass over the three raw rows (the clamped edge
 //! columns apart); the responses by blocks of `BLOCK` (64) columns, one pass
 //! over the 25 shifted box-sum lines accumulating `SR - DR` (as maxima, see
 //! `responses`), the ring sum and the local sum, exact in 16 bits, then one
@@ -693,14 +693,18 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             for ((o, &v), ((((((&x0, &x1), &x2), &x3), &x4), &x5), &x6)) in
                 flags.iter_mut().zip(v).zip(it)
             {
-                let pass = (v > t1)
-                    & (v > x0)
-                    & (v > x1)
-                    & (v > x2)
-                    & (v > x3)
-                    & (v > x4)
-                    & (v > x5)
-                    & (v > x6);
+                // v > x is x <= v - 1, i.e. not x > v - 1 (responses are
+                // >= -495720: v - 1 cannot wrap).
+                let m = v.wrapping_sub(1);
+                let fail = (t1 > m)
+                    | (x0 > m)
+                    | (x1 > m)
+                    | (x2 > m)
+                    | (x3 > m)
+                    | (x4 > m)
+                    | (x5 > m)
+                    | (x6 > m);
+                let pass = !fail;
                 *o = Response::from(pass);
             }
             for (b, chunk) in flags.chunks(LANES).enumerate() {
@@ -869,7 +873,7 @@ fn local_rows<'b>(local: &[&'b [BoxSum]; 9]) -> [[&'b [BoxSum]; 3]; 3] {
 
 /// 3x3 box sums of the rows `src` into `dst` (all `dst.len()` long), columns
 /// clamped at the edges. Sums of 9 samples: `<= 2295`, exact in `u16`.
-fn box3(dst: &mut [BoxSum], src: [&[Sample]; 3]) {
+fn box3<'a>(dst: &mut [BoxSum], src: [&'a [Sample]; 3]) {
     let w = dst.len();
     let last = w.saturating_sub(1);
     let v3 = |col: usize| -> BoxSum {
@@ -877,26 +881,24 @@ fn box3(dst: &mut [BoxSum], src: [&[Sample]; 3]) {
             s.saturating_add(BoxSum::from(r.get(col).copied().unwrap_or(0)))
         })
     };
+    // Columns t, t + 1, t + 2 of a row: one slice read at three fixed
+    // offsets.
+    let tri = |r: &'a [Sample]| {
+        let r0 = r.get(..w).unwrap_or(&[]);
+        let (r1, r2) = (r0.get(1..).unwrap_or(&[]), r0.get(2..).unwrap_or(&[]));
+        r0.iter().zip(r1).zip(r2)
+    };
     if let Some(mid) = dst.get_mut(1..last) {
-        for (q, r) in src.iter().enumerate() {
-            let r0 = r.get(..w).unwrap_or(&[]);
-            let r1 = r0.get(1..).unwrap_or(&[]);
-            let r2 = r0.get(2..).unwrap_or(&[]);
-            let it = mid.iter_mut().zip(r0).zip(r1).zip(r2);
-            if q == 0 {
-                for (((d, &x), &y), &z) in it {
-                    *d = BoxSum::from(x)
-                        .saturating_add(BoxSum::from(y))
-                        .saturating_add(BoxSum::from(z));
-                }
-            } else {
-                for (((d, &x), &y), &z) in it {
-                    *d = d
-                        .saturating_add(BoxSum::from(x))
-                        .saturating_add(BoxSum::from(y))
-                        .saturating_add(BoxSum::from(z));
-                }
+        let [p2, p1, p0] = src;
+        for (d, ((a, b), c)) in mid.iter_mut().zip(tri(p2).zip(tri(p1)).zip(tri(p0))) {
+            let mut v: BoxSum = 0;
+            for ((&x, &y), &z) in [a, b, c] {
+                v = v
+                    .saturating_add(BoxSum::from(x))
+                    .saturating_add(BoxSum::from(y))
+                    .saturating_add(BoxSum::from(z));
             }
+            *d = v;
         }
     }
     // Edges: v(-1) = v(0), v(w) = v(w - 1).
