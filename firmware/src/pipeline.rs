@@ -14,17 +14,29 @@
 //! [`Pipeline::finish`]) estimates every band still waiting.
 //!
 //! # Work bound
-//! Per frame: the detector's fixed per-row work ([`DetectWork::bound`]) plus,
-//! for each of the first `max_estimates` candidates, at most
-//! [`candidate_work`] (grid evaluations, scale-ladder and refinement model
-//! evaluations over their boxes). A candidate inside the sector disk of a
-//! marker already reported this frame is that marker again and costs no
-//! estimate (as in the reference). Every estimated candidate does the full
-//! work of every stage it reaches; only a candidate whose grid window leaves
-//! the frame or holds no contrast, or whose scale ladder finds no rung, stops
-//! early, so the bound is never exceeded. Candidates beyond `max_estimates`
-//! are counted and not estimated. Per row, finding the candidates of the
-//! band that became ready scans the candidate list once (at most `CAP`).
+//! Per frame: the detector's fixed per-row work ([`DetectWork::bound`]),
+//! plus a grid search ([`candidate_work`]'s `grid_evals`) for every
+//! candidate the detector confirms (at most `CAP`: its list's capacity),
+//! plus, for at most `max_estimates` of them, the scale ladder and the
+//! refinement ([`candidate_work`]'s model evaluations over their boxes).
+//!
+//! The grid is the screen, as in the reference's first early exit: a
+//! candidate whose grid window leaves the frame, holds no contrast, or fits
+//! the two crossing lines with `r2` below [`AcceptConfig::min_screen_r2`]
+//! (half the final `min_r2`) is no marker and spends no estimate. Only the
+//! candidates that pass take a place in the `max_estimates` budget, first
+//! come (in band order) first served; the rest are counted (`over_budget`).
+//! With the grid now cheap against the later stages (about 1/15 of a
+//! candidate's instructions), a frame full of noise or clutter candidates no
+//! longer exhausts the budget before the markers lower in the frame. A
+//! candidate inside the sector disk of a marker already reported this frame
+//! is that marker again and costs nothing (as in the reference). Every
+//! estimated candidate does the full work of every stage it reaches; one
+//! whose scale ladder finds no rung, or whose start fits with `r2` below
+//! the screen (the reference's second early exit), stops before the
+//! refinement, so the bound is never exceeded. Per row, finding the
+//! candidates of the band that became ready scans the candidate list once
+//! (at most `CAP`).
 //!
 //! # RAM
 //! [`Pipeline::RAM_BYTES`]: the ring (`W x H` bytes), the detector's line
@@ -35,7 +47,7 @@ use crate::capture::RowRing;
 use crate::detect::{line_buffer_bytes, Candidate, DetectConfig, DetectWork, Detector};
 use crate::error::Error;
 use crate::format::{Coord, Length, Level, Ratio, Sample};
-use crate::grid::{grid_work, Grid, GridConfig};
+use crate::grid::{grid_work, Grid, GridConfig, GridResult};
 use crate::refine::{refine, refine_work, Fit, RefineConfig, WorkCount};
 use crate::scale::{scale_work, search_scale, ScaleConfig, ScaleSeed};
 use heapless::Vec;
@@ -47,6 +59,9 @@ pub struct AcceptConfig {
     pub min_contrast: Level,
     /// Smallest `r2` of the fit.
     pub min_r2: Ratio,
+    /// Smallest `r2` of the grid window and of the scale ladder's start: the
+    /// screens before the budgeted stages (the reference's early exits).
+    pub min_screen_r2: Ratio,
     /// Smallest share of the mask inside the frame.
     pub min_visible: Ratio,
     /// Largest distance (per axis) of the fitted centre from its candidate, px.
@@ -54,12 +69,13 @@ pub struct AcceptConfig {
 }
 
 impl Default for AcceptConfig {
-    /// The reference's thresholds: contrast 0.15 of full scale, `r2 >= 0.5`,
-    /// 60 % visible, 3 px.
+    /// The reference's thresholds: contrast 0.15 of full scale, `r2 >= 0.5`
+    /// (`0.25` for the screens), 60 % visible, 3 px.
     fn default() -> Self {
         AcceptConfig {
             min_contrast: Level::lit("38.25"),
             min_r2: Ratio::lit("0.5"),
+            min_screen_r2: Ratio::lit("0.25"),
             min_visible: Ratio::lit("0.6"),
             max_shift: Length::lit("3"),
         }
@@ -168,9 +184,12 @@ pub struct FrameStats {
     pub rows: u16,
     /// Candidates the detector dropped because its list was full.
     pub dropped: u32,
-    /// Candidates estimated.
+    /// Candidates the grid screen turned away (window outside the frame or
+    /// the ring, no contrast, or `r2` below the screen): no estimate spent.
+    pub screened: u16,
+    /// Candidates estimated (passed the grid screen, within the budget).
     pub estimated: u16,
-    /// Candidates not estimated because the budget was spent.
+    /// Candidates that passed the grid screen but found the budget spent.
     pub over_budget: u16,
     /// Estimates rejected (no fit, or the acceptance test failed).
     pub rejected: u16,
@@ -344,30 +363,46 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
                 self.stats.duplicates = self.stats.duplicates.saturating_add(1);
                 continue;
             }
+            let Some(g) = self.screen(c) else {
+                self.stats.screened = self.stats.screened.saturating_add(1);
+                continue;
+            };
             if self.stats.estimated >= self.cfg.max_estimates {
                 self.stats.over_budget = self.stats.over_budget.saturating_add(1);
                 continue;
             }
             self.stats.estimated = self.stats.estimated.saturating_add(1);
-            match self.estimate(c) {
+            match self.estimate(c, &g) {
                 Some(fit) => self.report(c, fit, emit),
                 None => self.stats.rejected = self.stats.rejected.saturating_add(1),
             }
         }
     }
 
-    /// Grid, scale ladder, refinement and acceptance of one candidate.
-    fn estimate(&mut self, c: &Candidate) -> Option<Fit> {
+    /// The grid search of one candidate, and its screen: `None` when the
+    /// window is missing, flat, or fits with `r2 < min_screen_r2`.
+    ///
+    /// # Work bound
+    /// At most [`grid_work`] evaluations.
+    fn screen(&mut self, c: &Candidate) -> Option<GridResult> {
         let before = self.grid.evaluations();
         let g = self.grid.search(&self.ring, c.x, c.y).ok().flatten();
         let done = self.grid.evaluations().wrapping_sub(before);
         self.stats.grid_evals = self.stats.grid_evals.saturating_add(done);
-        let g = g?;
-        let start = search_scale(&self.ring, &ScaleSeed::from(&g), &self.cfg.scale);
+        g.filter(|g| g.r2 >= self.cfg.accept.min_screen_r2)
+    }
+
+    /// Scale ladder, refinement and acceptance of a candidate that passed
+    /// the grid screen with `g`.
+    fn estimate(&mut self, c: &Candidate, g: &GridResult) -> Option<Fit> {
+        let start = search_scale(&self.ring, &ScaleSeed::from(g), &self.cfg.scale);
         if let Ok(s) = &start {
             self.stats.model_evals = self.stats.model_evals.saturating_add(s.work.model_evals);
         }
         let start = start.ok()?;
+        if start.r2 < self.cfg.accept.min_screen_r2 {
+            return None;
+        }
         let fit = refine(&self.ring, &start.params, &self.cfg.refine).ok()?;
         self.stats.model_evals = self.stats.model_evals.saturating_add(fit.work.model_evals);
         let a = &self.cfg.accept;

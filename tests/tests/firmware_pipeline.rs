@@ -142,10 +142,19 @@ fn the_estimate_budget_bounds_the_work() {
             .unwrap();
     }
     let st = p.stats();
+    // The crossings pass the grid screen (they are saddles): the budget, not
+    // the screen, stops them.
     assert_eq!(st.estimated, 5);
     assert!(st.over_budget > 10, "{st:?}");
     let per = candidate_work(&cfg).unwrap();
-    assert!(st.grid_evals <= 5 * per.grid_evals);
+    // Every candidate is screened by one grid search (none when its window
+    // leaves the frame); only the budgeted ones go on to the scale ladder
+    // and the refinement.
+    let passed = u32::from(st.estimated + st.over_budget);
+    let all = passed + u32::from(st.screened);
+    assert!(st.grid_evals >= passed * per.grid_evals, "{st:?}");
+    assert!(st.grid_evals <= all * per.grid_evals, "{st:?}");
+    assert_eq!(st.grid_evals % per.grid_evals, 0, "{st:?}");
     assert!(st.model_evals <= 5 * (per.scale.0 + per.refine.0));
 }
 
@@ -213,6 +222,45 @@ fn border_cut_and_clipped_markers_match_the_reference_behaviour() {
         pos < 0.05 && rot < 0.5 && scale < 0.005,
         "{pos} {rot} {scale}"
     );
+}
+
+/// A frame of heavy noise (sigma 0.2) with clutter: the noise makes
+/// dozens of detector candidates. The grid screen turns them away before
+/// they spend the estimate budget, so the markers low in the frame (whose
+/// bands come last) are still estimated with a small budget.
+#[test]
+fn noise_candidates_do_not_exhaust_the_budget() {
+    let mut found = 0;
+    let mut truth = 0;
+    let mut screened = 0;
+    for seed in [6u64, 7] {
+        let s = render(&SceneConfig {
+            markers: 8,
+            clutter: 20,
+            lookalikes: 8,
+            sigma: 0.2,
+            seed,
+            ..SceneConfig::default()
+        });
+        let (est, st) = estimate_frame_fixed(&s.image, 20.0, 56.0, 24).unwrap();
+        assert!(st.estimated <= 24, "{st:?}");
+        screened += st.screened;
+        truth += s.truth.len();
+        found += s
+            .truth
+            .iter()
+            .filter(|t| nearest(t, &est).is_some_and(|(_, pos, ..)| pos < 0.5))
+            .count();
+        assert!(
+            est.iter().all(|e| s
+                .truth
+                .iter()
+                .any(|t| (t.pose.x - e.params.pose.x).hypot(t.pose.y - e.params.pose.y) < 2.0)),
+            "false positive"
+        );
+    }
+    assert!(screened > 20, "{screened}");
+    assert_eq!(found, truth);
 }
 
 /// The top of the documented diameter range: markers of 80–94 px with the

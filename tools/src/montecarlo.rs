@@ -310,6 +310,8 @@ impl FloatRun {
 /// The fixed pipeline's counters of one window (its `FrameStats`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 pub struct FixedCounts {
+    /// Candidates the grid screen turned away.
+    pub screened: u16,
     /// Candidates estimated.
     pub estimated: u16,
     /// Candidates not estimated because the budget was spent.
@@ -325,15 +327,20 @@ pub struct FixedCounts {
 }
 
 impl FixedCounts {
-    /// Candidates the pipeline's detector found: estimated, over budget or dropped.
+    /// Candidates the pipeline's detector found: screened out, estimated,
+    /// over budget or dropped.
     pub fn candidates(&self) -> u32 {
-        u32::from(self.estimated) + u32::from(self.over_budget) + self.dropped
+        u32::from(self.screened)
+            + u32::from(self.estimated)
+            + u32::from(self.over_budget)
+            + self.dropped
     }
 }
 
 impl From<FrameStats> for FixedCounts {
     fn from(s: FrameStats) -> Self {
         FixedCounts {
+            screened: s.screened,
             estimated: s.estimated,
             over_budget: s.over_budget,
             dropped: s.dropped,
