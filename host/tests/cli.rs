@@ -1,49 +1,17 @@
 //! The `quadmark` binary, run as a user runs it: JSON lines on stdout, errors
 //! naming each bad file on stderr, the exit status, the demo's files.
 
+mod common;
+use common::{quadmark, text, TempDir};
 use quadmark_host::output::{FrameRecord, TruthRecord};
 use quadmark_host::reference::model::rotation_error_deg;
 use quadmark_host::{pgm, synth};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 
 /// Position tolerance against the truth, pixels. At sigma 0.05 and diameters
 /// of 24 px and more the one-sigma error is below 0.01 px (the estimator's
 /// own Fisher-information `std`), so 0.3 px only fails on a wrong fit.
 const POSITION_TOL_PX: f64 = 0.3;
-
-/// A folder under the system temp dir, unique to this process and test,
-/// removed when dropped.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(test: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("quadmark-cli-{}-{test}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-    fn path(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn quadmark(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_quadmark"))
-        .args(args)
-        .output()
-        .expect("cannot run the quadmark binary")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
 
 /// A small synthetic frame with a few markers, written as PGM.
 fn write_scene(path: &Path, seed: u64) -> synth::Scene {
@@ -67,7 +35,7 @@ fn s(p: &Path) -> &str {
 
 #[test]
 fn detect_finds_the_markers_of_a_synthetic_frame() {
-    let dir = TempDir::new("detect");
+    let dir = TempDir::new("cli", "detect");
     let file = dir.path("scene.pgm");
     let scene = write_scene(&file, 7);
     assert!(
@@ -140,7 +108,7 @@ fn detect_finds_the_markers_of_a_synthetic_frame() {
 
 #[test]
 fn bad_files_are_named_and_skipped() {
-    let dir = TempDir::new("bad");
+    let dir = TempDir::new("cli", "bad");
     let good = dir.path("good.pgm");
     write_scene(&good, 11);
     let missing = dir.path("missing.pgm");
@@ -210,7 +178,7 @@ fn bad_command_lines_are_refused() {
 
 #[test]
 fn demo_writes_its_files_and_finds_the_markers() {
-    let dir = TempDir::new("demo");
+    let dir = TempDir::new("cli", "demo");
     let out_dir = dir.path("out");
     let out = quadmark(&["demo", "--seed", "2", "--out", s(&out_dir)]);
     let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));

@@ -2,6 +2,8 @@
 //! frame source, the statistics files, and each kind of bad input (a clear
 //! error naming the cause, the results before it kept, no panic).
 
+mod common;
+use common::{quadmark, text, TempDir};
 use quadmark_host::gray::Gray8;
 use quadmark_host::output::FrameRecord;
 use quadmark_host::pgm;
@@ -9,45 +11,11 @@ use quadmark_host::reference::estimator::{estimate_frame, EstimatorConfig};
 use quadmark_host::reference::model::rotation_error_deg;
 use quadmark_host::source::synthetic::{SyntheticConfig, SyntheticSource};
 use quadmark_host::source::y4m::{self, Chroma};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
+use std::process::Output;
 
 /// A small synthetic sequence: quick for both engines.
 const SMALL: &str = "synthetic:4,w=160,h=120,markers=1,seed=3";
-
-/// A folder under the system temp dir, unique to this process and test,
-/// removed when dropped.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(test: &str) -> Self {
-        let dir =
-            std::env::temp_dir().join(format!("quadmark-sources-{}-{test}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-    fn path(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn quadmark(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_quadmark"))
-        .args(args)
-        .output()
-        .expect("cannot run the quadmark binary")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -81,7 +49,7 @@ fn fails(args: &[&str], code: i32, want: &[&str]) -> Output {
 
 #[test]
 fn stream_synthetic_lines_and_stats_files() {
-    let dir = TempDir::new("stream");
+    let dir = TempDir::new("sources", "stream");
     let stats = dir.path("run.json");
     let out = quadmark(&["stream", "--stats", s(&stats), SMALL]);
     let err = text(&out.stderr);
@@ -143,7 +111,7 @@ fn stream_synthetic_lines_and_stats_files() {
 
 #[test]
 fn stream_writes_one_overlay_per_frame() {
-    let dir = TempDir::new("stream-overlay");
+    let dir = TempDir::new("sources", "stream-overlay");
     let ov = dir.path("ov");
     let out = quadmark(&["stream", "--overlay", s(&ov), SMALL]);
     assert!(out.status.success(), "{}", text(&out.stderr));
@@ -170,7 +138,7 @@ fn stream_writes_one_overlay_per_frame() {
 
 #[test]
 fn stream_reads_y4m_and_folders() {
-    let dir = TempDir::new("y4m");
+    let dir = TempDir::new("sources", "y4m");
     let (src, frames) = small_frames(3);
     let video = dir.path("v.y4m");
     std::fs::write(&video, y4m::encode(&frames, (30, 1), Chroma::C422).unwrap()).unwrap();
@@ -200,7 +168,7 @@ fn stream_reads_y4m_and_folders() {
 
 #[test]
 fn missing_paths_and_empty_folders_are_named() {
-    let dir = TempDir::new("missing");
+    let dir = TempDir::new("sources", "missing");
     let file = dir.path("no-such.pgm");
     let folder = dir.path("no-such-folder");
     let video = dir.path("no-such.y4m");
@@ -230,7 +198,7 @@ fn missing_paths_and_empty_folders_are_named() {
 
 #[test]
 fn a_frame_of_another_size_stops_the_stream_after_the_frames_before() {
-    let dir = TempDir::new("sizes");
+    let dir = TempDir::new("sources", "sizes");
     let (_, frames) = small_frames(2);
     pgm::write(&dir.path("a.pgm"), &frames[0]).unwrap();
     pgm::write(&dir.path("b.pgm"), &frames[1]).unwrap();
@@ -249,7 +217,7 @@ fn a_frame_of_another_size_stops_the_stream_after_the_frames_before() {
 
 #[test]
 fn truncated_malformed_and_unsupported_y4m() {
-    let dir = TempDir::new("bady4m");
+    let dir = TempDir::new("sources", "bady4m");
     let (_, frames) = small_frames(3);
     let full = y4m::encode(&frames, (25, 1), Chroma::C420).unwrap();
     let frame_len = 6 + 160 * 120 * 3 / 2;
@@ -334,7 +302,7 @@ fn check_passes_on_synthetic_frames_and_fails_beyond_tolerances() {
 
 #[test]
 fn marker_files_have_the_physical_size_and_the_model_pose() {
-    let dir = TempDir::new("marker");
+    let dir = TempDir::new("sources", "marker");
     let out = quadmark(&[
         "marker",
         "--diameter-mm",
