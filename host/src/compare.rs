@@ -14,16 +14,16 @@ use crate::report;
 use serde::Serialize;
 
 /// Default tolerance on the 99th percentile of the centre difference
-/// `hypot(dx, dy)`, pixels. The firmware issue measured p99 |dx| = 0.0061 px
-/// at sigma 0.2 (docs/results, the fixed-vs-float Monte Carlo); 0.02 px
-/// leaves a factor of about 2 for the Euclidean distance and another 1.5
-/// for other scenes.
+/// `hypot(dx, dy)`, pixels. The fixed-vs-float Monte Carlo (600 trials,
+/// sigma 0.2, `docs/results/montecarlo-fixed-sigma0.2.md`) measures a p99
+/// centre distance of 0.0088 px; 0.02 px leaves a factor of about 2.3.
 pub const TOL_POSITION_PX: f64 = 0.02;
 /// Default tolerance on the p99 of `|dtheta|` (folded modulo 180 degrees),
-/// degrees: measured 0.058 degrees at sigma 0.2, so 0.2 is 3.4 times that.
+/// degrees: measured 0.106 degrees at sigma 0.2 (the same Monte Carlo), so
+/// 0.2 is 1.9 times that.
 pub const TOL_THETA_DEG: f64 = 0.2;
 /// Default tolerance on the p99 of `|dd|` (diameter `sx + sy`), pixels:
-/// measured 0.0093 px at sigma 0.2, so 0.03 is 3.2 times that.
+/// measured 0.013 px at sigma 0.2, so 0.03 is 2.3 times that.
 pub const TOL_DIAMETER_PX: f64 = 0.03;
 /// Default largest share of markers found by one engine only: 1 %.
 pub const TOL_MISSING_FRACTION: f64 = 0.01;

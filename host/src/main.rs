@@ -88,8 +88,8 @@ enum Command {
     ///
     /// Fails (exit status 3) when the p99 of |dpos|, |dtheta| or |dd| exceeds
     /// its tolerance (--tol-pos 0.02 px, --tol-theta 0.2 deg, --tol-d 0.03 px
-    /// by default: about three times the firmware issue's measured p99 of
-    /// 0.0061 px, 0.058 deg, 0.0093 px at sigma 0.2), when more than
+    /// by default: about twice the p99 the 600-trial Monte Carlo measures at
+    /// sigma 0.2, 0.0088 px, 0.106 deg, 0.013 px), when more than
     /// --tol-missing (1 %) of the markers are found by one engine only, or
     /// when no marker is found by both. Exit status 1 for a source or engine
     /// error (the frames before it are reported), 0 when the check passes.

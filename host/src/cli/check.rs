@@ -37,13 +37,13 @@ pub struct CheckArgs {
     #[arg(long, value_name = "N")]
     pub frames: Option<u64>,
     /// Tolerance on the p99 of the centre difference hypot(dx, dy), pixels
-    /// (the firmware issue measured p99 |dx| 0.0061 px at sigma 0.2).
+    /// (the Monte Carlo measures p99 0.0088 px at sigma 0.2).
     #[arg(long, default_value_t = compare::TOL_POSITION_PX, value_name = "PX")]
     pub tol_pos: f64,
-    /// Tolerance on the p99 of |dtheta| (modulo 180), degrees (measured 0.058).
+    /// Tolerance on the p99 of |dtheta| (modulo 180), degrees (measured 0.106).
     #[arg(long, default_value_t = compare::TOL_THETA_DEG, value_name = "DEG")]
     pub tol_theta: f64,
-    /// Tolerance on the p99 of |dd|, the diameter difference, pixels (measured 0.0093).
+    /// Tolerance on the p99 of |dd|, the diameter difference, pixels (measured 0.013).
     #[arg(long, default_value_t = compare::TOL_DIAMETER_PX, value_name = "PX")]
     pub tol_d: f64,
     /// Largest share of markers that only one engine finds (0.01 = 1 %).
