@@ -59,6 +59,7 @@ fn fixed_coverage_matches_the_f64_reference() {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let (mut worst_ratio, mut worst, mut sum2, mut n_edge, mut n_inside_diff) =
         (0.0f64, 0.0f64, 0.0f64, 0usize, 0usize);
+    let (mut worst_fit, mut sum2_fit) = (0.0f64, 0.0f64);
     for trial in 0..60 {
         let (s_lo, s_hi) = if trial % 3 == 0 {
             (2.0, 6.0)
@@ -89,10 +90,28 @@ fn fixed_coverage_matches_the_f64_reference() {
                     // Only a corner within rounding of the mask circle may disagree.
                     assert!(b.mask > 0.999_999, "inside differs at ({i}, {j}) of {f:?}");
                 }
-                // The fit's value: the quiet zone continues beyond the mask.
+                // The fit's value: the quiet zone continues beyond the mask,
+                // and a pixel one edge crosses takes the single-edge path
+                // (second order in pixel / radius: the firmware's bounds).
                 if b.inside {
                     let w = ff.white(i, j).to_num::<f64>();
-                    assert!((w - b.white).abs() <= bound, "white at ({i}, {j}) of {f:?}");
+                    let e = (w - b.white).abs();
+                    // By the ring's tightest image radius of curvature
+                    // rho = min^2 / max, as the diameter 2 rho of a round
+                    // marker (the path is not used below 2 rho = 16).
+                    let d = 2.0 * f.sx.min(f.sy).powi(2) / f.sx.max(f.sy);
+                    let single = if d < 24.0 {
+                        2e-3
+                    } else if d < 48.0 {
+                        1.5e-3
+                    } else {
+                        5e-4
+                    };
+                    assert!(e <= bound + single, "white at ({i}, {j}) of {f:?}: {e:.3e}");
+                    worst_fit = worst_fit.max(e);
+                    if b.white > 0.0 && b.white < 1.0 {
+                        sum2_fit += e * e;
+                    }
                 }
             }
         }
@@ -100,7 +119,9 @@ fn fixed_coverage_matches_the_f64_reference() {
     let rms = (sum2 / n_edge as f64).sqrt();
     eprintln!(
         "model vs f64: max {worst:.3e}, rms over {n_edge} edge pixels {rms:.3e}, \
-         worst / bound {worst_ratio:.3}, inside flags differing {n_inside_diff}"
+         worst / bound {worst_ratio:.3}, inside flags differing {n_inside_diff}; \
+         fit value: max {worst_fit:.3e}, rms {:.3e}",
+        (sum2_fit / n_edge as f64).sqrt()
     );
     assert!(
         worst_ratio <= 1.0,
