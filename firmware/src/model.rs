@@ -169,6 +169,15 @@ pub(crate) fn div_round(n: i128, d: i128) -> i128 {
 
 /// `(a * b) >> sh` rounded to nearest, in `i128`, saturated into `i64`.
 pub(crate) fn mul_shr(a: i64, b: i64, sh: u32) -> i64 {
+    // The same bits in i64 whenever the product and the rounding bias fit.
+    if (1..64).contains(&sh) {
+        if let Some(x) = a
+            .checked_mul(b)
+            .and_then(|p| p.checked_add(1i64 << sh.saturating_sub(1)))
+        {
+            return x >> sh;
+        }
+    }
     let p = i128::from(a).saturating_mul(i128::from(b));
     sat64(shr_round(p, sh))
 }
@@ -947,10 +956,71 @@ impl PolyV {
 /// poses take the exact path everywhere.
 const EDGE_CURVE_MIN_PX: i128 = 8;
 
-/// `1 / (2 R)` for the sector circle (`R = 0.7`), raw [`Local`].
-const KAPPA_SECTOR_Q30: i64 = 766_958_446;
-/// `1 / (2 R)` for the ring circle (`R = 1`), raw [`Local`].
-const KAPPA_RING_Q30: i64 = 1 << 29;
+/// A circle of the marker as the single-edge path needs it, raw Q30:
+/// `R^2`, `1 / R^2` and `1 / (2 R^2)` (the curvature `1 / (2 R)` over `r`
+/// at `r = R`).
+struct Circle {
+    r2: i64,
+    inv_r2: i64,
+    half_inv_r2: i64,
+}
+
+/// The sector circle, `R = 0.7`.
+const SECTOR_CIRCLE: Circle = Circle {
+    r2: R2_SECTOR_Q30,
+    inv_r2: 2_191_309_845,
+    half_inv_r2: 1_095_654_922,
+};
+
+/// The ring circle, `R = 1`.
+const RING_CIRCLE: Circle = Circle {
+    r2: ONE_Q30,
+    inv_r2: ONE_Q30,
+    half_inv_r2: 1 << 29,
+};
+
+/// `sqrt(1 + e) - 1 = e (1/2 - e (1/8 - e (1/16 - ...)))`: the Taylor
+/// coefficients of `e^1 .. e^8`, raw Q30 (rounded). On the single-edge
+/// path `|e| < 0.27` (`r` within the reach of `R`, reach below `0.0884`
+/// for `min(sx, sy) >= 8`), where the first left-out term is below
+/// `1e-7` of `R`.
+const SQRT_SERIES: [i64; 8] = [
+    536_870_912,
+    -134_217_728,
+    67_108_864,
+    -41_943_040,
+    29_360_128,
+    -22_020_096,
+    17_301_504,
+    -14_057_472,
+];
+
+/// `1 / sqrt(1 + e) - 1`: the Taylor coefficients of `e^1 .. e^7`, raw Q30;
+/// the first left-out term is below `3e-5` of the curvature term (itself
+/// below `0.05` of a pixel).
+const INV_SQRT_SERIES: [i64; 7] = [
+    -536_870_912,
+    402_653_184,
+    -335_544_320,
+    293_601_280,
+    -264_241_152,
+    242_221_056,
+    -224_919_552,
+];
+
+/// `(a b) >> 30`, rounded; callers keep `|a b| < 2^62`.
+fn m30(a: i64, b: i64) -> i64 {
+    a.saturating_mul(b).saturating_add(1 << 29) >> 30
+}
+
+/// `sum_k c_k e^(k+1)` by Horner's rule in Q30 (`|e| < 1`, `|c_k| < 1`).
+fn horner(e: i64, c: &[i64]) -> i64 {
+    let mut acc: i64 = 0;
+    for ck in c.iter().rev() {
+        acc = m30(acc.saturating_add(*ck), e);
+    }
+    acc
+}
 
 /// The share of a pixel on one side of an edge, with what its pose
 /// derivatives need.
@@ -1169,9 +1239,9 @@ impl MarkerFrame {
             let es = edge_share(ab, (0, 0), delta, 0);
             return Some(self.finish(es, n, q, white_inner));
         }
-        let (radius, kappa, white_inner) = if r2 > self.t_ring_in && r2 < self.t_ring_out {
+        let (circle, white_inner) = if r2 > self.t_ring_in && r2 < self.t_ring_out {
             // The ring circle: inside black (the ring), outside white.
-            (R_RING_Q30, KAPPA_RING_Q30, false)
+            (&RING_CIRCLE, false)
         } else if r2 > self.t_sec_in && r2 < self.t_sec_out && clear_u && clear_v {
             if (q.0 > 0) != (q.1 > 0) {
                 // A black sector meets the black ring: no edge at all.
@@ -1182,16 +1252,20 @@ impl MarkerFrame {
                     mid: q,
                 });
             }
-            (R_SECTOR_Q30, KAPPA_SECTOR_Q30, true)
+            (&SECTOR_CIRCLE, true)
         } else {
             return None;
         };
         // The normal n = q (length r): sigma = q . w and tau = q x w are r
-        // times their unit-frame values, so delta becomes r (R - r) and
-        // kappa becomes kappa / r.
-        let r = i64::try_from(isqrt_u64(u64::try_from(r2).unwrap_or(0))).unwrap_or(0);
-        let delta = mul_shr(r, radius.saturating_sub(r), 30);
-        let kappa_r = sat64(div_round(i128::from(kappa) << 30, i128::from(r)));
+        // times their unit-frame values, so delta becomes r (R - r) = -R^2 g
+        // (1 + g) with r = R (1 + g), and kappa becomes kappa / r.
+        let eps = m30((r2 >> 30).saturating_sub(circle.r2), circle.inv_r2);
+        let g = horner(eps, &SQRT_SERIES);
+        let delta = m30(circle.r2, m30(g, ONE_Q30.saturating_add(g))).saturating_neg();
+        let kappa_r = m30(
+            circle.half_inv_r2,
+            ONE_Q30.saturating_add(horner(eps, &INV_SQRT_SERIES)),
+        );
         let ab = (dotq(self.e1), dotq(self.e2));
         let ab_t = (perp(self.e1), perp(self.e2));
         let es = edge_share(ab, ab_t, delta, kappa_r);

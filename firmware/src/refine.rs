@@ -672,6 +672,10 @@ fn jacobian_pass<W: Window>(
         // the linear part and smooths the kinks where the curve saturates.
         for (cell, d) in row.iter_mut().take(N_POSE).zip(dm) {
             let h = d >> 1;
+            if h == 0 {
+                // C(m) - C(m) = 0: the pixel lies clear of every edge.
+                continue;
+            }
             *cell = curve
                 .apply_raw(m0.saturating_add(h))
                 .saturating_sub(curve.apply_raw(m0.saturating_sub(h)));
