@@ -1008,9 +1008,10 @@ const INV_SQRT_SERIES: [i64; 7] = [
     -224_919_552,
 ];
 
-/// `(a b) >> 30`, rounded; callers keep `|a b| < 2^62`.
+/// `(a b) >> 30`, rounded; callers keep `|a|, |b| < 2^31` (so `|a b| <
+/// 2^62`: the wrapping operations cannot wrap).
 fn m30(a: i64, b: i64) -> i64 {
-    a.saturating_mul(b).saturating_add(1 << 29) >> 30
+    a.wrapping_mul(b).wrapping_add(1 << 29) >> 30
 }
 
 /// `sum_k c_k e^(k+1)` by Horner's rule in Q30 (`|e| < 1`, `|c_k| < 1`).
@@ -1050,7 +1051,10 @@ fn quot(n: i64, d: i64) -> i64 {
 /// times the chord's second moment `int tau^2`).
 ///
 /// All inputs raw Q30 with `|a|, |b|, |a'|, |b'|, |delta| < 2^30`; `kappa`
-/// in `[0, 2^30)`.
+/// in `[0, 2^31)`. Ranges (no operation below can wrap): after the
+/// reflections `|alpha|, |beta| <= 1/2` on the chord, so `|tau| < 2^30`;
+/// every product of two such values is below `2^60`; `u`, `beta`, `y` are
+/// at most `2^30` and the density below `2^41` (the bend takes `i128`).
 ///
 /// The half-plane share of the unit square, for `A = max(|a|, |b|) >= B =
 /// min(|a|, |b|)`, `u = |delta| / A`, `beta = B / A`, is `1/2 + u` while
@@ -1059,7 +1063,8 @@ fn quot(n: i64, d: i64) -> i64 {
 /// (`x < beta`), and 1 beyond; the share below `-delta` is its complement.
 ///
 /// # Work bound
-/// At most three `i64` divisions and 20 multiplications, no loop.
+/// At most two `i64` divisions (one unless the line cuts a corner) and 25
+/// multiplications, no loop.
 fn edge_share(ab: P2, ab_t: P2, delta: i64, kappa: i64) -> EdgeShare {
     let (mut a, mut b) = ab;
     let (mut at, mut bt) = ab_t;
@@ -1067,13 +1072,13 @@ fn edge_share(ab: P2, ab_t: P2, delta: i64, kappa: i64) -> EdgeShare {
     // then swap so that a >= b; `fa`, `fb`, `swap` undo it for the midpoint.
     let fa = a < 0;
     if fa {
-        a = a.saturating_neg();
-        at = at.saturating_neg();
+        a = a.wrapping_neg();
+        at = at.wrapping_neg();
     }
     let fb = b < 0;
     if fb {
-        b = b.saturating_neg();
-        bt = bt.saturating_neg();
+        b = b.wrapping_neg();
+        bt = bt.wrapping_neg();
     }
     let swap = b > a;
     if swap {
@@ -1083,83 +1088,89 @@ fn edge_share(ab: P2, ab_t: P2, delta: i64, kappa: i64) -> EdgeShare {
     // The tangent line shifted by the circle's mean offset over the square,
     // kappa <tau^2> with <tau^2> = (a'^2 + b'^2) / 12: the chord's second
     // moment then enters only as its excess over that mean.
-    let mean_sq_sq =
-        ((at.saturating_mul(at) >> 30).saturating_add(bt.saturating_mul(bt) >> 30)) / 12;
+    let mean_sq_sq = ((at.wrapping_mul(at) >> 30).wrapping_add(bt.wrapping_mul(bt) >> 30)) / 12;
     let shift = mul_shr(kappa, mean_sq_sq, 30);
-    let delta = delta.saturating_sub(shift);
+    let delta = delta.wrapping_sub(shift);
     let neg = delta < 0;
-    let s = delta.saturating_abs();
+    let s = delta.wrapping_abs();
+    // One division for three quotients: 1 / a with 60 fraction bits (a >
+    // 2^18 for every pose of the path: |e| >= 1 / S_MAX, |q| > 0.6; so
+    // below 2^42).
+    let inv_a = if a > 0 { quot(1 << 60, a) } else { 0 };
     let half = ONE_Q30 >> 1;
     // Beyond the far corner (or a degenerate square): the whole square.
-    let (share, dbeta, p1, p2) = if a <= 0 || s.saturating_mul(2) >= a.saturating_add(b) {
+    let (share, dbeta, p1, p2) = if a <= 0 || s.wrapping_mul(2) >= a.wrapping_add(b) {
         (ONE_Q30, 0, (0, 0), (0, 0))
     } else {
-        // u < (1 + beta) / 2 <= 1 and beta <= 1 (b <= a): both below 2^30.
-        let u = quot(s << 30, a);
-        let bh = quot(b << 30, a);
-        let x = u.saturating_sub((ONE_Q30.saturating_sub(bh)) >> 1);
+        // u = s / a < (1 + beta) / 2 <= 1 and beta = b / a <= 1, by
+        // widening products with 1 / a, truncated.
+        let over_a = |x: i64| sat64((i128::from(x).wrapping_mul(i128::from(inv_a))) >> 60);
+        let u = over_a(s << 30);
+        let bh = over_a(b << 30).min(ONE_Q30);
+        let x = u.wrapping_sub((ONE_Q30.wrapping_sub(bh)) >> 1);
         if x <= 0 || bh <= 0 {
             // The line crosses both long sides: the chord spans beta in [-1/2, 1/2].
             (
-                half.saturating_add(u),
+                half.wrapping_add(u),
                 ONE_Q30,
-                (u.saturating_add(bh >> 1), half.saturating_neg()),
-                (u.saturating_sub(bh >> 1), half),
+                (u.wrapping_add(bh >> 1), half.wrapping_neg()),
+                (u.wrapping_sub(bh >> 1), half),
             )
         } else {
             // It cuts the corner (1/2, 1/2): 0 < x < beta, y = x / beta in (0, 1).
             let y = quot(x << 30, bh).min(ONE_Q30);
             (
-                half.saturating_add(u)
-                    .saturating_sub(x.saturating_mul(y) >> 31),
-                ONE_Q30.saturating_sub(y),
-                (half, y.saturating_sub(half)),
-                (u.saturating_sub(bh >> 1), half),
+                half.wrapping_add(u).wrapping_sub(x.wrapping_mul(y) >> 31),
+                ONE_Q30.wrapping_sub(y),
+                (half, y.wrapping_sub(half)),
+                (u.wrapping_sub(bh >> 1), half),
             )
         }
     };
     // The chord's density in sigma: dbeta / a (a > 0 where dbeta > 0).
-    let density = if dbeta > 0 { quot(dbeta << 30, a) } else { 0 };
+    let density = if dbeta > 0 {
+        sat64((i128::from(dbeta).wrapping_mul(i128::from(inv_a))) >> 30)
+    } else {
+        0
+    };
     // Its second moment: density times the mean of tau^2 over the chord
     // (tau linear along it): (t1^2 + t1 t2 + t2^2) / 3.
-    let tau = |p: P2| {
-        (p.0.saturating_mul(at)
-            .saturating_add(p.1.saturating_mul(bt)))
-            >> 30
+    let bend = if kappa == 0 {
+        // A straight edge: no curvature term.
+        0
+    } else {
+        let tau = |p: P2| (p.0.wrapping_mul(at).wrapping_add(p.1.wrapping_mul(bt))) >> 30;
+        let (t1, t2) = (tau(p1), tau(p2));
+        let mean_sq = ((t1.wrapping_mul(t1) >> 30)
+            .wrapping_add(t1.wrapping_mul(t2) >> 30)
+            .wrapping_add(t2.wrapping_mul(t2) >> 30))
+            / 3;
+        sat64(
+            (i128::from(kappa).wrapping_mul(i128::from(density)) >> 30)
+                .wrapping_mul(i128::from(mean_sq.wrapping_sub(mean_sq_sq)))
+                >> 30,
+        )
     };
-    let (t1, t2) = (tau(p1), tau(p2));
-    let mean_sq = ((t1.saturating_mul(t1) >> 30)
-        .saturating_add(t1.saturating_mul(t2) >> 30)
-        .saturating_add(t2.saturating_mul(t2) >> 30))
-        / 3;
-    let bend = sat64(
-        (i128::from(kappa).saturating_mul(i128::from(density)) >> 30)
-            .saturating_mul(i128::from(mean_sq.saturating_sub(mean_sq_sq)))
-            >> 30,
-    );
     // Back to the caller's sign of delta: the share below -s is 1 - share.
     let inner = if neg {
-        ONE_Q30.saturating_sub(share)
+        ONE_Q30.wrapping_sub(share)
     } else {
         share
     };
-    let cover = inner.saturating_sub(bend).clamp(0, ONE_Q30);
+    let cover = inner.wrapping_sub(bend).clamp(0, ONE_Q30);
     // The chord's midpoint in the caller's (alpha, beta), reflections undone.
-    let mut m = (
-        p1.0.saturating_add(p2.0) >> 1,
-        p1.1.saturating_add(p2.1) >> 1,
-    );
+    let mut m = (p1.0.wrapping_add(p2.0) >> 1, p1.1.wrapping_add(p2.1) >> 1);
     if neg {
-        m = (m.0.saturating_neg(), m.1.saturating_neg());
+        m = (m.0.wrapping_neg(), m.1.wrapping_neg());
     }
     if swap {
         m = (m.1, m.0);
     }
     if fa {
-        m.0 = m.0.saturating_neg();
+        m.0 = m.0.wrapping_neg();
     }
     if fb {
-        m.1 = m.1.saturating_neg();
+        m.1 = m.1.wrapping_neg();
     }
     EdgeShare {
         cover,
@@ -1503,13 +1514,15 @@ impl MarkerFrame {
         let lim = 1i64 << (14 + COORD_FRAC);
         let dx = px.saturating_sub(self.cx).clamp(lim.saturating_neg(), lim);
         let dy = py.saturating_sub(self.cy).clamp(lim.saturating_neg(), lim);
+        // |entry| <= 2^31 (1 / S_MIN with 32 fraction bits), |offset| <=
+        // 2^30: the wrapping operations cannot wrap.
         let [a0, a1, a2, a3] = self.a;
-        let u = a0.saturating_mul(dx).saturating_add(a1.saturating_mul(dy));
-        let v = a2.saturating_mul(dx).saturating_add(a3.saturating_mul(dy));
+        let u = a0.wrapping_mul(dx).wrapping_add(a1.wrapping_mul(dy));
+        let v = a2.wrapping_mul(dx).wrapping_add(a3.wrapping_mul(dy));
         let half = 1i64 << (LOCAL_SHIFT - 1);
         (
-            u.saturating_add(half) >> LOCAL_SHIFT,
-            v.saturating_add(half) >> LOCAL_SHIFT,
+            u.wrapping_add(half) >> LOCAL_SHIFT,
+            v.wrapping_add(half) >> LOCAL_SHIFT,
         )
     }
 

@@ -318,18 +318,29 @@ impl<W: Window> Scorer<'_, W> {
         // sww < 2^75, swo < 2^53, so < 2^23, soo < 2^31.
         let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) =
             (0i64, 0i64, 0i64, 0i128, 0i64, 0i64);
+        // The rotated offsets step by (cs, -sn) 2^16 per column: exact, the
+        // same values as the products at each pixel.
+        let (step_u, step_v) = (
+            cs.wrapping_mul(1 << 16),
+            sn.wrapping_neg().wrapping_mul(1 << 16),
+        );
         for r in (0..MAX_SIDE).take(r1).skip(r0) {
             let j = self.y0.saturating_add(r as i32);
             let dy = (i64::from(j) << 16).saturating_sub(cy);
+            let i0 = self.x0.saturating_add(c0 as i32);
+            let dx0 = (i64::from(i0) << 16).saturating_sub(cx);
+            // Rotated offsets, 46 fraction bits.
+            let mut du = cs.wrapping_mul(dx0).wrapping_add(sn.wrapping_mul(dy));
+            let mut dv = cs.wrapping_mul(dy).wrapping_sub(sn.wrapping_mul(dx0));
             for c in (0..MAX_SIDE).take(c1).skip(c0) {
                 let i = self.x0.saturating_add(c as i32);
-                let dx = (i64::from(i) << 16).saturating_sub(cx);
-                // Rotated offsets, 46 fraction bits.
-                let du = i128::from(cs.wrapping_mul(dx).wrapping_add(sn.wrapping_mul(dy))).abs();
-                let dv = i128::from(cs.wrapping_mul(dy).wrapping_sub(sn.wrapping_mul(dx))).abs();
+                let (au, av) = (i128::from(du.wrapping_abs()), i128::from(dv.wrapping_abs()));
+                du = du.wrapping_add(step_u);
+                dv = dv.wrapping_add(step_v);
+                // |du|, |dv| < 2^55: one widening product per test.
                 let keep = match wedge {
-                    Wedge::U => dv.wrapping_mul(1 << 30) <= TAN_WEDGE_Q30.wrapping_mul(du),
-                    Wedge::V => du.wrapping_mul(1 << 30) <= TAN_WEDGE_Q30.wrapping_mul(dv),
+                    Wedge::U => av << 30 <= TAN_WEDGE_Q30.wrapping_mul(au),
+                    Wedge::V => au << 30 <= TAN_WEDGE_Q30.wrapping_mul(av),
                     Wedge::All => true,
                 };
                 if !keep {

@@ -97,7 +97,7 @@ pub fn pipeline_digest() -> Result<(u32, u32), Error> {
 }
 
 /// [`pipeline_digest`] as computed on x86-64 (pinned by a test).
-pub const PIPELINE_DIGEST: u32 = 0xc7fc_530c;
+pub const PIPELINE_DIGEST: u32 = 0x4097_1fe3;
 
 #[cfg(test)]
 mod tests {
