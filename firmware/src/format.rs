@@ -20,6 +20,7 @@
 //! | circle crossing `t` | [`LocalArea`] | `i128`, bitwise `isqrt` (32 steps) | floor sqrt, nearest division | `t` clamped to `[0, 1]` |
 //! | sector angle | [`LocalArea`] pair | CORDIC, `i64` [`ArcAngle`], 16 steps, then `y / x` in `i128` | truncating shifts, nearest division | `\|error\| < 1e-15` rad |
 //! | coverage ratio | [`LocalArea`] / [`LocalArea`] | `i128` | nearest | clamped to `[0, 1]` [`Cover`] |
+//! | single-edge share (fit path) | [`Local`] centre, edge vectors, `(r^2 - R^2) / R^2` Taylor series (8 and 7 terms) | `i64` Q30, `1 / a` by one `i64` division and widening products, curvature moment in `i128` | truncating quotients, nearest products | clamped to `[0, 1]` [`Cover`]; ranges proven in `model::edge_share` |
 //! | contrast curve `C(m)` | [`Cover`], [`Contrast`](crate::model::Contrast) | `i128` products | nearest | saturating [`Level`] |
 //! | residual square, sums | [`Level`]^2 | `i64` [`SumSq`] | nearest at 2^-22 | saturating |
 //! | normal matrix `J^T J`, `J^T r` | [`Level`] x [`Level`] | `i64` [`NormAcc`] | nearest at 2^-30 | saturating |
