@@ -418,6 +418,23 @@ impl Curve {
         )
     }
 
+    /// `Some((C(m), k))` where the curve saturates at `m`, `k` the index
+    /// (0 to 3 in `(xb, yb, xw, yw)`) of the one parameter `C` then depends
+    /// on (`yb` below `xb`, `yw` above `xw`), with derivative one grey level
+    /// (as [`Curve::value_and_gradient`] gives it); `None` on the linear part.
+    ///
+    /// # Work bound
+    /// Two compares.
+    pub fn saturated(&self, m: i64) -> Option<(i64, usize)> {
+        if m <= self.xb {
+            Some((self.yb, 1))
+        } else if m >= self.xw {
+            Some((self.yb.saturating_add(self.dy), 3))
+        } else {
+            None
+        }
+    }
+
     /// `C(m)` and its derivatives with respect to `(xb, yb, xw, yw)`, each
     /// times that parameter's unit (`2^-8` of coverage for `xb`, `xw`; one
     /// grey level for `yb`, `yw`), all in raw [`Level`] units.

@@ -664,6 +664,35 @@ fn jacobian_pass<W: Window>(
         }
         let Some(o) = o else { continue };
         let o = i64::from(o);
+        if dm == [0; N_POSE] {
+            if let Some((c0, k)) = curve.saturated(m0) {
+                // A pixel clear of every edge where the curve saturates: its
+                // row is one grey level at yb or yw, so it adds
+                // prod_acc(2^22, 2^22) = 2^30 to that diagonal cell and
+                // prod_acc(2^22, r) = r 2^8 to the gradient, the same bits
+                // as the general accumulation below.
+                let r = c0.saturating_sub(o << 22);
+                let p = N_POSE.saturating_add(k);
+                if let Some(x) = nrm.a.get_mut(p).and_then(|row| row.get_mut(p)) {
+                    *x = x.saturating_add(prod_acc(1 << 22, 1 << 22));
+                }
+                if let Some(gp) = nrm.g.get_mut(p) {
+                    *gp = gp.saturating_add(prod_acc(1 << 22, r));
+                }
+                nrm.ss = nrm.ss.saturating_add(sq_level(r));
+                nrm.n = nrm.n.saturating_add(1);
+                if m0 == 0 {
+                    nrm.n_black = nrm.n_black.saturating_add(1);
+                } else if m0 == ONE_Q30 {
+                    nrm.n_white = nrm.n_white.saturating_add(1);
+                } else if let Some(h) = nrm.hist.get_mut((m0 >> (30 - EDGE_BIN_BITS)) as usize) {
+                    *h = h.saturating_add(1);
+                }
+                nrm.sum_o = nrm.sum_o.saturating_add(o);
+                nrm.sum_oo = nrm.sum_oo.saturating_add(o.saturating_mul(o));
+                continue;
+            }
+        }
         let (c0, gc) = curve.value_and_gradient(m0);
         let r = c0.saturating_sub(o << 22);
         let mut row = [0i64; N];
