@@ -513,19 +513,53 @@ impl PixelBox {
     }
 
     /// `(bit index, column, row)` of every box pixel of `span`, row by row.
-    fn each(&self, span: Span) -> impl Iterator<Item = (usize, i32, i32)> + '_ {
-        (0..MAX_SIDE)
-            .take(span.r1)
-            .skip(span.r0)
-            .flat_map(move |r| {
-                (0..MAX_SIDE).take(span.c1).skip(span.c0).map(move |c| {
-                    (
-                        r.saturating_mul(MAX_SIDE).saturating_add(c),
-                        self.x0.saturating_add(c as i32),
-                        self.y0.saturating_add(r as i32),
-                    )
-                })
-            })
+    fn each(&self, span: Span) -> SpanIter {
+        let (c1, r1) = (span.c1.min(MAX_SIDE), span.r1.min(MAX_SIDE));
+        // An empty column range yields nothing (the row range is emptied).
+        let r1 = if span.c0 < c1 { r1 } else { span.r0 };
+        SpanIter {
+            r: span.r0,
+            c: span.c0,
+            c0: span.c0,
+            c1,
+            r1,
+            x0: self.x0,
+            y0: self.y0,
+        }
+    }
+}
+
+/// The pixels of a [`Span`], row by row: at most `MAX_SIDE^2` items (both
+/// ranges are clamped to `MAX_SIDE`).
+struct SpanIter {
+    r: usize,
+    c: usize,
+    c0: usize,
+    c1: usize,
+    r1: usize,
+    x0: i32,
+    y0: i32,
+}
+
+impl Iterator for SpanIter {
+    type Item = (usize, i32, i32);
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.r >= self.r1 {
+            return None;
+        }
+        // r, c < MAX_SIDE = 160: the index and the offsets cannot wrap.
+        let item = (
+            self.r.wrapping_mul(MAX_SIDE).wrapping_add(self.c),
+            self.x0.wrapping_add(self.c as i32),
+            self.y0.wrapping_add(self.r as i32),
+        );
+        self.c = self.c.wrapping_add(1);
+        if self.c >= self.c1 {
+            self.c = self.c0;
+            self.r = self.r.wrapping_add(1);
+        }
+        Some(item)
     }
 }
 

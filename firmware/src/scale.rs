@@ -46,7 +46,7 @@ pub const MAX_SIDE: usize = 160;
 /// Fewest fit pixels a rung needs (the reference's 20).
 pub const MIN_RUNG_PIXELS: i128 = 20;
 /// `tan(25 deg)` with 30 fraction bits: the half-angle of the wedges.
-const TAN_WEDGE_Q30: i128 = 500_694_035;
+const TAN_WEDGE_Q30_I64: i64 = 500_694_035;
 /// `0.9` and `1.1` with 30 fraction bits (the ladder's ends).
 const LADDER_LO_Q30: i64 = 966_367_642;
 const LADDER_HI_Q30: i64 = 1_181_116_006;
@@ -324,7 +324,10 @@ impl<W: Window> Scorer<'_, W> {
             cs.wrapping_mul(1 << 16),
             sn.wrapping_neg().wrapping_mul(1 << 16),
         );
-        for r in (0..MAX_SIDE).take(r1).skip(r0) {
+        // Rows and columns r0..r1, c0..c1, both at most MAX_SIDE (constant
+        // bounds: the ranges are clamped to it).
+        let tan = i128::from(TAN_WEDGE_Q30_I64);
+        for r in r0..r1.min(MAX_SIDE) {
             let j = self.y0.saturating_add(r as i32);
             let dy = (i64::from(j) << 16).saturating_sub(cy);
             let i0 = self.x0.saturating_add(c0 as i32);
@@ -332,32 +335,36 @@ impl<W: Window> Scorer<'_, W> {
             // Rotated offsets, 46 fraction bits.
             let mut du = cs.wrapping_mul(dx0).wrapping_add(sn.wrapping_mul(dy));
             let mut dv = cs.wrapping_mul(dy).wrapping_sub(sn.wrapping_mul(dx0));
-            for c in (0..MAX_SIDE).take(c1).skip(c0) {
-                let i = self.x0.saturating_add(c as i32);
+            let mut i = i0;
+            for _ in c0..c1.min(MAX_SIDE) {
                 let (au, av) = (i128::from(du.wrapping_abs()), i128::from(dv.wrapping_abs()));
+                let here = i;
                 du = du.wrapping_add(step_u);
                 dv = dv.wrapping_add(step_v);
+                // i < x0 + MAX_SIDE: cannot wrap.
+                i = i.wrapping_add(1);
                 // |du|, |dv| < 2^55: one widening product per test.
                 let keep = match wedge {
-                    Wedge::U => av << 30 <= TAN_WEDGE_Q30.wrapping_mul(au),
-                    Wedge::V => au << 30 <= TAN_WEDGE_Q30.wrapping_mul(av),
+                    Wedge::U => av << 30 <= tan.wrapping_mul(au),
+                    Wedge::V => au << 30 <= tan.wrapping_mul(av),
                     Wedge::All => true,
                 };
                 if !keep {
                     continue;
                 }
-                let (w, inside) = f.white_inside_raw(i, j);
+                let (w, inside) = f.white_inside_raw(here, j);
                 if !inside {
                     continue;
                 }
-                let Some(o) = self.win.sample(i, j) else {
+                let Some(o) = self.win.sample(here, j) else {
                     continue;
                 };
                 let o = i64::from(o);
                 n = n.wrapping_add(1);
                 sw = sw.wrapping_add(w);
                 so = so.wrapping_add(o);
-                sww = sww.wrapping_add(i128::from(w).wrapping_mul(i128::from(w)));
+                // w <= 2^30: w^2 <= 2^60 in i64, summed in i128.
+                sww = sww.wrapping_add(i128::from(w.wrapping_mul(w)));
                 swo = swo.wrapping_add(w.wrapping_mul(o));
                 soo = soo.wrapping_add(o.wrapping_mul(o));
             }
