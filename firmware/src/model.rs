@@ -1529,8 +1529,9 @@ impl MarkerFrame {
         // Offsets clamped to 2^14 px (beyond S_MAX * 1.3 + S_MAX: still far
         // outside): |entry| <= 2^31, |offset| <= 2^30, two terms < 2^62.
         let lim = 1i64 << (14 + COORD_FRAC);
-        let dx = px.saturating_sub(self.cx).clamp(lim.saturating_neg(), lim);
-        let dy = py.saturating_sub(self.cy).clamp(lim.saturating_neg(), lim);
+        // |px|, |cx| < 2^47 (i32 pixels in Coord): the differences cannot wrap.
+        let dx = px.wrapping_sub(self.cx).clamp(lim.wrapping_neg(), lim);
+        let dy = py.wrapping_sub(self.cy).clamp(lim.wrapping_neg(), lim);
         // |entry| <= 2^31 (1 / S_MIN with 32 fraction bits), |offset| <=
         // 2^30: the wrapping operations cannot wrap.
         let [a0, a1, a2, a3] = self.a;
@@ -1599,7 +1600,9 @@ impl MarkerFrame {
         if q.0.abs() >= FAR_Q30 || q.1.abs() >= FAR_Q30 {
             return None;
         }
-        Some((q, norm2(q)))
+        // |q.0|, |q.1| < FAR (below 1.91 2^30): the sum of squares is below
+        // 7.3 2^60 < 2^63, the wrapping operations cannot wrap.
+        Some((q, q.0.wrapping_mul(q.0).wrapping_add(q.1.wrapping_mul(q.1))))
     }
 
     /// Twice the area of the white part of the square given by `corners`
