@@ -56,8 +56,9 @@
 //! bounds, stated by the round-marker diameter `2 rho` whose ring has the
 //! pose's tightest image radius of curvature `rho = min(sx, sy)^2 / max(sx,
 //! sy)`, checked by `single_edge_path_is_close_to_the_exact_path` over
-//! 160 poses with aspect up to 2.5 (measured worst / rms in brackets):
-//! `2 rho` in 16–24 px at most `2e-3` (`8.7e-4` / `5.1e-5`), 24–48 px
+//! 160 poses with aspect up to 2.5 and four of 100–1020 px semi-axes and
+//! aspect up to 4 (measured worst / rms in brackets):
+//! `2 rho` in 16–24 px at most `2e-3` (`1.3e-3` / `4.4e-5`), 24–48 px
 //! `1.5e-3` (`7.1e-4` / `1.4e-5`), beyond 48 px `5e-4` (`3.1e-4` /
 //! `4.4e-6`). Against noise of `sigma = 0.02` this moves no estimate
 //! measurably: the Monte Carlo's CRLB ratios are unchanged.
@@ -2097,6 +2098,52 @@ mod tests {
             } else if d < 24.0 {
                 1
             } else if d < 48.0 {
+                2
+            } else {
+                3
+            };
+            for j in 0..260 {
+                for i in 0..260 {
+                    let Some((q, r2)) = f.centre_r2(i, j) else {
+                        continue;
+                    };
+                    if f.white_fast(q, r2).is_some() || f.single_edge(q, r2).is_none() {
+                        continue;
+                    }
+                    let (w, a, _) = f.exact_parts(f.corners(i, j), 0);
+                    let exact = MarkerFrame::ratio(w, a) as f64 / 2f64.powi(30);
+                    let got = f.white_raw(i, j) as f64 / 2f64.powi(30);
+                    worst[band] = worst[band].max((got - exact).abs());
+                    sq[band] += (got - exact).powi(2);
+                    cnt[band] += 1.0;
+                    n_edge += 1;
+                }
+            }
+        }
+        // Large and strongly foreshortened markers (the ranges of the
+        // wrapping arithmetic at the far end): centres placed so that the
+        // sector circle and the ring cross the scanned box.
+        for (k, &(sx, sy)) in [
+            (100.0, 120.0),
+            (300.0, 900.0),
+            (1000.0, 1020.0),
+            (40.0, 160.0),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let p = pose(
+                130.0 - 0.85 * sx,
+                130.0 + 0.3 * k as f64,
+                7.0 + 41.0 * k as f64,
+                sx,
+                sy,
+            );
+            let f = MarkerFrame::new(&p).unwrap();
+            let two_rho = 2.0 * sx * sx / sy;
+            let band = if two_rho < 24.0 {
+                1
+            } else if two_rho < 48.0 {
                 2
             } else {
                 3
