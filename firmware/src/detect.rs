@@ -19,9 +19,9 @@
 //! converted once ([`threshold_from_thousandths`]).
 //!
 //! # Streaming
-//! When row `y` arrives, the box sums of row `y - 1` are formed (from the two
-//! previous raw rows, kept here, and row `y`), then the responses of row
-//! `c = y - 1 - r` (they read box rows `c - r ..= c + r`), then the maxima of
+//! When row `y` arrives, the responses of row `c = y - 1 - r` are formed
+//! (they read box rows `c - r ..= c + r`, whose box sums are formed block by
+//! block from raw rows `c - r - 1 ..= y` of the [`RowSource`]), then the maxima of
 //! row `j = c - n` are confirmed (they read response rows `j - n ..= j + n`).
 //! Candidates of row `j` are therefore final [`Detector::latency_rows`] `= 1 +
 //! r + n` rows later; the last row of the frame flushes the `n` rows still
@@ -32,14 +32,15 @@
 //! and the other columns of a response row are written as zero. As the ring
 //! reads box rows `c ± r` only, box rows 0 and `h - 1` (the only ones where the
 //! reference's vertical edge replication matters) are never read and never
-//! formed; columns are clamped exactly as the reference's `box3` (they too
-//! are never read, but cost nothing).
+//! formed; likewise the box columns read, `1 ..= len - 2`, never reach the
+//! edge, so no box sum needs the reference's column clamp.
 //!
 //! # Evaluation order
 //! Every stage runs as whole-row passes over slices (no per-pixel branch or
 //! bounds check), which a compiler maps to SIMD and an FPGA to a pipeline:
-//! the box sums as one 9-tap pass over the three raw rows (the clamped edge
-//! columns apart); the responses by blocks of `BLOCK` (64) columns, one pass
+//! the box sums of a block as a vertical and a horizontal 3-tap pass over
+//! the three raw rows of each box row (the block's box columns are all
+//! interior: no clamp); the responses by blocks of `BLOCK` (64) columns, one pass
 //! over the 25 shifted box-sum lines accumulating `SR - DR` (as maxima, see
 //! `responses`), the ring sum and the local sum, exact in 16 bits, then one
 //! pass to `R9` in `i32`; the suppression as described below. Counters are
@@ -76,16 +77,19 @@
 //! are tested one at a time on `D` before step 2.
 //!
 //! # RAM (line buffers)
-//! `W * (2 + 6 L + 8)` bytes for `Detector<W, L, CAP>`: two raw rows (`u8`),
-//! `L` rows of box sums (`u16`), `L` rows of responses (`i32`) and two `i32`
-//! scratch lines of the suppression (steps 1 to 3 ping-pong between them).
-//! `L = 2 max(r, n) + 1` ([`DetectConfig::lines`]). Plus `CAP` candidates of
-//! 12 bytes. See [`line_buffer_bytes`]. The response passes keep their four
-//! `u16` accumulators of `BLOCK` columns on the stack (384 bytes, during
-//! [`Detector::push_row`] only).
+//! `W * (4 L + 4)` bytes for `Detector<W, L, CAP>`: `L` rows of responses
+//! (`i32`) and one `i32` scratch line of the suppression (its window passes
+//! widen in place). `L = 2 max(r, n) + 1` ([`DetectConfig::lines`]). Plus
+//! `CAP` candidates of 12 bytes. See [`line_buffer_bytes`]. The raw rows are
+//! not copied: [`Detector::push_row`] reads the `2r + 3` it needs from a
+//! [`RowSource`] (the pipeline's ring), and forms the box sums of each block
+//! of 64 columns on the stack (`L` lines of 128 `u16`), beside the response
+//! passes' four `u16` accumulators (384 bytes) and the in-place passes' chunk
+//! (516 bytes), during [`Detector::push_row`] only.
 
 use heapless::Vec;
 
+use crate::capture::RowRing;
 use crate::error::Error;
 use crate::format::{
     sin_cos, Angle, BoxSum, Coord, Length, Response, Sample, Trig, RESPONSE_PER_UNIT,
@@ -191,29 +195,37 @@ pub struct DetectWork {
 }
 
 impl DetectWork {
-    /// The work of a whole `width x height` frame: `width * (height - 2)` box
-    /// sums, `(width - 2r - 2) * (height - 2r - 2)` responses and as many
-    /// suppression tests (zero where negative).
+    /// The work of a whole `width x height` frame: `m = width - 2r - 2`
+    /// responses in each of the `height - 2r - 2` rows where the ring fits
+    /// and as many suppression tests (zero where negative); per such row,
+    /// the box sums of its `2r + 1` box rows over each block of up to 64
+    /// columns and `r` columns on each side: `(2r + 1) (m + 2r ceil(m /
+    /// 64))`.
     ///
     /// # Work bound
     /// Constant: no loop.
     pub const fn bound(width: u16, height: u16, cfg: &DetectConfig) -> DetectWork {
-        let m2 = (cfg.radius as u32).saturating_add(1).saturating_mul(2);
+        let r = cfg.radius as u32;
+        let m2 = r.saturating_add(1).saturating_mul(2);
         let (w, h) = (width as u32, height as u32);
-        let inner = w.saturating_sub(m2).saturating_mul(h.saturating_sub(m2));
+        let (m, rows) = (w.saturating_sub(m2), h.saturating_sub(m2));
+        let inner = m.saturating_mul(rows);
+        let blocks = m.div_ceil(BLOCK as u32);
+        let per_row = m.saturating_add(r.saturating_mul(2).saturating_mul(blocks));
+        let box_rows = r.saturating_mul(2).saturating_add(1);
         DetectWork {
-            box_sums: w.saturating_mul(h.saturating_sub(2)),
+            box_sums: per_row.saturating_mul(box_rows).saturating_mul(rows),
             responses: inner,
             nms_tests: inner,
         }
     }
 }
 
-/// Bytes of line buffers a `Detector<W, L, _>` holds: `W * (2 + 6 L + 8)`.
+/// Bytes of line buffers a `Detector<W, L, _>` holds: `W * (4 L + 4)` (`L`
+/// response rows and one scratch line, `i32`; the raw rows are read from the
+/// caller's [`RowSource`], the box sums formed per block on the stack).
 pub const fn line_buffer_bytes(w: usize, lines: usize) -> usize {
-    let per_column = 2usize
-        .saturating_add(lines.saturating_mul(2 + 4))
-        .saturating_add(8);
+    let per_column = lines.saturating_mul(4).saturating_add(4);
     w.saturating_mul(per_column)
 }
 
@@ -237,14 +249,10 @@ pub struct Detector<const W: usize, const L: usize, const CAP: usize> {
     height: u16,
     /// `(dx, dy)` of ring samples `0..8`; sample `k + 8` lies at `(-dx, -dy)`.
     pairs: [(isize, isize); 8],
-    /// The two previous raw rows, slot `row % 2`.
-    raw: [[Sample; W]; 2],
-    /// Box sums, slot `row % L`.
-    boxes: [[BoxSum; W]; L],
     /// Responses, slot `row % L`.
     resp: [[Response; W]; L],
-    /// Scratch lines of the suppression (window maxima).
-    scratch: [[Response; W]; 2],
+    /// Scratch line of the suppression (window maxima, widened in place).
+    scratch: [Response; W],
     /// Rows pushed since the last reset.
     rows: u16,
     candidates: Vec<Candidate, CAP>,
@@ -342,6 +350,20 @@ fn keep<const CAP: usize>(list: &mut Vec<Candidate, CAP>, c: Candidate) -> bool 
     dropped
 }
 
+/// The rows of the frame the detector reads: the one just pushed and the
+/// `2 radius + 2` before it. The pipeline's [`RowRing`] is one: the detector
+/// keeps no copy of the raw rows.
+pub trait RowSource {
+    /// Frame row `y`, `None` when it is not (or no longer) held.
+    fn frame_row(&self, y: u32) -> Option<&[Sample]>;
+}
+
+impl<const W: usize, const H: usize> RowSource for RowRing<W, H> {
+    fn frame_row(&self, y: u32) -> Option<&[Sample]> {
+        self.row(i32::try_from(y).ok()?)
+    }
+}
+
 impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     /// Line-buffer RAM of this detector type, bytes ([`line_buffer_bytes`]).
     pub const LINE_BUFFER_BYTES: usize = line_buffer_bytes(W, L);
@@ -359,6 +381,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             || height == 0
             || cfg.radius == 0
             || cfg.nms_radius == 0
+            || usize::from(cfg.radius) > MAX_RADIUS
+            || usize::from(cfg.nms_radius) > MAX_RADIUS
             || cfg.lines() > L
             || cfg.threshold < 1
         {
@@ -369,10 +393,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             width,
             height,
             pairs: ring_pairs(cfg.radius),
-            raw: [[0; W]; 2],
-            boxes: [[0; W]; L],
             resp: [[0; W]; L],
-            scratch: [[0; W]; 2],
+            scratch: [0; W],
             rows: 0,
             candidates: Vec::new(),
             dropped: 0,
@@ -444,41 +466,51 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     ///
     /// # Work bound
     /// See [`Detector`]: fixed per row, the last row adds `n` suppression rows.
-    pub fn push_row(&mut self, row: &[Sample]) -> Result<(), Error> {
+    pub fn push_row<R: RowSource + ?Sized>(&mut self, rows: &R) -> Result<(), Error> {
         let w = usize::from(self.width);
-        if row.len() != w {
-            return Err(Error::RowLength {
-                expected: self.width,
-                got: u32::try_from(row.len()).unwrap_or(u32::MAX),
-            });
-        }
         if self.rows >= self.height {
             return Err(Error::TooManyRows);
         }
         let y = usize::from(self.rows);
-        if y >= 2 {
-            self.box_row(y.saturating_sub(1), row);
-        }
-        if let Some(dst) = slot::<2>(y)
-            .and_then(|s| self.raw.get_mut(s))
-            .and_then(|r| r.get_mut(..w))
-        {
-            dst.copy_from_slice(row);
+        let newest = rows.frame_row(u32::from(self.rows));
+        if newest.is_none_or(|row| row.len() != w) {
+            return Err(Error::RowLength {
+                expected: self.width,
+                got: newest.map_or(0, |row| u32::try_from(row.len()).unwrap_or(u32::MAX)),
+            });
         }
         let (r, n) = (
             usize::from(self.cfg.radius),
             usize::from(self.cfg.nms_radius),
         );
-        let rows = self.valid_rows();
+        let valid = self.valid_rows();
+        let response = y
+            .checked_sub(r.saturating_add(1))
+            .filter(|&c| within(valid, c));
+        // The raw rows of the response row: `c - r - 1 ..= c + r + 1 = y`.
+        let mut raw: [&[Sample]; RAW_ROWS] = [&[]; RAW_ROWS];
+        if let Some(c) = response {
+            let first = c.saturating_sub(r.saturating_add(1));
+            for (k, dst) in (first..=y).zip(raw.iter_mut()) {
+                let row = u32::try_from(k)
+                    .ok()
+                    .and_then(|k| rows.frame_row(k))
+                    .filter(|row| row.len() == w);
+                match row {
+                    Some(row) => *dst = row,
+                    None => return Err(Error::NotBuffered),
+                }
+            }
+        }
         if let Some(c) = y.checked_sub(r.saturating_add(1)) {
-            if within(rows, c) {
-                self.response_row(c);
+            if let Some(c) = response {
+                self.response_row(c, &raw);
             }
             let last = y.saturating_add(1) == usize::from(self.height);
             let extra = if last { n } else { 0 };
             for k in 0..=extra {
                 match c.saturating_add(k).checked_sub(n) {
-                    Some(j) if within(rows, j) => self.nms_row(j),
+                    Some(j) if within(valid, j) => self.nms_row(j),
                     _ => {}
                 }
             }
@@ -501,53 +533,18 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         span(self.width, self.margin())
     }
 
-    /// Box sums of row `b` (`1 <= b`), from raw rows `b - 1`, `b` (kept) and
-    /// `b + 1` (`cur`), columns clamped at the frame edge.
-    fn box_row(&mut self, b: usize, cur: &[Sample]) {
-        let w = usize::from(self.width);
-        let p2 = slot::<2>(b.saturating_sub(1)).and_then(|s| self.raw.get(s));
-        let p1 = slot::<2>(b).and_then(|s| self.raw.get(s));
-        let (Some(p2), Some(p1)) = (p2, p1) else {
-            return;
-        };
-        let Some(dst) = slot::<L>(b).and_then(|s| self.boxes.get_mut(s)) else {
-            return;
-        };
-        box3(dst.get_mut(..w).unwrap_or(&mut []), [p2, p1, cur]);
-        self.work.box_sums = self.work.box_sums.saturating_add(u32::from(self.width));
-    }
-
-    /// Responses of row `c` (a valid row: box rows `c - r ..= c + r` exist),
-    /// and zeros in the columns of the row where the ring does not fit.
-    fn response_row(&mut self, c: usize) {
+    /// Responses of row `c` (a valid row: raw rows `c - r - 1 ..= c + r + 1`
+    /// are `raw[0 ..= 2r + 2]`), and zeros in the columns of the row where
+    /// the ring does not fit. By blocks of [`BLOCK`] columns: the box sums of
+    /// box rows `c - r ..= c + r` over the block's columns `± r` are formed
+    /// from the raw rows into a stack buffer, then the responses.
+    fn response_row(&mut self, c: usize, raw: &[&[Sample]; RAW_ROWS]) {
         let Some((c0, c1)) = self.valid_cols() else {
             return;
         };
         let w = usize::from(self.width);
+        let r = usize::from(self.cfg.radius);
         let m = c1.saturating_sub(c0).saturating_add(1);
-        let boxes = &self.boxes;
-        // The box-sum line at `(dx, dy)` from the ring centre, index `t` for
-        // column `c0 + t`, `m` long: valid columns and rows guarantee that
-        // `c0 + dx >= 1`, `c1 + dx <= w - 2` and that box row `c + dy` is
-        // held (`|dx|, |dy| <= r`), so no line comes out short.
-        let line = |(dx, dy): (isize, isize)| -> &[BoxSum] {
-            c.checked_add_signed(dy)
-                .and_then(slot::<L>)
-                .and_then(|s| boxes.get(s))
-                .zip(c0.checked_add_signed(dx))
-                .and_then(|(row, from)| row.get(from..from.saturating_add(m)))
-                .unwrap_or(&[])
-        };
-        let neg = |(dx, dy): (isize, isize)| (dx.saturating_neg(), dy.saturating_neg());
-        // Per group n < 4: samples n, n + 8, n + 4, n + 12.
-        let mut ring: [[&[BoxSum]; 4]; 4] = [[&[]; 4]; 4];
-        for (g, (&p0, &p4)) in ring
-            .iter_mut()
-            .zip(self.pairs.iter().zip(self.pairs.iter().skip(4)))
-        {
-            *g = [line(p0), line(neg(p0)), line(p4), line(neg(p4))];
-        }
-        let local = LOCAL.map(line);
         let Some(out) = slot::<L>(c)
             .and_then(|s| self.resp.get_mut(s))
             .and_then(|o| o.get_mut(..w))
@@ -562,11 +559,42 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             return;
         };
         tail.fill(0);
+        let pairs = &self.pairs;
+        let mut boxes = [[0 as BoxSum; BOX_COLS]; L];
+        let mut formed = 0u32;
         let mut t = 0usize;
         for block in dst.chunks_mut(BLOCK) {
-            responses(&ring, &local, t, block);
+            let len = block.len();
+            let span = len.saturating_add(r.saturating_mul(2));
+            // Box columns `c0 + t - r ..` (at least 1: `c0 = r + 1`), `span`
+            // of them (the last is `c0 + t + len - 1 + r <= c1 + r = w - 2`),
+            // so the raw columns `- 1 ..= + 1` are all in the row: no clamp.
+            let from = c0.saturating_add(t).saturating_sub(r);
+            let rows = raw.windows(3).take(r.saturating_mul(2).saturating_add(1));
+            for (dst, three) in boxes.iter_mut().zip(rows) {
+                box_line(dst.get_mut(..span).unwrap_or(&mut []), three, from);
+                formed = formed.saturating_add(u32::try_from(span).unwrap_or(u32::MAX));
+            }
+            // The box-sum line at `(dx, dy)` from the ring centre: box row
+            // `c + dy` from column `c0 + t + dx`, `len` long.
+            let line = |(dx, dy): (isize, isize)| -> &[BoxSum] {
+                r.checked_add_signed(dy)
+                    .and_then(|i| boxes.get(i))
+                    .zip(r.checked_add_signed(dx))
+                    .and_then(|(row, at)| row.get(at..at.saturating_add(len)))
+                    .unwrap_or(&[])
+            };
+            let neg = |(dx, dy): (isize, isize)| (dx.saturating_neg(), dy.saturating_neg());
+            // Per group n < 4: samples n, n + 8, n + 4, n + 12.
+            let mut ring: [[&[BoxSum]; 4]; 4] = [[&[]; 4]; 4];
+            for (g, (&p0, &p4)) in ring.iter_mut().zip(pairs.iter().zip(pairs.iter().skip(4))) {
+                *g = [line(p0), line(neg(p0)), line(p4), line(neg(p4))];
+            }
+            let local = LOCAL.map(line);
+            responses(&ring, &local, 0, block);
             t = t.saturating_add(BLOCK);
         }
+        self.work.box_sums = self.work.box_sums.saturating_add(formed);
         self.work.responses = self
             .work
             .responses
@@ -606,8 +634,7 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         let cen = centre.get(lo..=c1).unwrap_or(&[]);
         let up = j.checked_sub(1).and_then(row);
         let down = j.checked_add(1).and_then(row);
-        let [xa, xb] = &mut self.scratch;
-        let (Some(xa), Some(xb)) = (xa.get_mut(lo..=c1), xb.get_mut(lo..=c1)) else {
+        let Some(xa) = self.scratch.get_mut(lo..=c1) else {
             return;
         };
         // D = max(column maxima of the n rows above, column maxima of the n
@@ -671,9 +698,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         if n <= 4 {
             // The last widening of the window and the left half of the
             // centre row go straight into the test: v > each of its taps.
-            let (in_a, [f0, f1, f2]) = window_max(xa, xb, w2, true);
-            let (fp, flags): (&[Response], &mut [Response]) =
-                if in_a { (xa, xb) } else { (xb, xa) };
+            let [f0, f1, f2] = window_max(xa, w2, true);
+            let fp: &[Response] = xa;
             // Columns `first ..= last` have every tap in the line (the
             // window's last tap `t - n + f2 <= tc1`); the others, past it,
             // are tested one at a time with the taps that remain.
@@ -687,32 +713,44 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             let c = |o: usize| at(cen, o.min(n.saturating_sub(1)));
             let taps = [at(fp, f0), at(fp, f1), at(fp, f2), c(0), c(1), c(2), c(3)];
             let [x0, x1, x2, x3, x4, x5, x6] = taps;
-            let it = x0.iter().zip(x1).zip(x2).zip(x3).zip(x4).zip(x5).zip(x6);
             let v = cen.get(first..).unwrap_or(&[]);
-            let flags = flags.get_mut(..count).unwrap_or(&mut []);
-            for ((o, &v), ((((((&x0, &x1), &x2), &x3), &x4), &x5), &x6)) in
-                flags.iter_mut().zip(v).zip(it)
-            {
-                // v > x is x <= v - 1, i.e. not x > v - 1 (responses are
-                // >= -495720: v - 1 cannot wrap).
-                let m = v.wrapping_sub(1);
-                let fail = (t1 > m)
-                    | (x0 > m)
-                    | (x1 > m)
-                    | (x2 > m)
-                    | (x3 > m)
-                    | (x4 > m)
-                    | (x5 > m)
-                    | (x6 > m);
-                let pass = !fail;
-                *o = Response::from(pass);
-            }
-            for (b, chunk) in flags.chunks(LANES).enumerate() {
-                if chunk.iter().fold(0, |a, &x| a | x) != 0 {
-                    let at = first
-                        .saturating_add(b.saturating_mul(LANES))
-                        .saturating_add(lo);
-                    for (k, _) in (at..).zip(chunk).filter(|(_, &x)| x != 0) {
+            // By chunks of LANES columns: the flags on the stack, the (rare)
+            // columns that pass confirmed one by one.
+            for b in 0..count.div_ceil(LANES) {
+                let at0 = b.saturating_mul(LANES);
+                let here = count.saturating_sub(at0).min(LANES);
+                fn skip(x: &[Response], at: usize) -> &[Response] {
+                    x.get(at..).unwrap_or(&[])
+                }
+                let sub = |x| skip(x, at0);
+                let it = sub(x0)
+                    .iter()
+                    .zip(sub(x1))
+                    .zip(sub(x2))
+                    .zip(sub(x3))
+                    .zip(sub(x4))
+                    .zip(sub(x5))
+                    .zip(sub(x6));
+                let mut flags = [0 as Response; LANES];
+                for ((o, &v), ((((((&x0, &x1), &x2), &x3), &x4), &x5), &x6)) in
+                    flags.iter_mut().take(here).zip(sub(v)).zip(it)
+                {
+                    // v > x is x <= v - 1, i.e. not x > v - 1 (responses are
+                    // >= -495720: v - 1 cannot wrap).
+                    let m = v.wrapping_sub(1);
+                    let fail = (t1 > m)
+                        | (x0 > m)
+                        | (x1 > m)
+                        | (x2 > m)
+                        | (x3 > m)
+                        | (x4 > m)
+                        | (x5 > m)
+                        | (x6 > m);
+                    *o = Response::from(!fail);
+                }
+                if flags.iter().fold(0, |a, &x| a | x) != 0 {
+                    let at = first.saturating_add(at0).saturating_add(lo);
+                    for (k, _) in (at..).zip(&flags).filter(|(_, &x)| x != 0) {
                         ctx.confirm(cands, dropped, k);
                     }
                 }
@@ -734,30 +772,16 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             }
             return;
         }
-        let (in_a, _) = window_max(xa, xb, w2, false);
-        let (m, spare): (&mut [Response], &mut [Response]) = if in_a { (xa, xb) } else { (xb, xa) };
-        // Taps of the centre row: the row itself for n = 1, else the maxima
-        // of column pairs S2[t] = max(row[t], row[t + 1]) (clipped at c1).
-        let (taps, tap): (&[Response], usize) = if n == 1 {
-            (cen, 1)
-        } else {
-            fold_taps(spare, cen, &[0, 1], |_, x| x);
-            (spare, 2)
-        };
+        window_max(xa, w2, false);
+        let m = xa;
         // M[s] = max(F[s], left, threshold - 1) for the pixel `t = s + n`:
-        // the left taps start at t - n, t - n + tap, ... and t - tap (the
-        // last may overlap the one before: a maximum does not mind).
-        let cnt = n.div_ceil(tap);
-        let mut left = [0usize; L];
-        for (i, l) in left.iter_mut().take(cnt).enumerate() {
-            *l = if i.saturating_add(1) == cnt {
-                n.saturating_sub(tap)
-            } else {
-                i.saturating_mul(tap)
-            };
+        // the left taps are the centre row's columns t - n ..= t - 1.
+        let mut left = [0usize; MAX_RADIUS];
+        for (i, l) in left.iter_mut().enumerate() {
+            *l = i;
         }
-        for g in left.get(..cnt).unwrap_or(&[]).chunks(4) {
-            fold_taps(m, taps, g, |d, x| d.max(x).max(t1));
+        for g in left.get(..n).unwrap_or(&[]).chunks(4) {
+            fold_taps(m, cen, g, |d, x| d.max(x).max(t1));
         }
         // The pixels: v > M, LANES at a time; the rare hits one at a time.
         let cs = cen.get(first..).unwrap_or(&[]);
@@ -795,6 +819,15 @@ const LANES: usize = 32;
 /// Columns per block of the response passes (three 16-bit accumulators of
 /// this many columns on the stack: 384 bytes).
 const BLOCK: usize = 64;
+
+/// Largest ring and suppression radius a [`Detector`] takes.
+pub const MAX_RADIUS: usize = 32;
+
+/// Columns of a block's box-sum lines: the block and `MAX_RADIUS` on each side.
+const BOX_COLS: usize = BLOCK + 2 * MAX_RADIUS;
+
+/// Raw rows one response row reads: `2 MAX_RADIUS + 3` at most.
+const RAW_ROWS: usize = 2 * MAX_RADIUS + 3;
 
 /// Responses of the columns `t .. t + out.len()` of the lines (`out` at most
 /// [`BLOCK`] long), as whole-block passes over per-column accumulators.
@@ -871,46 +904,28 @@ fn local_rows<'b>(local: &[&'b [BoxSum]; 9]) -> [[&'b [BoxSum]; 3]; 3] {
     [[a, b, c], [d, e, f], [g, h, i]]
 }
 
-/// 3x3 box sums of the rows `src` into `dst` (all `dst.len()` long), columns
-/// clamped at the edges. Sums of 9 samples: `<= 2295`, exact in `u16`.
-fn box3<'a>(dst: &mut [BoxSum], src: [&'a [Sample]; 3]) {
-    let w = dst.len();
-    let last = w.saturating_sub(1);
-    let v3 = |col: usize| -> BoxSum {
-        src.iter().fold(0, |s: BoxSum, r| {
-            s.saturating_add(BoxSum::from(r.get(col).copied().unwrap_or(0)))
-        })
+/// 3x3 box sums of the three raw rows `src` into `dst`: `dst[k]` is the box
+/// sum centred on column `from + k` (columns `from - 1 ..= from + dst.len()`
+/// must lie in the rows; `dst` at most [`BOX_COLS`] long). A vertical pass
+/// (sums of three samples) then a horizontal one; sums of 9 samples are
+/// `<= 2295`, exact in `u16` (the saturating adds never saturate).
+fn box_line<'a>(dst: &mut [BoxSum], src: &[&'a [Sample]], from: usize) {
+    let n = dst.len().saturating_add(2);
+    let at = from.saturating_sub(1);
+    let cols = |r: Option<&&'a [Sample]>| -> &'a [Sample] {
+        r.and_then(|r| r.get(at..at.saturating_add(n)))
+            .unwrap_or(&[])
     };
-    // Columns t, t + 1, t + 2 of a row: one slice read at three fixed
-    // offsets.
-    let tri = |r: &'a [Sample]| {
-        let r0 = r.get(..w).unwrap_or(&[]);
-        let (r1, r2) = (r0.get(1..).unwrap_or(&[]), r0.get(2..).unwrap_or(&[]));
-        r0.iter().zip(r1).zip(r2)
-    };
-    if let Some(mid) = dst.get_mut(1..last) {
-        let [p2, p1, p0] = src;
-        for (d, ((a, b), c)) in mid.iter_mut().zip(tri(p2).zip(tri(p1)).zip(tri(p0))) {
-            let mut v: BoxSum = 0;
-            for ((&x, &y), &z) in [a, b, c] {
-                v = v
-                    .saturating_add(BoxSum::from(x))
-                    .saturating_add(BoxSum::from(y))
-                    .saturating_add(BoxSum::from(z));
-            }
-            *d = v;
-        }
+    let (a, b, c) = (cols(src.first()), cols(src.get(1)), cols(src.get(2)));
+    let mut v = [0 as BoxSum; BOX_COLS + 2];
+    for (v, ((&x, &y), &z)) in v.iter_mut().zip(a.iter().zip(b).zip(c)) {
+        *v = BoxSum::from(x)
+            .saturating_add(BoxSum::from(y))
+            .saturating_add(BoxSum::from(z));
     }
-    // Edges: v(-1) = v(0), v(w) = v(w - 1).
-    let (v0, v1) = (v3(0), v3(1.min(last)));
-    if let Some(d) = dst.first_mut() {
-        *d = v0.saturating_add(v0).saturating_add(v1);
-    }
-    if last >= 1 {
-        let (a, b) = (v3(last.saturating_sub(1)), v3(last));
-        if let Some(d) = dst.last_mut() {
-            *d = a.saturating_add(b).saturating_add(b);
-        }
+    let (v1, v2) = (v.get(1..).unwrap_or(&[]), v.get(2..).unwrap_or(&[]));
+    for (d, ((&x, &y), &z)) in dst.iter_mut().zip(v.iter().zip(v1).zip(v2)) {
+        *d = x.saturating_add(y).saturating_add(z);
     }
 }
 
@@ -1020,20 +1035,14 @@ fn fold_taps(
     }
 }
 
-/// Forward window maxima of width `w` over the line in `a`, clipped at its
-/// end: `F[t] = max a[t ..= min(t + w - 1, len - 1)]`, by passes between `a`
-/// and `b` that widen the window from `p` to `q <= 3p` with the taps `0`,
-/// `(q - p) / 2` and `q - p` (or `0`, `q - p`, `q - p` when `q <= 2p`): the
-/// windows overlap, the maximum does not mind. With `keep_last` the last
-/// widening is not applied but returned (its taps). Returns whether the
-/// result ended in `a`.
-fn window_max(
-    a: &mut [Response],
-    b: &mut [Response],
-    w: usize,
-    keep_last: bool,
-) -> (bool, [usize; 3]) {
-    let (mut in_a, mut p) = (true, 1usize);
+/// Forward window maxima of width `w` over the line `a`, in place, clipped
+/// at its end: `F[t] = max a[t ..= min(t + w - 1, len - 1)]`, by passes that
+/// widen the window from `p` to `q <= 3p` with the taps `0`, `(q - p) / 2`
+/// and `q - p` (or `0`, `q - p`, `q - p` when `q <= 2p`): the windows
+/// overlap, the maximum does not mind. With `keep_last` the last widening is
+/// not applied but returned (its taps).
+fn window_max(a: &mut [Response], w: usize, keep_last: bool) -> [usize; 3] {
+    let mut p = 1usize;
     while p < w {
         let q = w.min(p.saturating_mul(3));
         let hi = q.saturating_sub(p);
@@ -1043,19 +1052,47 @@ fn window_max(
             [0, hi >> 1, hi]
         };
         if keep_last && q == w {
-            return (in_a, taps);
+            return taps;
         }
-        let (src, dst) = if in_a { (&*a, &mut *b) } else { (&*b, &mut *a) };
         let [_, mid, hi] = taps;
         if mid == hi {
-            fold_taps(dst, src, &[0, hi], |_, x| x);
+            fold_in_place(a, &[0, hi]);
         } else {
-            fold_taps(dst, src, &[0, mid, hi], |_, x| x);
+            fold_in_place(a, &[0, mid, hi]);
         }
-        in_a = !in_a;
         p = q;
     }
-    (in_a, [0; 3])
+    [0; 3]
+}
+
+/// Columns per chunk of [`fold_in_place`].
+const FOLD_CHUNK: usize = 64;
+
+/// Most columns past a chunk that [`fold_in_place`] reads (its largest tap:
+/// below the window `2 MAX_RADIUS + 1`).
+const FOLD_HALO: usize = 2 * MAX_RADIUS + 1;
+
+/// `a[s] = max over the offsets o of a[s + o]` in place (`offs` ascending
+/// from 0, at most [`FOLD_HALO`]; the taps past the end left out), by chunks
+/// of [`FOLD_CHUNK`] columns copied to the stack first: a chunk reads only
+/// columns at or after its own, which no earlier chunk has written.
+fn fold_in_place(a: &mut [Response], offs: &[usize]) {
+    let last = offs.last().copied().unwrap_or(0).min(FOLD_HALO);
+    let len = a.len();
+    let mut tmp = [0 as Response; FOLD_CHUNK + FOLD_HALO];
+    for k in (0..len).step_by(FOLD_CHUNK) {
+        let end = k.saturating_add(FOLD_CHUNK).saturating_add(last).min(len);
+        let n = end.saturating_sub(k);
+        let (Some(src), Some(t)) = (a.get(k..end), tmp.get_mut(..n)) else {
+            return;
+        };
+        t.copy_from_slice(src);
+        let to = k.saturating_add(FOLD_CHUNK).min(len);
+        let (Some(dst), Some(t)) = (a.get_mut(k..to), tmp.get(..n)) else {
+            return;
+        };
+        fold_taps(dst, t, offs, |_, x| x);
+    }
 }
 
 /// The suppression test of column `t` of the centre line `cen` (index `t`,
@@ -1134,10 +1171,20 @@ mod tests {
         w: usize,
     ) {
         det.reset();
-        for row in pix.chunks(w) {
-            det.push_row(row).unwrap();
+        for y in 0..pix.len() / w {
+            det.push_row(&Frame(pix, w, y + 1)).unwrap();
         }
         assert!(det.is_complete());
+    }
+
+    /// The first `.2` rows of a `.1`-wide frame, as a [`RowSource`].
+    struct Frame<'a>(&'a [u8], usize, usize);
+
+    impl RowSource for Frame<'_> {
+        fn frame_row(&self, y: u32) -> Option<&[Sample]> {
+            let y = y as usize;
+            (y < self.2).then(|| self.0.chunks(self.1).nth(y)).flatten()
+        }
     }
 
     /// A saddle of contrast `amp` around 128 centred on pixel `(cx, cy)`,
@@ -1406,21 +1453,45 @@ mod tests {
     fn rows_of_the_wrong_length_and_extra_rows_are_refused() {
         let mut det = Detector::<16, 7, 4>::new(12, 3, cfg16()).unwrap();
         assert_eq!(
-            det.push_row(&[0; 11]),
+            det.push_row(&Frame(&[0; 11], 11, 1)),
             Err(Error::RowLength {
                 expected: 12,
                 got: 11
             })
         );
-        assert_eq!(det.push_row(&[0; 16]).unwrap_err().kind(), "row length");
+        let short = det.push_row(&Frame(&[0; 16], 16, 1));
+        assert_eq!(short.unwrap_err().kind(), "row length");
+        let missing = det.push_row(&Frame(&[0; 12], 12, 0));
+        assert_eq!(
+            missing,
+            Err(Error::RowLength {
+                expected: 12,
+                got: 0
+            })
+        );
         assert_eq!(det.rows_pushed(), 0);
-        for _ in 0..3 {
-            det.push_row(&[7; 12]).unwrap();
+        let frame = [7u8; 36];
+        for y in 0..3 {
+            det.push_row(&Frame(&frame, 12, y + 1)).unwrap();
         }
-        assert_eq!(det.push_row(&[7; 12]), Err(Error::TooManyRows));
+        assert_eq!(det.push_row(&Frame(&frame, 12, 3)), Err(Error::TooManyRows));
         det.reset();
         assert_eq!(det.rows_pushed(), 0);
-        assert!(det.push_row(&[7; 12]).is_ok());
+        assert!(det.push_row(&Frame(&frame, 12, 1)).is_ok());
+        // A source that no longer holds the rows a response row reads.
+        let mut det = Detector::<16, 7, 4>::new(12, 20, cfg16()).unwrap();
+        let frame = [7u8; 12 * 20];
+        for y in 0..8 {
+            det.push_row(&Frame(&frame, 12, y + 1)).unwrap();
+        }
+        struct Newest<'a>(&'a [u8]);
+        impl RowSource for Newest<'_> {
+            fn frame_row(&self, y: u32) -> Option<&[Sample]> {
+                (y == 8).then_some(self.0)
+            }
+        }
+        assert_eq!(det.push_row(&Newest(&[7; 12])), Err(Error::NotBuffered));
+        assert_eq!(det.rows_pushed(), 8);
     }
 
     #[test]
@@ -1610,7 +1681,7 @@ mod tests {
     #[test]
     fn line_buffer_bytes_are_the_arrays() {
         type D = Detector<640, 9, 0>;
-        assert_eq!(D::LINE_BUFFER_BYTES, 640 * (2 + 6 * 9 + 8));
+        assert_eq!(D::LINE_BUFFER_BYTES, 640 * (4 * 9 + 4));
         assert!(core::mem::size_of::<D>() >= D::LINE_BUFFER_BYTES);
         assert!(core::mem::size_of::<D>() < D::LINE_BUFFER_BYTES + 256);
     }

@@ -3,6 +3,7 @@
 //!
 //! Run with `--nocapture` to see the statistics each test prints.
 
+use quadmark_firmware::capture::RowRing;
 use quadmark_firmware::capture::Window;
 use quadmark_firmware::detect::{Candidate, DetectConfig as FwDetectConfig, DetectWork, Detector};
 use quadmark_firmware::format::{Angle, Coord, Length, RESPONSE_PER_UNIT};
@@ -43,8 +44,12 @@ fn d_min() -> Length {
 
 fn run_detector(det: &mut Det, img: &Gray8) {
     det.reset();
+    // The detector reads its raw rows from a ring (the pipeline's, here one
+    // of its own with room for the `2r + 3` rows it reads).
+    let mut ring = Box::new(RowRing::<W, 16>::new(img.width as u16).expect("width"));
     for row in img.data.chunks(img.width) {
-        det.push_row(row).expect("row");
+        ring.push(row).expect("row");
+        det.push_row(&*ring).expect("row");
     }
     assert!(det.is_complete());
 }
@@ -197,7 +202,8 @@ fn exact_ties_and_threshold_hits_are_accounted_for() {
 fn detector_work_does_not_depend_on_the_pixels() {
     let mut det = new_detector();
     let bound = DetectWork::bound(W as u16, H as u16, det.config());
-    assert_eq!(bound.box_sums, 640 * 478);
+    // Per row: 9 box rows over 630 columns and 4 on each side of 10 blocks.
+    assert_eq!(bound.box_sums, 9 * (630 + 8 * 10) * 470);
     assert_eq!(bound.responses, (640 - 10) * (480 - 10));
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let noise = Gray8 {
@@ -564,6 +570,6 @@ fn line_buffer_ram() {
             line_buffer_bytes(w, lines)
         ));
     }
-    assert_eq!(Det::LINE_BUFFER_BYTES, 640 * (2 + 6 * 9 + 8));
+    assert_eq!(Det::LINE_BUFFER_BYTES, 640 * (4 * 9 + 4));
     println!("detector line buffers: {}", rows.join("; "));
 }

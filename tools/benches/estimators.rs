@@ -6,7 +6,7 @@
 //!
 //! What each entry times:
 //! - `detect 640x480`: the reference `detect` on the frame's intensities, and
-//!   the firmware `Detector<640, 9, 1000>` (boxed, reset each frame) fed its
+//!   the firmware `Detector<640, 9, 1000>` (boxed, reset each frame, its raw rows read from a 16-row `RowRing`) fed its
 //!   480 rows; and the firmware on a checkerboard of 8 px squares with
 //!   random levels (its worst case: thousands of candidates for 1000
 //!   places);
@@ -29,7 +29,10 @@
 use criterion::{
     criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput,
 };
+use quadmark_firmware::capture::RowRing;
 use quadmark_firmware::detect::{DetectConfig as FixedDetectConfig, Detector};
+
+type Ring = RowRing<640, 16>;
 use quadmark_firmware::format::Length;
 use quadmark_host::fixed_engine::estimate_frame_fixed;
 use quadmark_host::reference::detect::{detect, DetectConfig};
@@ -62,24 +65,29 @@ fn bench_detect(c: &mut Criterion) {
     // About 53 KB of line buffers and candidates: on the heap.
     let mut det: Box<Detector<640, 9, 1000>> =
         Box::new(Detector::new(640, 480, fcfg).expect("the detector takes 640x480"));
-    let run_fixed = |det: &mut Detector<640, 9, 1000>| {
+    // Its raw rows: a ring of 16 rows (the `2r + 3 = 11` it reads), as the
+    // pipeline's ring provides them.
+    let mut ring: Box<Ring> = Box::new(Ring::new(640).expect("640 wide"));
+    let run_fixed = |det: &mut Detector<640, 9, 1000>, ring: &mut Ring| {
         det.reset();
+        ring.reset();
         for row in scene.image.data.chunks_exact(640) {
-            det.push_row(black_box(row)).expect("640 samples a row");
+            ring.push(black_box(row)).expect("640 samples a row");
+            det.push_row(&*ring).expect("the ring holds the rows");
         }
         det.candidates().len()
     };
     eprintln!(
         "detect 640x480: {} reference candidates, {} firmware candidates",
         detect(&pix, 640, 480, &cfg).len(),
-        run_fixed(&mut det)
+        run_fixed(&mut det, &mut ring)
     );
     let mut g = c.benchmark_group("detect 640x480");
     g.throughput(Throughput::Elements(640 * 480));
     g.bench_function(FLOAT, |b| {
         b.iter(|| detect(black_box(&pix), 640, 480, &cfg))
     });
-    g.bench_function(FIXED, |b| b.iter(|| run_fixed(&mut det)));
+    g.bench_function(FIXED, |b| b.iter(|| run_fixed(&mut det, &mut ring)));
     // Worst case for the firmware: a checkerboard of 8 px squares, every
     // square's level drawn at random (dark or bright by parity), so that
     // nearly every corner passes the threshold with its own response: far
@@ -102,20 +110,22 @@ fn bench_detect(c: &mut Criterion) {
     let board: Vec<u8> = (0..640 * 480)
         .map(|k| levels[(k / 640 / 8) * 80 + (k % 640) / 8])
         .collect();
-    let run_board = |det: &mut Detector<640, 9, 1000>| {
+    let run_board = |det: &mut Detector<640, 9, 1000>, ring: &mut Ring| {
         det.reset();
+        ring.reset();
         for row in board.chunks_exact(640) {
-            det.push_row(black_box(row)).expect("640 samples a row");
+            ring.push(black_box(row)).expect("640 samples a row");
+            det.push_row(&*ring).expect("the ring holds the rows");
         }
         det.candidates().len()
     };
-    let kept = run_board(&mut det);
+    let kept = run_board(&mut det, &mut ring);
     eprintln!(
         "detect 640x480, checkerboard: {kept} firmware candidates kept, {} dropped, work {:?}",
         det.dropped(),
         det.work()
     );
-    g.bench_function(FIXED_WORST, |b| b.iter(|| run_board(&mut det)));
+    g.bench_function(FIXED_WORST, |b| b.iter(|| run_board(&mut det, &mut ring)));
     g.finish();
 }
 
