@@ -83,7 +83,8 @@
 //! `CAP` candidates of 12 bytes. See [`line_buffer_bytes`]. The raw rows are
 //! not copied: [`Detector::push_row`] reads the `2r + 3` it needs from a
 //! [`RowSource`] (the pipeline's ring), and forms the box sums of each block
-//! of 64 columns on the stack (`L` lines of 128 `u16`), beside the response
+//! of 64 columns on the stack (`L` lines of 128 `u16` and one line of 130
+//! `u16` vertical sums, reused by every line), beside the response
 //! passes' four `u16` accumulators (384 bytes) and the in-place passes' chunk
 //! (516 bytes), during [`Detector::push_row`] only.
 
@@ -561,6 +562,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         tail.fill(0);
         let pairs = &self.pairs;
         let mut boxes = [[0 as BoxSum; BOX_COLS]; L];
+        // The vertical sums of `box_line`, reused by every line of the row.
+        let mut vert = [0 as BoxSum; BOX_COLS + 2];
         let mut formed = 0u32;
         let mut t = 0usize;
         for block in dst.chunks_mut(BLOCK) {
@@ -572,7 +575,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             let from = c0.saturating_add(t).saturating_sub(r);
             let rows = raw.windows(3).take(r.saturating_mul(2).saturating_add(1));
             for (dst, three) in boxes.iter_mut().zip(rows) {
-                box_line(dst.get_mut(..span).unwrap_or(&mut []), three, from);
+                let dst = dst.get_mut(..span).unwrap_or(&mut []);
+                box_line(dst, &mut vert, three, from);
                 formed = formed.saturating_add(u32::try_from(span).unwrap_or(u32::MAX));
             }
             // The box-sum line at `(dx, dy)` from the ring centre: box row
@@ -907,9 +911,15 @@ fn local_rows<'b>(local: &[&'b [BoxSum]; 9]) -> [[&'b [BoxSum]; 3]; 3] {
 /// 3x3 box sums of the three raw rows `src` into `dst`: `dst[k]` is the box
 /// sum centred on column `from + k` (columns `from - 1 ..= from + dst.len()`
 /// must lie in the rows; `dst` at most [`BOX_COLS`] long). A vertical pass
-/// (sums of three samples) then a horizontal one; sums of 9 samples are
-/// `<= 2295`, exact in `u16` (the saturating adds never saturate).
-fn box_line<'a>(dst: &mut [BoxSum], src: &[&'a [Sample]], from: usize) {
+/// (sums of three samples, into `vert`, reused by the caller's lines) then a
+/// horizontal one; sums of 9 samples are `<= 2295`, exact in `u16` (the
+/// saturating adds never saturate).
+fn box_line<'a>(
+    dst: &mut [BoxSum],
+    vert: &mut [BoxSum; BOX_COLS + 2],
+    src: &[&'a [Sample]],
+    from: usize,
+) {
     let n = dst.len().saturating_add(2);
     let at = from.saturating_sub(1);
     let cols = |r: Option<&&'a [Sample]>| -> &'a [Sample] {
@@ -917,12 +927,13 @@ fn box_line<'a>(dst: &mut [BoxSum], src: &[&'a [Sample]], from: usize) {
             .unwrap_or(&[])
     };
     let (a, b, c) = (cols(src.first()), cols(src.get(1)), cols(src.get(2)));
-    let mut v = [0 as BoxSum; BOX_COLS + 2];
+    let v = vert.get_mut(..n).unwrap_or(&mut []);
     for (v, ((&x, &y), &z)) in v.iter_mut().zip(a.iter().zip(b).zip(c)) {
         *v = BoxSum::from(x)
             .saturating_add(BoxSum::from(y))
             .saturating_add(BoxSum::from(z));
     }
+    let v: &[BoxSum] = v;
     let (v1, v2) = (v.get(1..).unwrap_or(&[]), v.get(2..).unwrap_or(&[]));
     for (d, ((&x, &y), &z)) in dst.iter_mut().zip(v.iter().zip(v1).zip(v2)) {
         *d = x.saturating_add(y).saturating_add(z);
