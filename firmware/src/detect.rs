@@ -19,10 +19,11 @@
 //! converted once ([`threshold_from_thousandths`]).
 //!
 //! # Streaming
-//! When row `y` arrives, the responses of row `c = y - 1 - r` are formed
-//! (they read box rows `c - r ..= c + r`, whose box sums are formed block by
-//! block from raw rows `c - r - 1 ..= y` of the [`RowSource`]), then the maxima of
-//! row `j = c - n` are confirmed (they read response rows `j - n ..= j + n`).
+//! When row `y` arrives, box row `y - 1` is formed (from raw rows `y - 2
+//! ..= y` of the [`RowSource`]: each box sum once), then the responses of
+//! row `c = y - 1 - r` (they read box rows `c - r ..= c + r`), then the
+//! maxima of row `j = c - n` are confirmed (they read response rows `j - n
+//! ..= j + n`).
 //! Candidates of row `j` are therefore final [`Detector::latency_rows`] `= 1 +
 //! r + n` rows later; the last row of the frame flushes the `n` rows still
 //! open (rows past the frame are absent, as in the reference).
@@ -38,13 +39,26 @@
 //! # Evaluation order
 //! Every stage runs as whole-row passes over slices (no per-pixel branch or
 //! bounds check), which a compiler maps to SIMD and an FPGA to a pipeline:
-//! the box sums of a block as a vertical and a horizontal 3-tap pass over
-//! the three raw rows of each box row (the block's box columns are all
-//! interior: no clamp); the responses by blocks of `BLOCK` (64) columns, one pass
-//! over the 25 shifted box-sum lines accumulating `SR - DR` (as maxima, see
-//! `responses`), the ring sum and the local sum, exact in 16 bits, then one
-//! pass to `R9` in `i32`; the suppression as described below. Counters are
-//! added per row.
+//! the box sums of the new box row by blocks of `BLOCK` (128) columns, a
+//! vertical and a horizontal 3-tap pass over its three raw rows (its columns
+//! `1 ..= w - 2` are all interior: no clamp); the responses by blocks of
+//! `BLOCK` columns, the block's `2r + 1` box-sum lines (and `r` columns on
+//! each side) unpacked to 16 bits on the stack, one pass over the 25 shifted
+//! box-sum lines accumulating `SR - DR` (as maxima, see `responses`), the
+//! ring sum and the local sum, exact in 16 bits, then one pass to `R9` in
+//! `i32`; the suppression as described below. Counters are added per row.
+//!
+//! # Packed lines
+//! Box row `b` and response row `b - r` share slot `b % L` ([`Packed`]:
+//! `R * 2^12 + B`, the box sum in the low 12 bits), both written at the
+//! arrival of row `b + 1`. Box row `b` is last read by the responses of row
+//! `b + r` (at the arrival of row `b + 2r + 1`), response row `b - r` by the
+//! suppression of row `b - r + n` (at the arrival of row `b + 2n + 1`, the
+//! flush of the last row reading no later row); the slot is rewritten at
+//! the arrival of row `b + L + 1`, after both, as `L >= 2 max(r, n) + 1`.
+//! As `floor(e / 2^12) = R` is monotonic in `e`, the suppression takes its
+//! maxima on packed words and unpacks once (an arithmetic shift); the
+//! responses unpack the box sums (a mask).
 //!
 //! # Non-maximum suppression
 //! A pixel is a candidate when its response is at least the threshold, larger
@@ -77,16 +91,23 @@
 //! are tested one at a time on `D` before step 2.
 //!
 //! # RAM (line buffers)
-//! `W * (4 L + 4)` bytes for `Detector<W, L, CAP>`: `L` rows of responses
-//! (`i32`) and one `i32` scratch line of the suppression (its window passes
-//! widen in place). `L = 2 max(r, n) + 1` ([`DetectConfig::lines`]). Plus
-//! `CAP` candidates of 12 bytes. See [`line_buffer_bytes`]. The raw rows are
-//! not copied: [`Detector::push_row`] reads the `2r + 3` it needs from a
-//! [`RowSource`] (the pipeline's ring), and forms the box sums of each block
-//! of 64 columns on the stack (`L` lines of 128 `u16` and one line of 130
-//! `u16` vertical sums, reused by every line), beside the response
-//! passes' four `u16` accumulators (384 bytes) and the in-place passes' chunk
-//! (516 bytes), during [`Detector::push_row`] only.
+//! `W * (4 L + 4)` bytes for `Detector<W, L, CAP>`: `L` slots of packed box
+//! sums and responses (`i32`, see above) and one `i32` scratch line of the
+//! suppression (its window passes widen in place). `L = 2 max(r, n) + 1`
+//! ([`DetectConfig::lines`]). Plus `CAP` candidates of 12 bytes. See
+//! [`line_buffer_bytes`]. The raw rows are not copied: [`Detector::push_row`]
+//! reads the 3 it needs from a [`RowSource`] (the pipeline's ring).
+//!
+//! # Stack
+//! During [`Detector::push_row`] only, fixed by the build (`L`, not the
+//! pixels): the unpacked box-sum lines of a block (`L` lines of 192 `u16`:
+//! `384 L` bytes, 2,688 for `L = 7`, 3,456 for `L = 9`), its responses (512
+//! bytes), the box pass's vertical sums (260 bytes), the response passes'
+//! three `u16` accumulators (768 bytes), the in-place passes' chunk (516
+//! bytes) and the suppression test's flags (512 bytes), plus the per-row
+//! tables of ring positions (400 bytes) and the suppression's `2 L` row
+//! references: under 7.5 KiB for `L = 9` on a 64-bit host, less on a 32-bit
+//! MCU (half-size references and indices).
 
 use heapless::Vec;
 
@@ -198,10 +219,8 @@ pub struct DetectWork {
 impl DetectWork {
     /// The work of a whole `width x height` frame: `m = width - 2r - 2`
     /// responses in each of the `height - 2r - 2` rows where the ring fits
-    /// and as many suppression tests (zero where negative); per such row,
-    /// the box sums of its `2r + 1` box rows over each block of up to 64
-    /// columns and `r` columns on each side: `(2r + 1) (m + 2r ceil(m /
-    /// 64))`.
+    /// and as many suppression tests (zero where negative); when there is
+    /// any, each box sum the rings read once: `(width - 2) (height - 2)`.
     ///
     /// # Work bound
     /// Constant: no loop.
@@ -211,11 +230,13 @@ impl DetectWork {
         let (w, h) = (width as u32, height as u32);
         let (m, rows) = (w.saturating_sub(m2), h.saturating_sub(m2));
         let inner = m.saturating_mul(rows);
-        let blocks = m.div_ceil(BLOCK as u32);
-        let per_row = m.saturating_add(r.saturating_mul(2).saturating_mul(blocks));
-        let box_rows = r.saturating_mul(2).saturating_add(1);
+        let boxes = if inner > 0 {
+            w.saturating_sub(2).saturating_mul(h.saturating_sub(2))
+        } else {
+            0
+        };
         DetectWork {
-            box_sums: per_row.saturating_mul(box_rows).saturating_mul(rows),
+            box_sums: boxes,
             responses: inner,
             nms_tests: inner,
         }
@@ -223,8 +244,8 @@ impl DetectWork {
 }
 
 /// Bytes of line buffers a `Detector<W, L, _>` holds: `W * (4 L + 4)` (`L`
-/// response rows and one scratch line, `i32`; the raw rows are read from the
-/// caller's [`RowSource`], the box sums formed per block on the stack).
+/// slots of a box-sum row and a response row packed in `i32`, and one `i32`
+/// scratch line; the raw rows are read from the caller's [`RowSource`]).
 pub const fn line_buffer_bytes(w: usize, lines: usize) -> usize {
     let per_column = lines.saturating_mul(4).saturating_add(4);
     w.saturating_mul(per_column)
@@ -234,7 +255,9 @@ pub const fn line_buffer_bytes(w: usize, lines: usize) -> usize {
 /// buffers (`L >= DetectConfig::lines()`) and room for `CAP` candidates.
 ///
 /// # Work bound
-/// Per row pushed: `width` box sums (6 adds each); for rows `r+1..=h-r-2`,
+/// Per row pushed: `width - 2` box sums (6 adds each; none in frames too
+/// small for a response), the unpacking of `2r + 1` box-sum lines of
+/// `width - 2` columns and `2r` more per block of 128; for rows `r+1..=h-r-2`,
 /// `width - 2r - 2` responses (25 box-sum reads, 13 absolute values, about 50
 /// adds and 4 multiplies each) and, `n` rows later, as many suppression tests
 /// (per column about `2n + 1` maxima for `D`, `2 ceil(log3(2n + 1))` for its
@@ -250,8 +273,9 @@ pub struct Detector<const W: usize, const L: usize, const CAP: usize> {
     height: u16,
     /// `(dx, dy)` of ring samples `0..8`; sample `k + 8` lies at `(-dx, -dy)`.
     pairs: [(isize, isize); 8],
-    /// Responses, slot `row % L`.
-    resp: [[Response; W]; L],
+    /// Box-sum row `b` and response row `b - r`, packed ([`pack`]), in slot
+    /// `b % L`.
+    slots: [[Packed; W]; L],
     /// Scratch line of the suppression (window maxima, widened in place).
     scratch: [Response; W],
     /// Rows pushed since the last reset.
@@ -351,9 +375,9 @@ fn keep<const CAP: usize>(list: &mut Vec<Candidate, CAP>, c: Candidate) -> bool 
     dropped
 }
 
-/// The rows of the frame the detector reads: the one just pushed and the
-/// `2 radius + 2` before it. The pipeline's [`RowRing`] is one: the detector
-/// keeps no copy of the raw rows.
+/// The rows of the frame the detector reads: the one just pushed and the two
+/// before it. The pipeline's [`RowRing`] is one: the detector keeps no copy
+/// of the raw rows.
 pub trait RowSource {
     /// Frame row `y`, `None` when it is not (or no longer) held.
     fn frame_row(&self, y: u32) -> Option<&[Sample]>;
@@ -394,7 +418,7 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             width,
             height,
             pairs: ring_pairs(cfg.radius),
-            resp: [[0; W]; L],
+            slots: [[0; W]; L],
             scratch: [0; W],
             rows: 0,
             candidates: Vec::new(),
@@ -485,14 +509,15 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             usize::from(self.cfg.nms_radius),
         );
         let valid = self.valid_rows();
-        let response = y
-            .checked_sub(r.saturating_add(1))
-            .filter(|&c| within(valid, c));
-        // The raw rows of the response row: `c - r - 1 ..= c + r + 1 = y`.
-        let mut raw: [&[Sample]; RAW_ROWS] = [&[]; RAW_ROWS];
-        if let Some(c) = response {
-            let first = c.saturating_sub(r.saturating_add(1));
-            for (k, dst) in (first..=y).zip(raw.iter_mut()) {
+        let active = valid.is_some() && self.valid_cols().is_some();
+        // Box row `y - 1` (rows `1 ..= h - 2`, the only ones a ring reads),
+        // from raw rows `y - 2 ..= y`.
+        if let Some(b) = y
+            .checked_sub(1)
+            .filter(|&b| active && b >= 1 && b.saturating_add(1) < usize::from(self.height))
+        {
+            let mut raw: [&[Sample]; 3] = [&[]; 3];
+            for (k, dst) in (b.saturating_sub(1)..=y).zip(raw.iter_mut()) {
                 let row = u32::try_from(k)
                     .ok()
                     .and_then(|k| rows.frame_row(k))
@@ -502,10 +527,11 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
                     None => return Err(Error::NotBuffered),
                 }
             }
+            self.box_row(b, &raw);
         }
         if let Some(c) = y.checked_sub(r.saturating_add(1)) {
-            if let Some(c) = response {
-                self.response_row(c, &raw);
+            if within(valid, c) {
+                self.response_row(c);
             }
             let last = y.saturating_add(1) == usize::from(self.height);
             let extra = if last { n } else { 0 };
@@ -534,71 +560,122 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         span(self.width, self.margin())
     }
 
-    /// Responses of row `c` (a valid row: raw rows `c - r - 1 ..= c + r + 1`
-    /// are `raw[0 ..= 2r + 2]`), and zeros in the columns of the row where
-    /// the ring does not fit. By blocks of [`BLOCK`] columns: the box sums of
-    /// box rows `c - r ..= c + r` over the block's columns `± r` are formed
-    /// from the raw rows into a stack buffer, then the responses.
-    fn response_row(&mut self, c: usize, raw: &[&[Sample]; RAW_ROWS]) {
-        let Some((c0, c1)) = self.valid_cols() else {
-            return;
-        };
+    /// Box row `b` (`1 ..= h - 2`; `raw` its raw rows `b - 1 ..= b + 1`) into
+    /// slot `b % L`, its response bits zero: columns `1 ..= w - 2` (the ones
+    /// a ring reads), by blocks of [`BLOCK`] (a vertical 3-tap pass into a
+    /// stack line, then a horizontal one), and 0 in columns 0 and `w - 1`.
+    fn box_row(&mut self, b: usize, raw: &[&[Sample]; 3]) {
         let w = usize::from(self.width);
-        let r = usize::from(self.cfg.radius);
-        let m = c1.saturating_sub(c0).saturating_add(1);
-        let Some(out) = slot::<L>(c)
-            .and_then(|s| self.resp.get_mut(s))
+        let Some(line) = slot::<L>(b)
+            .and_then(|s| self.slots.get_mut(s))
             .and_then(|o| o.get_mut(..w))
         else {
             return;
         };
-        let Some((head, rest)) = out.split_at_mut_checked(c0) else {
+        // `w >= 2r + 3 >= 5` (the caller forms box rows only then).
+        let Some((first, rest)) = line.split_first_mut() else {
             return;
         };
-        head.fill(0);
-        let Some((dst, tail)) = rest.split_at_mut_checked(m) else {
+        *first = 0;
+        let Some((last, inner)) = rest.split_last_mut() else {
             return;
         };
-        tail.fill(0);
+        *last = 0;
+        let mut vert = [0 as BoxSum; BLOCK + 2];
+        let mut from = 1usize;
+        for block in inner.chunks_mut(BLOCK) {
+            box_line(block, &mut vert, raw, from);
+            from = from.saturating_add(BLOCK);
+        }
+        let formed = u32::try_from(inner.len()).unwrap_or(u32::MAX);
+        self.work.box_sums = self.work.box_sums.saturating_add(formed);
+    }
+
+    /// Responses of row `c` (a valid row: box rows `c - r ..= c + r` are in
+    /// their slots), into the response bits of slot `(c + r) % L` (box row
+    /// `c + r`, formed in this push: its response bits are zero, and stay
+    /// zero in the columns of the row where the ring does not fit). By blocks of
+    /// [`BLOCK`] columns: the box sums of the block's columns `± r` are
+    /// unpacked from the slots into a stack buffer, then the responses.
+    fn response_row(&mut self, c: usize) {
+        let Some((c0, c1)) = self.valid_cols() else {
+            return;
+        };
+        let r = usize::from(self.cfg.radius);
+        let m = c1.saturating_sub(c0).saturating_add(1);
+        // Where the ring samples and the 3x3 neighbourhood lie in the block's
+        // box-sum lines: `(line, column offset)` of `(dx, dy)` from the
+        // centre, `(r + dy, r + dx)` (`|dx|, |dy| <= r`: never negative, the
+        // `unwrap_or` never taken), once per row.
+        let at = |(dx, dy): (isize, isize)| {
+            (
+                r.checked_add_signed(dy).unwrap_or(0),
+                r.checked_add_signed(dx).unwrap_or(0),
+            )
+        };
+        let neg = |(dx, dy): (isize, isize)| (dx.saturating_neg(), dy.saturating_neg());
+        // Per group n < 4: samples n, n + 8, n + 4, n + 12.
+        let mut ring_at = [[(0usize, 0usize); 4]; 4];
         let pairs = &self.pairs;
+        for (g, (&p0, &p4)) in ring_at
+            .iter_mut()
+            .zip(pairs.iter().zip(pairs.iter().skip(4)))
+        {
+            *g = [at(p0), at(neg(p0)), at(p4), at(neg(p4))];
+        }
+        let mut local_at = [(0usize, 0usize); 9];
+        for (d, &o) in local_at.iter_mut().zip(LOCAL.iter()) {
+            *d = at(o);
+        }
         let mut boxes = [[0 as BoxSum; BOX_COLS]; L];
-        // The vertical sums of `box_line`, reused by every line of the row.
-        let mut vert = [0 as BoxSum; BOX_COLS + 2];
-        let mut formed = 0u32;
+        let mut out = [0 as Response; BLOCK];
         let mut t = 0usize;
-        for block in dst.chunks_mut(BLOCK) {
-            let len = block.len();
+        while t < m {
+            let len = m.saturating_sub(t).min(BLOCK);
             let span = len.saturating_add(r.saturating_mul(2));
             // Box columns `c0 + t - r ..` (at least 1: `c0 = r + 1`), `span`
-            // of them (the last is `c0 + t + len - 1 + r <= c1 + r = w - 2`),
-            // so the raw columns `- 1 ..= + 1` are all in the row: no clamp.
+            // of them (the last is `c0 + t + len - 1 + r <= c1 + r = w - 2`).
             let from = c0.saturating_add(t).saturating_sub(r);
-            let rows = raw.windows(3).take(r.saturating_mul(2).saturating_add(1));
-            for (dst, three) in boxes.iter_mut().zip(rows) {
-                let dst = dst.get_mut(..span).unwrap_or(&mut []);
-                box_line(dst, &mut vert, three, from);
-                formed = formed.saturating_add(u32::try_from(span).unwrap_or(u32::MAX));
+            let rows = c.saturating_sub(r)..=c.saturating_add(r);
+            for (dst, b) in boxes.iter_mut().zip(rows) {
+                let src = slot::<L>(b)
+                    .and_then(|s| self.slots.get(s))
+                    .and_then(|row| row.get(from..from.saturating_add(span)))
+                    .unwrap_or(&[]);
+                for (d, &e) in dst.iter_mut().zip(src) {
+                    *d = unpack_box(e);
+                }
             }
             // The box-sum line at `(dx, dy)` from the ring centre: box row
             // `c + dy` from column `c0 + t + dx`, `len` long.
-            let line = |(dx, dy): (isize, isize)| -> &[BoxSum] {
-                r.checked_add_signed(dy)
-                    .and_then(|i| boxes.get(i))
-                    .zip(r.checked_add_signed(dx))
-                    .and_then(|(row, at)| row.get(at..at.saturating_add(len)))
+            let line = |(i, a): (usize, usize)| -> &[BoxSum] {
+                boxes
+                    .get(i)
+                    .and_then(|row| row.get(a..a.saturating_add(len)))
                     .unwrap_or(&[])
             };
-            let neg = |(dx, dy): (isize, isize)| (dx.saturating_neg(), dy.saturating_neg());
-            // Per group n < 4: samples n, n + 8, n + 4, n + 12.
             let mut ring: [[&[BoxSum]; 4]; 4] = [[&[]; 4]; 4];
-            for (g, (&p0, &p4)) in ring.iter_mut().zip(pairs.iter().zip(pairs.iter().skip(4))) {
-                *g = [line(p0), line(neg(p0)), line(p4), line(neg(p4))];
+            for (g, a) in ring.iter_mut().zip(&ring_at) {
+                for (l, &p) in g.iter_mut().zip(a) {
+                    *l = line(p);
+                }
             }
-            let local = LOCAL.map(line);
-            responses(&ring, &local, 0, block);
+            let mut local: [&[BoxSum]; 9] = [&[]; 9];
+            for (l, &p) in local.iter_mut().zip(&local_at) {
+                *l = line(p);
+            }
+            let out = out.get_mut(..len).unwrap_or(&mut []);
+            responses(&ring, &local, 0, out);
+            let at = c0.saturating_add(t);
+            let dst = slot::<L>(c.saturating_add(r))
+                .and_then(|s| self.slots.get_mut(s))
+                .and_then(|row| row.get_mut(at..at.saturating_add(len)))
+                .unwrap_or(&mut []);
+            for (d, &v) in dst.iter_mut().zip(out.iter()) {
+                *d = pack(v, *d);
+            }
             t = t.saturating_add(BLOCK);
         }
-        self.work.box_sums = self.work.box_sums.saturating_add(formed);
         self.work.responses = self
             .work
             .responses
@@ -623,10 +700,12 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         // least the (positive) threshold, so a zero never decides a test.
         let lo = c0.saturating_sub(n);
         let (tc0, tc1) = (c0.saturating_sub(lo), c1.saturating_sub(lo));
-        let resp = &self.resp;
-        let row = |r: usize| -> Option<&[Response; W]> {
+        let slots = &self.slots;
+        let radius = usize::from(self.cfg.radius);
+        // Response row `r` is in slot `(r + radius) % L` (packed).
+        let row = |r: usize| -> Option<&[Packed; W]> {
             if within(Some((r0, r1)), r) {
-                slot::<L>(r).and_then(|s| resp.get(s))
+                slot::<L>(r.saturating_add(radius)).and_then(|s| slots.get(s))
             } else {
                 None
             }
@@ -643,8 +722,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         };
         // D = max(column maxima of the n rows above, column maxima of the n
         // rows below - 1): `v > D` is `v > above` and `v >= below` at once.
-        let mut above: [&[Response]; L] = [&[]; L];
-        let mut below: [&[Response]; L] = [&[]; L];
+        let mut above: [&[Packed]; L] = [&[]; L];
+        let mut below: [&[Packed]; L] = [&[]; L];
         let (mut na, mut nb) = (0usize, 0usize);
         for r in j.saturating_sub(n)..j {
             if let (Some(src), Some(dst)) = (part(r), above.get_mut(na)) {
@@ -704,6 +783,7 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             // centre row go straight into the test: v > each of its taps.
             let [f0, f1, f2] = window_max(xa, w2, true);
             let fp: &[Response] = xa;
+            // Taps of `fp` hold responses, those of `cen` packed ones.
             // Columns `first ..= last` have every tap in the line (the
             // window's last tap `t - n + f2 <= tc1`); the others, past it,
             // are tested one at a time with the taps that remain.
@@ -741,7 +821,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
                 {
                     // v > x is x <= v - 1, i.e. not x > v - 1 (responses are
                     // >= -495720: v - 1 cannot wrap).
-                    let m = v.wrapping_sub(1);
+                    let (x3, x4, x5, x6) = (unpack(x3), unpack(x4), unpack(x5), unpack(x6));
+                    let m = unpack(v).wrapping_sub(1);
                     let fail = (t1 > m)
                         | (x0 > m)
                         | (x1 > m)
@@ -785,13 +866,13 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             *l = i;
         }
         for g in left.get(..n).unwrap_or(&[]).chunks(4) {
-            fold_taps(m, cen, g, |d, x| d.max(x).max(t1));
+            fold_taps(m, cen, g, |d, x| d.max(unpack(x)).max(t1));
         }
         // The pixels: v > M, LANES at a time; the rare hits one at a time.
         let cs = cen.get(first..).unwrap_or(&[]);
         let ms = m.get(first.saturating_sub(n)..).unwrap_or(&[]);
         for (b, (cc, mm)) in cs.chunks(LANES).zip(ms.chunks(LANES)).enumerate() {
-            let pass = |(&v, &x): (&Response, &Response)| v > x;
+            let pass = |(&v, &x): (&Packed, &Response)| unpack(v) > x;
             if cc.iter().zip(mm).fold(false, |h, p| h | pass(p)) {
                 let at = first
                     .saturating_add(b.saturating_mul(LANES))
@@ -802,6 +883,35 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             }
         }
     }
+}
+
+/// A box sum and a response in one word: `R * 2^12 + B` (`B` the box sum,
+/// `0..=2295 < 2^12`, `R` the response, `[-495720, 165240]`, so `R * 2^12`
+/// lies in `[-2030469120, 676823040]`, within `i32`).
+pub type Packed = i32;
+
+/// Bits of a [`Packed`] below the response.
+const BOX_BITS: u32 = 12;
+
+/// `e` with its response bits set to `v` (they are zero in `e`, which holds
+/// a box sum only: the `|` adds). `v` in `[-495720, 165240]`: the shift
+/// neither wraps nor drops a bit.
+#[inline(always)]
+fn pack(v: Response, e: Packed) -> Packed {
+    v.wrapping_shl(BOX_BITS) | e
+}
+
+/// The response of `e`: `floor(e / 2^12)` (an arithmetic shift), monotonic
+/// in `e`, so `unpack(max(a, b)) = max(unpack(a), unpack(b))`.
+#[inline(always)]
+fn unpack(e: Packed) -> Response {
+    e.wrapping_shr(BOX_BITS)
+}
+
+/// The box sum of `e`: its low 12 bits (`<= 2295`, exact in `u16`).
+#[inline(always)]
+fn unpack_box(e: Packed) -> BoxSum {
+    (e & 0xfff) as BoxSum
 }
 
 /// Offsets `(dx, dy)` of the 3x3 neighbourhood.
@@ -818,20 +928,17 @@ const LOCAL: [(isize, isize); 9] = [
 ];
 
 /// Columns computed together by the vectorised kernels.
-const LANES: usize = 32;
+const LANES: usize = 128;
 
-/// Columns per block of the response passes (three 16-bit accumulators of
-/// this many columns on the stack: 384 bytes).
-const BLOCK: usize = 64;
+/// Columns per block of the box and response passes (three 16-bit
+/// accumulators of this many columns on the stack: 768 bytes).
+const BLOCK: usize = 128;
 
 /// Largest ring and suppression radius a [`Detector`] takes.
 pub const MAX_RADIUS: usize = 32;
 
 /// Columns of a block's box-sum lines: the block and `MAX_RADIUS` on each side.
 const BOX_COLS: usize = BLOCK + 2 * MAX_RADIUS;
-
-/// Raw rows one response row reads: `2 MAX_RADIUS + 3` at most.
-const RAW_ROWS: usize = 2 * MAX_RADIUS + 3;
 
 /// Responses of the columns `t .. t + out.len()` of the lines (`out` at most
 /// [`BLOCK`] long), as whole-block passes over per-column accumulators.
@@ -910,13 +1017,13 @@ fn local_rows<'b>(local: &[&'b [BoxSum]; 9]) -> [[&'b [BoxSum]; 3]; 3] {
 
 /// 3x3 box sums of the three raw rows `src` into `dst`: `dst[k]` is the box
 /// sum centred on column `from + k` (columns `from - 1 ..= from + dst.len()`
-/// must lie in the rows; `dst` at most [`BOX_COLS`] long). A vertical pass
-/// (sums of three samples, into `vert`, reused by the caller's lines) then a
+/// must lie in the rows; `dst` at most [`BLOCK`] long). A vertical pass
+/// (sums of three samples, into `vert`, reused by the caller's blocks) then a
 /// horizontal one; sums of 9 samples are `<= 2295`, exact in `u16` (the
 /// saturating adds never saturate).
 fn box_line<'a>(
-    dst: &mut [BoxSum],
-    vert: &mut [BoxSum; BOX_COLS + 2],
+    dst: &mut [Packed],
+    vert: &mut [BoxSum; BLOCK + 2],
     src: &[&'a [Sample]],
     from: usize,
 ) {
@@ -936,25 +1043,27 @@ fn box_line<'a>(
     let v: &[BoxSum] = v;
     let (v1, v2) = (v.get(1..).unwrap_or(&[]), v.get(2..).unwrap_or(&[]));
     for (d, ((&x, &y), &z)) in dst.iter_mut().zip(v.iter().zip(v1).zip(v2)) {
-        *d = x.saturating_add(y).saturating_add(z);
+        *d = Packed::from(x.saturating_add(y).saturating_add(z));
     }
 }
 
 /// `dst = max(column maxima of above, column maxima of below - 1)` (0 where
 /// both are empty), by whole-line passes over groups of up to five rows;
-/// every line as long as `dst`. The lines hold responses (`>= -495720`):
-/// minus one cannot wrap.
-fn column_max(dst: &mut [Response], above: &[&[Response]], below: &[&[Response]]) {
+/// every line as long as `dst`. The lines hold packed responses: the maxima
+/// are taken on them and unpacked once ([`unpack`] is monotonic, so the
+/// unpacked maximum is the maximum of the responses); responses are
+/// `>= -495720`: minus one cannot wrap.
+fn column_max(dst: &mut [Response], above: &[&[Packed]], below: &[&[Packed]]) {
     let mut groups = above.chunks(5);
     match groups.next() {
-        Some(g) => fold_rows(dst, g, |_, x| x),
+        Some(g) => fold_rows(dst, g, |_, x| unpack(x)),
         None => dst.fill(0),
     }
     for g in groups {
-        fold_rows(dst, g, |d, x| d.max(x));
+        fold_rows(dst, g, |d, x| d.max(unpack(x)));
     }
     for g in below.chunks(5) {
-        fold_rows(dst, g, |d, x| d.max(x.wrapping_sub(1)));
+        fold_rows(dst, g, |d, x| d.max(unpack(x).wrapping_sub(1)));
     }
 }
 
@@ -1106,30 +1215,30 @@ fn fold_in_place(a: &mut [Response], offs: &[usize]) {
     }
 }
 
-/// The suppression test of column `t` of the centre line `cen` (index `t`,
+/// The suppression test of column `t` of the (packed) centre line `cen` (index `t`,
 /// valid columns `tc0 ..= tc1`) against `m`, the maximum of the threshold
 /// minus one and the window of the rows above and below: `v > m`, `v` larger
 /// than its `n` left neighbours and not smaller than its `n` right ones.
-fn passes(cen: &[Response], t: usize, n: usize, tc0: usize, tc1: usize, m: Response) -> bool {
-    let v = cen.get(t).copied().unwrap_or(0);
+fn passes(cen: &[Packed], t: usize, n: usize, tc0: usize, tc1: usize, m: Response) -> bool {
+    let v = cen.get(t).copied().map_or(0, unpack);
     let left = cen
         .get(t.saturating_sub(n).max(tc0)..t)
         .unwrap_or(&[])
         .iter()
-        .fold(0, |a: Response, &x| a.max(x));
+        .fold(0, |a: Response, &x| a.max(unpack(x)));
     let right = cen
         .get(t.saturating_add(1)..=t.saturating_add(n).min(tc1))
         .unwrap_or(&[])
         .iter()
-        .fold(0, |a: Response, &x| a.max(x));
+        .fold(0, |a: Response, &x| a.max(unpack(x)));
     v > m && v > left && v >= right
 }
 
 /// What the candidate of a confirmed pixel of row `j` is made from.
 struct Confirm<'a, const W: usize> {
-    centre: &'a [Response; W],
-    up: Option<&'a [Response; W]>,
-    down: Option<&'a [Response; W]>,
+    centre: &'a [Packed; W],
+    up: Option<&'a [Packed; W]>,
+    down: Option<&'a [Packed; W]>,
     c0: usize,
     c1: usize,
     j: usize,
@@ -1148,9 +1257,9 @@ impl<const W: usize> Confirm<'_, W> {
             col.filter(|c| (self.c0..=self.c1).contains(c))
                 .and_then(|c| self.centre.get(c))
                 .copied()
-                .unwrap_or(0)
+                .map_or(0, unpack)
         };
-        let vert = |r: Option<&[Response; W]>| r.and_then(|r| r.get(i)).copied().unwrap_or(0);
+        let vert = |r: Option<&[Packed; W]>| r.and_then(|r| r.get(i)).copied().map_or(0, unpack);
         let v = h(Some(i));
         let cand = Candidate {
             x: coord(i, peak(h(i.checked_sub(1)), v, h(i.checked_add(1)))),

@@ -40,9 +40,9 @@
 //!
 //! # RAM
 //! [`Pipeline::RAM_BYTES`]: the ring (`W x H` bytes), the detector's line
-//! buffers ([`line_buffer_bytes`]: its responses and one scratch line; it
-//! reads its raw rows from the ring and forms its box sums per block on the
-//! stack, so nothing the ring holds is stored twice) and candidate list, the
+//! buffers ([`line_buffer_bytes`]: its box-sum rows and responses, packed
+//! two to a word, and one scratch line; it reads its raw rows from the ring,
+//! so nothing the ring holds is stored twice) and candidate list, the
 //! grid window and the list of accepted centres. For 640x480 frames and
 //! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 130,784 bytes
 //! (ring 103,688, detector 23,720 of which line buffers 20,480, grid window
@@ -323,7 +323,7 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         }
         // The detector reads its raw rows from the ring (it keeps no copy):
         // the row goes into the ring first. Neither can fail now (length and
-        // height checked; the ring holds the detector's `2r + 3` rows).
+        // height checked; the ring holds the detector's 3 rows).
         self.ring.push(row)?;
         self.detector.push_row(&self.ring)?;
         self.stats.rows = self.stats.rows.saturating_add(1);

@@ -45,7 +45,7 @@ fn d_min() -> Length {
 fn run_detector(det: &mut Det, img: &Gray8) {
     det.reset();
     // The detector reads its raw rows from a ring (the pipeline's, here one
-    // of its own with room for the `2r + 3` rows it reads).
+    // of its own with room for the 3 rows it reads).
     let mut ring = Box::new(RowRing::<W, 16>::new(img.width as u16).expect("width"));
     for row in img.data.chunks(img.width) {
         ring.push(row).expect("row");
@@ -202,8 +202,8 @@ fn exact_ties_and_threshold_hits_are_accounted_for() {
 fn detector_work_does_not_depend_on_the_pixels() {
     let mut det = new_detector();
     let bound = DetectWork::bound(W as u16, H as u16, det.config());
-    // Per row: 9 box rows over 630 columns and 4 on each side of 10 blocks.
-    assert_eq!(bound.box_sums, 9 * (630 + 8 * 10) * 470);
+    // Each box sum a ring reads once: columns and rows 1 ..= 638 / 478.
+    assert_eq!(bound.box_sums, 638 * 478);
     assert_eq!(bound.responses, (640 - 10) * (480 - 10));
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let noise = Gray8 {

@@ -65,7 +65,7 @@ fn bench_detect(c: &mut Criterion) {
     // About 53 KB of line buffers and candidates: on the heap.
     let mut det: Box<Detector<640, 9, 1000>> =
         Box::new(Detector::new(640, 480, fcfg).expect("the detector takes 640x480"));
-    // Its raw rows: a ring of 16 rows (the `2r + 3 = 11` it reads), as the
+    // Its raw rows: a ring of 16 rows (it reads the last 3), as the
     // pipeline's ring provides them.
     let mut ring: Box<Ring> = Box::new(Ring::new(640).expect("640 wide"));
     let run_fixed = |det: &mut Detector<640, 9, 1000>, ring: &mut Ring| {
