@@ -50,15 +50,16 @@
 //!
 //! # Packed lines
 //! Box row `b` and response row `b - r` share slot `b % L` ([`Packed`]:
-//! `R * 2^12 + B`, the box sum in the low 12 bits), both written at the
-//! arrival of row `b + 1`. Box row `b` is last read by the responses of row
-//! `b + r` (at the arrival of row `b + 2r + 1`), response row `b - r` by the
-//! suppression of row `b - r + n` (at the arrival of row `b + 2n + 1`, the
-//! flush of the last row reading no later row); the slot is rewritten at
-//! the arrival of row `b + L + 1`, after both, as `L >= 2 max(r, n) + 1`.
+//! `R * 2^12 + (B ^ 2^11)`, the box sum in the low 12 bits), both written
+//! at the arrival of row `b + 1`. Box row `b` is last read by the responses
+//! of row `b + r` (at the arrival of row `b + 2r + 1`), response row `b - r`
+//! by the suppression of row `b - r + n` (at the arrival of row `b + 2n +
+//! 1`, the flush of the last row reading no later row); the slot is
+//! rewritten at the arrival of row `b + L + 1`, after both, as `L >= 2
+//! max(r, n) + 1`.
 //! As `floor(e / 2^12) = R` is monotonic in `e`, the suppression takes its
 //! maxima on packed words and unpacks once (an arithmetic shift); the
-//! responses unpack the box sums (a mask).
+//! responses unpack the box sums (a sign extension and an add).
 //!
 //! # Non-maximum suppression
 //! A pixel is a candidate when its response is at least the threshold, larger
@@ -563,7 +564,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     /// Box row `b` (`1 ..= h - 2`; `raw` its raw rows `b - 1 ..= b + 1`) into
     /// slot `b % L`, its response bits zero: columns `1 ..= w - 2` (the ones
     /// a ring reads), by blocks of [`BLOCK`] (a vertical 3-tap pass into a
-    /// stack line, then a horizontal one), and 0 in columns 0 and `w - 1`.
+    /// stack line, then a horizontal one), and a box sum of 0 in columns 0
+    /// and `w - 1` (never read).
     fn box_row(&mut self, b: usize, raw: &[&[Sample]; 3]) {
         let w = usize::from(self.width);
         let Some(line) = slot::<L>(b)
@@ -576,11 +578,11 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         let Some((first, rest)) = line.split_first_mut() else {
             return;
         };
-        *first = 0;
+        *first = box_bits(0);
         let Some((last, inner)) = rest.split_last_mut() else {
             return;
         };
-        *last = 0;
+        *last = box_bits(0);
         let mut vert = [0 as BoxSum; BLOCK + 2];
         let mut from = 1usize;
         for block in inner.chunks_mut(BLOCK) {
@@ -885,10 +887,20 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     }
 }
 
-/// A box sum and a response in one word: `R * 2^12 + B` (`B` the box sum,
-/// `0..=2295 < 2^12`, `R` the response, `[-495720, 165240]`, so `R * 2^12`
-/// lies in `[-2030469120, 676823040]`, within `i32`).
+/// A box sum and a response in one word: `R * 2^12 + (B ^ 2^11)` (`B` the
+/// box sum, `0..=2295 < 2^12`, its bit 11 flipped: still `0..2^12`; `R` the
+/// response, `[-495720, 165240]`, so `R * 2^12` lies in `[-2030469120,
+/// 676823040]`, within `i32`). The flip makes the low 12 bits, read as a
+/// signed 12-bit number, `B - 2^11`, which the detector narrows to 16 bits
+/// with a saturating pack (one instruction per 8 on SSE2) instead of a
+/// shuffle.
 pub type Packed = i32;
+
+/// The low 12 bits of a [`Packed`] of box sum `b` (`<= 2295`).
+#[inline(always)]
+const fn box_bits(b: BoxSum) -> Packed {
+    (b ^ 0x800) as Packed
+}
 
 /// Bits of a [`Packed`] below the response.
 const BOX_BITS: u32 = 12;
@@ -908,10 +920,15 @@ fn unpack(e: Packed) -> Response {
     e.wrapping_shr(BOX_BITS)
 }
 
-/// The box sum of `e`: its low 12 bits (`<= 2295`, exact in `u16`).
+/// The box sum of `e`: its low 12 bits `x = B ^ 2^11` sign-extended are
+/// `B - 2^11` (for `B < 2^11`, `x = B + 2^11` reads as `B + 2^11 - 2^12`;
+/// else `x = B - 2^11`), in `[-2048, 247]`, exact in `i16`; plus `2^11`
+/// (no wrap: `B` in `0..=2295`).
 #[inline(always)]
 fn unpack_box(e: Packed) -> BoxSum {
-    (e & 0xfff) as BoxSum
+    let low = e.wrapping_shl(20).wrapping_shr(20);
+    // In [-2048, 2047]: the cast keeps it.
+    (low as i16).wrapping_add(0x800) as BoxSum
 }
 
 /// Offsets `(dx, dy)` of the 3x3 neighbourhood.
@@ -1043,7 +1060,7 @@ fn box_line<'a>(
     let v: &[BoxSum] = v;
     let (v1, v2) = (v.get(1..).unwrap_or(&[]), v.get(2..).unwrap_or(&[]));
     for (d, ((&x, &y), &z)) in dst.iter_mut().zip(v.iter().zip(v1).zip(v2)) {
-        *d = Packed::from(x.saturating_add(y).saturating_add(z));
+        *d = box_bits(x.saturating_add(y).saturating_add(z));
     }
 }
 
