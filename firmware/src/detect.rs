@@ -42,25 +42,25 @@
 //! the box sums of the new box row by blocks of `BLOCK` (128) columns, a
 //! vertical and a horizontal 3-tap pass over its three raw rows (its columns
 //! `1 ..= w - 2` are all interior: no clamp); the responses by blocks of
-//! `BLOCK` columns, the block's `2r + 1` box-sum lines (and `r` columns on
-//! each side) unpacked to 16 bits on the stack, one pass over the 25 shifted
-//! box-sum lines accumulating `SR - DR` (as maxima, see `responses`), the
-//! ring sum and the local sum, exact in 16 bits, then one pass to `R9` in
-//! `i32`; the suppression as described below. Counters are added per row.
+//! `BLOCK` columns straight from the stored box-sum rows, one pass over the
+//! 25 shifted box-sum lines (each masked to its 12 box-sum bits) accumulating
+//! `SR - DR` (as maxima, see `responses`), the ring sum and the local sum,
+//! exact in 16 bits, then one pass to `R9` in `i32`; the suppression as
+//! described below. Counters are added per row.
 //!
-//! # Packed lines
-//! Box row `b` and response row `b - r` share slot `b % L` ([`Packed`]:
-//! `R * 2^12 + (B ^ 2^11)`, the box sum in the low 12 bits), both written
-//! at the arrival of row `b + 1`. Box row `b` is last read by the responses
-//! of row `b + r` (at the arrival of row `b + 2r + 1`), response row `b - r`
-//! by the suppression of row `b - r + n` (at the arrival of row `b + 2n +
-//! 1`, the flush of the last row reading no later row); the slot is
-//! rewritten at the arrival of row `b + L + 1`, after both, as `L >= 2
-//! max(r, n) + 1`.
-//! As `floor(e / 2^12) = R` is monotonic in `e`, the suppression takes its
-//! maxima on packed words and unpacks once (an arithmetic shift); the
-//! responses unpack the box sums (a sign extension and an add).
-//!
+//! # Line slots
+//! Slot `b % L` holds box row `b` (`boxes`, 12 bits of each `u16`) and
+//! response row `b - r`, biased to 20 unsigned bits (`R + 2^19`,
+//! [`RESPONSE_BIAS`]): its low 16 bits in `lows`, its top 4 in the top bits
+//! of the `boxes` word. Both are written at the arrival of row `b + 1`.
+//! Box row `b` is last read by the responses of row `b + r` (at the arrival
+//! of row `b + 2r + 1`), response row `b - r` by the suppression of row `b -
+//! r + n` (at the arrival of row `b + 2n + 1`, the flush of the last row
+//! reading no later row); the slot is rewritten at the arrival of row `b +
+//! L + 1`, after both, as `L >= 2 max(r, n) + 1`. The biased response is
+//! monotonic in `R`, so the suppression takes its column maxima on the
+//! biased words and unbiases once.
+
 //! # Non-maximum suppression
 //! A pixel is a candidate when its response is at least the threshold, larger
 //! than every response before it in raster order within the `(2n+1)^2`
@@ -92,23 +92,23 @@
 //! are tested one at a time on `D` before step 2.
 //!
 //! # RAM (line buffers)
-//! `W * (4 L + 4)` bytes for `Detector<W, L, CAP>`: `L` slots of packed box
-//! sums and responses (`i32`, see above) and one `i32` scratch line of the
-//! suppression (its window passes widen in place). `L = 2 max(r, n) + 1`
-//! ([`DetectConfig::lines`]). Plus `CAP` candidates of 12 bytes. See
-//! [`line_buffer_bytes`]. The raw rows are not copied: [`Detector::push_row`]
-//! reads the 3 it needs from a [`RowSource`] (the pipeline's ring).
+//! `W * (4 L + 4)` bytes for `Detector<W, L, CAP>`: `L` slots of a box-sum
+//! row and a response row (two `u16` lines, see above) and one `i32`
+//! scratch line of the suppression (its window passes widen in place). `L =
+//! 2 max(r, n) + 1` ([`DetectConfig::lines`]). Plus `CAP` candidates of 12
+//! bytes. See [`line_buffer_bytes`]. The raw rows are not copied:
+//! [`Detector::push_row`] reads the 3 it needs from a [`RowSource`] (the
+//! pipeline's ring).
 //!
 //! # Stack
-//! During [`Detector::push_row`] only, fixed by the build (`L`, not the
-//! pixels): the unpacked box-sum lines of a block (`L` lines of 192 `u16`:
-//! `384 L` bytes, 2,688 for `L = 7`, 3,456 for `L = 9`), its responses (512
-//! bytes), the box pass's vertical sums (260 bytes), the response passes'
-//! three `u16` accumulators (768 bytes), the in-place passes' chunk (516
-//! bytes) and the suppression test's flags (512 bytes), plus the per-row
-//! tables of ring positions (400 bytes) and the suppression's `2 L` row
-//! references: under 7.5 KiB for `L = 9` on a 64-bit host, less on a 32-bit
-//! MCU (half-size references and indices).
+//! During [`Detector::push_row`] only, fixed by the build (`W`, `L`, not the
+//! pixels), the larger of: the response passes' block (its responses, 512
+//! bytes, three `u16` accumulators, 768 bytes, and the per-row tables of
+//! ring positions, 400 bytes), the box pass's vertical sums (260 bytes), and
+//! the suppression's unbiased centre row (`4 W` bytes: 2,560 for `W =
+//! 640`), test flags (512 bytes), in-place passes' chunk (516 bytes) and `2
+//! L` row references: about 4 KiB for `Detector<640, 9, _>` on a 64-bit
+//! host, less on a 32-bit MCU.
 
 use heapless::Vec;
 
@@ -245,8 +245,9 @@ impl DetectWork {
 }
 
 /// Bytes of line buffers a `Detector<W, L, _>` holds: `W * (4 L + 4)` (`L`
-/// slots of a box-sum row and a response row packed in `i32`, and one `i32`
-/// scratch line; the raw rows are read from the caller's [`RowSource`]).
+/// slots of a box-sum row and a response row, two `u16` lines, and one
+/// `i32` scratch line; the raw rows are read from the caller's
+/// [`RowSource`]).
 pub const fn line_buffer_bytes(w: usize, lines: usize) -> usize {
     let per_column = lines.saturating_mul(4).saturating_add(4);
     w.saturating_mul(per_column)
@@ -257,8 +258,7 @@ pub const fn line_buffer_bytes(w: usize, lines: usize) -> usize {
 ///
 /// # Work bound
 /// Per row pushed: `width - 2` box sums (6 adds each; none in frames too
-/// small for a response), the unpacking of `2r + 1` box-sum lines of
-/// `width - 2` columns and `2r` more per block of 128; for rows `r+1..=h-r-2`,
+/// small for a response); for rows `r+1..=h-r-2`,
 /// `width - 2r - 2` responses (25 box-sum reads, 13 absolute values, about 50
 /// adds and 4 multiplies each) and, `n` rows later, as many suppression tests
 /// (per column about `2n + 1` maxima for `D`, `2 ceil(log3(2n + 1))` for its
@@ -274,9 +274,11 @@ pub struct Detector<const W: usize, const L: usize, const CAP: usize> {
     height: u16,
     /// `(dx, dy)` of ring samples `0..8`; sample `k + 8` lies at `(-dx, -dy)`.
     pairs: [(isize, isize); 8],
-    /// Box-sum row `b` and response row `b - r`, packed ([`pack`]), in slot
-    /// `b % L`.
-    slots: [[Packed; W]; L],
+    /// Box-sum row `b` in slot `b % L` (its low 12 bits), below the top 4
+    /// bits of the biased response row `b - r` ([`RESPONSE_BIAS`]).
+    boxes: [[BoxSum; W]; L],
+    /// The low 16 bits of the biased response row `b - r`, slot `b % L`.
+    lows: [[u16; W]; L],
     /// Scratch line of the suppression (window maxima, widened in place).
     scratch: [Response; W],
     /// Rows pushed since the last reset.
@@ -419,7 +421,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             width,
             height,
             pairs: ring_pairs(cfg.radius),
-            slots: [[0; W]; L],
+            boxes: [[0; W]; L],
+            lows: [[0; W]; L],
             scratch: [0; W],
             rows: 0,
             candidates: Vec::new(),
@@ -569,7 +572,7 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     fn box_row(&mut self, b: usize, raw: &[&[Sample]; 3]) {
         let w = usize::from(self.width);
         let Some(line) = slot::<L>(b)
-            .and_then(|s| self.slots.get_mut(s))
+            .and_then(|s| self.boxes.get_mut(s))
             .and_then(|o| o.get_mut(..w))
         else {
             return;
@@ -578,11 +581,11 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         let Some((first, rest)) = line.split_first_mut() else {
             return;
         };
-        *first = box_bits(0);
+        *first = 0;
         let Some((last, inner)) = rest.split_last_mut() else {
             return;
         };
-        *last = box_bits(0);
+        *last = 0;
         let mut vert = [0 as BoxSum; BLOCK + 2];
         let mut from = 1usize;
         for block in inner.chunks_mut(BLOCK) {
@@ -594,25 +597,28 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     }
 
     /// Responses of row `c` (a valid row: box rows `c - r ..= c + r` are in
-    /// their slots), into the response bits of slot `(c + r) % L` (box row
-    /// `c + r`, formed in this push: its response bits are zero, and stay
-    /// zero in the columns of the row where the ring does not fit). By blocks of
-    /// [`BLOCK`] columns: the box sums of the block's columns `± r` are
-    /// unpacked from the slots into a stack buffer, then the responses.
+    /// their slots), biased ([`RESPONSE_BIAS`]), into slot `(c + r) % L`:
+    /// the low 16 bits into `lows`, the top 4 into the top bits of box row
+    /// `c + r` (formed in this push: they are zero). By blocks of [`BLOCK`]
+    /// columns, straight from the box-sum rows (the kernel masks the box
+    /// sums out). The columns of the row where the ring does not fit get
+    /// `lows` 0, i.e. a response of `-2^19`: below the threshold, it never
+    /// decides a suppression test (the reference's zero would not either).
     fn response_row(&mut self, c: usize) {
         let Some((c0, c1)) = self.valid_cols() else {
             return;
         };
+        let w = usize::from(self.width);
         let r = usize::from(self.cfg.radius);
         let m = c1.saturating_sub(c0).saturating_add(1);
-        // Where the ring samples and the 3x3 neighbourhood lie in the block's
-        // box-sum lines: `(line, column offset)` of `(dx, dy)` from the
-        // centre, `(r + dy, r + dx)` (`|dx|, |dy| <= r`: never negative, the
-        // `unwrap_or` never taken), once per row.
+        // Where the ring samples and the 3x3 neighbourhood lie: `(slot,
+        // column)` of `(dx, dy)` from the centre `(c0, c)`, box row `c + dy`
+        // in slot `(c + dy) % L` from column `c0 + dx` (`|dx|, |dy| <= r <
+        // c0, c`: never negative, the `unwrap_or` never taken), once per row.
         let at = |(dx, dy): (isize, isize)| {
             (
-                r.checked_add_signed(dy).unwrap_or(0),
-                r.checked_add_signed(dx).unwrap_or(0),
+                slot::<L>(c.checked_add_signed(dy).unwrap_or(0)).unwrap_or(0),
+                c0.checked_add_signed(dx).unwrap_or(0),
             )
         };
         let neg = |(dx, dy): (isize, isize)| (dx.saturating_neg(), dy.saturating_neg());
@@ -629,30 +635,21 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         for (d, &o) in local_at.iter_mut().zip(LOCAL.iter()) {
             *d = at(o);
         }
-        let mut boxes = [[0 as BoxSum; BOX_COLS]; L];
+        let Some(out_slot) = slot::<L>(c.saturating_add(r)) else {
+            return;
+        };
         let mut out = [0 as Response; BLOCK];
         let mut t = 0usize;
         while t < m {
             let len = m.saturating_sub(t).min(BLOCK);
-            let span = len.saturating_add(r.saturating_mul(2));
-            // Box columns `c0 + t - r ..` (at least 1: `c0 = r + 1`), `span`
-            // of them (the last is `c0 + t + len - 1 + r <= c1 + r = w - 2`).
-            let from = c0.saturating_add(t).saturating_sub(r);
-            let rows = c.saturating_sub(r)..=c.saturating_add(r);
-            for (dst, b) in boxes.iter_mut().zip(rows) {
-                let src = slot::<L>(b)
-                    .and_then(|s| self.slots.get(s))
-                    .and_then(|row| row.get(from..from.saturating_add(span)))
-                    .unwrap_or(&[]);
-                for (d, &e) in dst.iter_mut().zip(src) {
-                    *d = unpack_box(e);
-                }
-            }
+            let boxes = &self.boxes;
             // The box-sum line at `(dx, dy)` from the ring centre: box row
-            // `c + dy` from column `c0 + t + dx`, `len` long.
-            let line = |(i, a): (usize, usize)| -> &[BoxSum] {
+            // `c + dy` from column `c0 + t + dx`, `len` long (the last
+            // column read is `c1 + r = w - 2`).
+            let line = |(s, a): (usize, usize)| -> &[BoxSum] {
+                let a = a.saturating_add(t);
                 boxes
-                    .get(i)
+                    .get(s)
                     .and_then(|row| row.get(a..a.saturating_add(len)))
                     .unwrap_or(&[])
             };
@@ -669,14 +666,33 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             let out = out.get_mut(..len).unwrap_or(&mut []);
             responses(&ring, &local, 0, out);
             let at = c0.saturating_add(t);
-            let dst = slot::<L>(c.saturating_add(r))
-                .and_then(|s| self.slots.get_mut(s))
-                .and_then(|row| row.get_mut(at..at.saturating_add(len)))
+            let to = at.saturating_add(len);
+            let lo = self
+                .lows
+                .get_mut(out_slot)
+                .and_then(|row| row.get_mut(at..to))
                 .unwrap_or(&mut []);
-            for (d, &v) in dst.iter_mut().zip(out.iter()) {
-                *d = pack(v, *d);
+            let hi = self
+                .boxes
+                .get_mut(out_slot)
+                .and_then(|row| row.get_mut(at..to))
+                .unwrap_or(&mut []);
+            for ((l, h), &v) in lo.iter_mut().zip(hi.iter_mut()).zip(out.iter()) {
+                // v in [-495720, 165240]: u in [28568, 689528] < 2^20.
+                let u = v.wrapping_add(RESPONSE_BIAS);
+                *l = u as u16;
+                *h |= (u.wrapping_shr(16) as BoxSum).wrapping_shl(12);
             }
             t = t.saturating_add(BLOCK);
+        }
+        if let Some(row) = self.lows.get_mut(out_slot) {
+            let (head, tail) = (c0, c1.saturating_add(1));
+            if let Some(x) = row.get_mut(..head) {
+                x.fill(0);
+            }
+            if let Some(x) = row.get_mut(tail..w) {
+                x.fill(0);
+            }
         }
         self.work.responses = self
             .work
@@ -697,25 +713,37 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             .nms_tests
             .saturating_add(u32::try_from(count).unwrap_or(u32::MAX));
         // Every line below covers columns `lo ..= c1`, index `col - lo`. The
-        // response rows are zero in the columns `lo .. c0` (`response_row`),
-        // which is the same as leaving those columns out: a candidate is at
-        // least the (positive) threshold, so a zero never decides a test.
+        // response rows hold `-2^19` in the columns `lo .. c0`
+        // (`response_row`), which is the same as leaving those columns out: a
+        // candidate is at least the (positive) threshold, so a value below
+        // it never decides a test.
         let lo = c0.saturating_sub(n);
         let (tc0, tc1) = (c0.saturating_sub(lo), c1.saturating_sub(lo));
-        let slots = &self.slots;
+        let (boxes, lows) = (&self.boxes, &self.lows);
         let radius = usize::from(self.cfg.radius);
-        // Response row `r` is in slot `(r + radius) % L` (packed).
-        let row = |r: usize| -> Option<&[Packed; W]> {
+        // Response row `r` is in slot `(r + radius) % L` (biased, split).
+        let row = |r: usize| -> Option<Split<'_, W>> {
             if within(Some((r0, r1)), r) {
-                slot::<L>(r.saturating_add(radius)).and_then(|s| slots.get(s))
+                let s = slot::<L>(r.saturating_add(radius))?;
+                Some((lows.get(s)?, boxes.get(s)?))
             } else {
                 None
             }
         };
-        let part = |r: usize| row(r).and_then(|x| x.get(lo..=c1));
-        let Some(centre) = row(j) else {
+        let part = |r: usize| -> Option<Pair<'_>> {
+            let (l, h) = row(r)?;
+            Some((l.get(lo..=c1)?, h.get(lo..=c1)?))
+        };
+        let Some((cl, ch)) = part(j) else {
             return;
         };
+        // The centre row's responses, on the stack (4 W bytes).
+        let mut centre = [0 as Response; W];
+        let cdst = centre.get_mut(lo..=c1).unwrap_or(&mut []);
+        for (d, k) in cdst.iter_mut().zip(keys((cl, ch))) {
+            *d = k.wrapping_sub(RESPONSE_BIAS);
+        }
+        let centre = &centre;
         let cen = centre.get(lo..=c1).unwrap_or(&[]);
         let up = j.checked_sub(1).and_then(row);
         let down = j.checked_add(1).and_then(row);
@@ -724,8 +752,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         };
         // D = max(column maxima of the n rows above, column maxima of the n
         // rows below - 1): `v > D` is `v > above` and `v >= below` at once.
-        let mut above: [&[Packed]; L] = [&[]; L];
-        let mut below: [&[Packed]; L] = [&[]; L];
+        let mut above: [Pair<'_>; L] = [(&[], &[]); L];
+        let mut below: [Pair<'_>; L] = [(&[], &[]); L];
         let (mut na, mut nb) = (0usize, 0usize);
         for r in j.saturating_sub(n)..j {
             if let (Some(src), Some(dst)) = (part(r), above.get_mut(na)) {
@@ -785,7 +813,6 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             // centre row go straight into the test: v > each of its taps.
             let [f0, f1, f2] = window_max(xa, w2, true);
             let fp: &[Response] = xa;
-            // Taps of `fp` hold responses, those of `cen` packed ones.
             // Columns `first ..= last` have every tap in the line (the
             // window's last tap `t - n + f2 <= tc1`); the others, past it,
             // are tested one at a time with the taps that remain.
@@ -823,8 +850,7 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
                 {
                     // v > x is x <= v - 1, i.e. not x > v - 1 (responses are
                     // >= -495720: v - 1 cannot wrap).
-                    let (x3, x4, x5, x6) = (unpack(x3), unpack(x4), unpack(x5), unpack(x6));
-                    let m = unpack(v).wrapping_sub(1);
+                    let m = v.wrapping_sub(1);
                     let fail = (t1 > m)
                         | (x0 > m)
                         | (x1 > m)
@@ -868,13 +894,13 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             *l = i;
         }
         for g in left.get(..n).unwrap_or(&[]).chunks(4) {
-            fold_taps(m, cen, g, |d, x| d.max(unpack(x)).max(t1));
+            fold_taps(m, cen, g, |d, x| d.max(x).max(t1));
         }
         // The pixels: v > M, LANES at a time; the rare hits one at a time.
         let cs = cen.get(first..).unwrap_or(&[]);
         let ms = m.get(first.saturating_sub(n)..).unwrap_or(&[]);
         for (b, (cc, mm)) in cs.chunks(LANES).zip(ms.chunks(LANES)).enumerate() {
-            let pass = |(&v, &x): (&Packed, &Response)| unpack(v) > x;
+            let pass = |(&v, &x): (&Response, &Response)| v > x;
             if cc.iter().zip(mm).fold(false, |h, p| h | pass(p)) {
                 let at = first
                     .saturating_add(b.saturating_mul(LANES))
@@ -887,48 +913,30 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     }
 }
 
-/// A box sum and a response in one word: `R * 2^12 + (B ^ 2^11)` (`B` the
-/// box sum, `0..=2295 < 2^12`, its bit 11 flipped: still `0..2^12`; `R` the
-/// response, `[-495720, 165240]`, so `R * 2^12` lies in `[-2030469120,
-/// 676823040]`, within `i32`). The flip makes the low 12 bits, read as a
-/// signed 12-bit number, `B - 2^11`, which the detector narrows to 16 bits
-/// with a saturating pack (one instruction per 8 on SSE2) instead of a
-/// shuffle.
-pub type Packed = i32;
+/// Added to a response to store it as a 20-bit unsigned number: `R + 2^19`
+/// lies in `[28568, 689528]` (`R` in `[-495720, 165240]`).
+pub const RESPONSE_BIAS: Response = 1 << 19;
 
-/// The low 12 bits of a [`Packed`] of box sum `b` (`<= 2295`).
+/// The box-sum bits of a `boxes` word (box sums `<= 2295 < 2^12`).
+const BOX_MASK: BoxSum = 0x0fff;
+
+/// A stored response row: its `lows` and `boxes` slots.
+type Split<'a, const W: usize> = (&'a [u16; W], &'a [BoxSum; W]);
+
+/// Columns of a stored response row: `lows` and `boxes` words.
+type Pair<'a> = (&'a [u16], &'a [BoxSum]);
+
+/// The biased response of a `lows` word `lo` and a `boxes` word `hi`: `(hi
+/// >> 12) * 2^16 + lo`, in `[0, 2^20)`, monotonic in the response.
 #[inline(always)]
-const fn box_bits(b: BoxSum) -> Packed {
-    (b ^ 0x800) as Packed
+fn key(lo: u16, hi: BoxSum) -> Response {
+    (Response::from(hi >> 12).wrapping_shl(16)) | Response::from(lo)
 }
 
-/// Bits of a [`Packed`] below the response.
-const BOX_BITS: u32 = 12;
-
-/// `e` with its response bits set to `v` (they are zero in `e`, which holds
-/// a box sum only: the `|` adds). `v` in `[-495720, 165240]`: the shift
-/// neither wraps nor drops a bit.
+/// The biased responses of a stored row's columns.
 #[inline(always)]
-fn pack(v: Response, e: Packed) -> Packed {
-    v.wrapping_shl(BOX_BITS) | e
-}
-
-/// The response of `e`: `floor(e / 2^12)` (an arithmetic shift), monotonic
-/// in `e`, so `unpack(max(a, b)) = max(unpack(a), unpack(b))`.
-#[inline(always)]
-fn unpack(e: Packed) -> Response {
-    e.wrapping_shr(BOX_BITS)
-}
-
-/// The box sum of `e`: its low 12 bits `x = B ^ 2^11` sign-extended are
-/// `B - 2^11` (for `B < 2^11`, `x = B + 2^11` reads as `B + 2^11 - 2^12`;
-/// else `x = B - 2^11`), in `[-2048, 247]`, exact in `i16`; plus `2^11`
-/// (no wrap: `B` in `0..=2295`).
-#[inline(always)]
-fn unpack_box(e: Packed) -> BoxSum {
-    let low = e.wrapping_shl(20).wrapping_shr(20);
-    // In [-2048, 2047]: the cast keeps it.
-    (low as i16).wrapping_add(0x800) as BoxSum
+fn keys<'a>(p: Pair<'a>) -> impl Iterator<Item = Response> + 'a {
+    p.0.iter().zip(p.1).map(|(&l, &h)| key(l, h))
 }
 
 /// Offsets `(dx, dy)` of the 3x3 neighbourhood.
@@ -953,9 +961,6 @@ const BLOCK: usize = 128;
 
 /// Largest ring and suppression radius a [`Detector`] takes.
 pub const MAX_RADIUS: usize = 32;
-
-/// Columns of a block's box-sum lines: the block and `MAX_RADIUS` on each side.
-const BOX_COLS: usize = BLOCK + 2 * MAX_RADIUS;
 
 /// Responses of the columns `t .. t + out.len()` of the lines (`out` at most
 /// [`BLOCK`] long), as whole-block passes over per-column accumulators.
@@ -1001,7 +1006,12 @@ fn responses<'a>(
         let (mut h, mut u) = (0i16, 0u16);
         for (((&a0, &b0), &a4), &b4) in [q0, q1, q2, q3] {
             // Box sums are below 2^15: exact as i16.
-            let (a0, b0, a4, b4) = (a0 as i16, b0 as i16, a4 as i16, b4 as i16);
+            let (a0, b0, a4, b4) = (
+                (a0 & BOX_MASK) as i16,
+                (b0 & BOX_MASK) as i16,
+                (a4 & BOX_MASK) as i16,
+                (b4 & BOX_MASK) as i16,
+            );
             let (p0, p4) = (a0.saturating_add(b0), a4.saturating_add(b4));
             h = h
                 .saturating_add(p0.max(p4))
@@ -1012,7 +1022,10 @@ fn responses<'a>(
         }
         let mut l = 0u16;
         for ((&x, &y), &z) in [l0, l1, l2] {
-            l = l.saturating_add(x).saturating_add(y).saturating_add(z);
+            l = l
+                .saturating_add(x & BOX_MASK)
+                .saturating_add(y & BOX_MASK)
+                .saturating_add(z & BOX_MASK);
         }
         (*half, *sum, *loc) = (h, u, l);
     }
@@ -1039,7 +1052,7 @@ fn local_rows<'b>(local: &[&'b [BoxSum]; 9]) -> [[&'b [BoxSum]; 3]; 3] {
 /// horizontal one; sums of 9 samples are `<= 2295`, exact in `u16` (the
 /// saturating adds never saturate).
 fn box_line<'a>(
-    dst: &mut [Packed],
+    dst: &mut [BoxSum],
     vert: &mut [BoxSum; BLOCK + 2],
     src: &[&'a [Sample]],
     from: usize,
@@ -1060,61 +1073,59 @@ fn box_line<'a>(
     let v: &[BoxSum] = v;
     let (v1, v2) = (v.get(1..).unwrap_or(&[]), v.get(2..).unwrap_or(&[]));
     for (d, ((&x, &y), &z)) in dst.iter_mut().zip(v.iter().zip(v1).zip(v2)) {
-        *d = box_bits(x.saturating_add(y).saturating_add(z));
+        *d = x.saturating_add(y).saturating_add(z);
     }
 }
 
 /// `dst = max(column maxima of above, column maxima of below - 1)` (0 where
 /// both are empty), by whole-line passes over groups of up to five rows;
-/// every line as long as `dst`. The lines hold packed responses: the maxima
-/// are taken on them and unpacked once ([`unpack`] is monotonic, so the
-/// unpacked maximum is the maximum of the responses); responses are
-/// `>= -495720`: minus one cannot wrap.
-fn column_max(dst: &mut [Response], above: &[&[Packed]], below: &[&[Packed]]) {
+/// every line as long as `dst`. The rows are stored biased and split: the
+/// maxima are taken on the biased keys (monotonic) and unbiased once;
+/// responses are `>= -495720`: minus one cannot wrap.
+fn column_max(dst: &mut [Response], above: &[Pair<'_>], below: &[Pair<'_>]) {
+    let b1 = RESPONSE_BIAS.wrapping_add(1);
     let mut groups = above.chunks(5);
     match groups.next() {
-        Some(g) => fold_rows(dst, g, |_, x| unpack(x)),
+        Some(g) => fold_rows(dst, g, |_, x| x.wrapping_sub(RESPONSE_BIAS)),
         None => dst.fill(0),
     }
     for g in groups {
-        fold_rows(dst, g, |d, x| d.max(unpack(x)));
+        fold_rows(dst, g, |d, x| d.max(x.wrapping_sub(RESPONSE_BIAS)));
     }
     for g in below.chunks(5) {
-        fold_rows(dst, g, |d, x| d.max(unpack(x).wrapping_sub(1)));
+        fold_rows(dst, g, |d, x| d.max(x.wrapping_sub(b1)));
     }
 }
 
-/// `dst[t] = f(dst[t], max of rows[..][t])` for one to five rows.
+/// `dst[t] = f(dst[t], max of the keys of rows[..][t])` for one to five rows.
 #[inline(always)]
-fn fold_rows(
-    dst: &mut [Response],
-    rows: &[&[Response]],
-    f: impl Fn(Response, Response) -> Response,
-) {
+fn fold_rows(dst: &mut [Response], rows: &[Pair<'_>], f: impl Fn(Response, Response) -> Response) {
     let d = dst.iter_mut();
     match *rows {
         [a] => {
-            for (d, &a) in d.zip(a) {
+            for (d, a) in d.zip(keys(a)) {
                 *d = f(*d, a);
             }
         }
         [a, b] => {
-            for ((d, &a), &b) in d.zip(a).zip(b) {
+            for ((d, a), b) in d.zip(keys(a)).zip(keys(b)) {
                 *d = f(*d, a.max(b));
             }
         }
         [a, b, c] => {
-            for (((d, &a), &b), &c) in d.zip(a).zip(b).zip(c) {
+            for (((d, a), b), c) in d.zip(keys(a)).zip(keys(b)).zip(keys(c)) {
                 *d = f(*d, a.max(b).max(c));
             }
         }
         [a, b, c, e] => {
-            for ((((d, &a), &b), &c), &e) in d.zip(a).zip(b).zip(c).zip(e) {
+            let it = keys(a).zip(keys(b)).zip(keys(c)).zip(keys(e));
+            for (d, (((a, b), c), e)) in d.zip(it) {
                 *d = f(*d, a.max(b).max(c.max(e)));
             }
         }
         [a, b, c, e, g] => {
-            for (((((d, &a), &b), &c), &e), &g) in d.zip(a).zip(b).zip(c).zip(e).zip(g) {
+            let it = keys(a).zip(keys(b)).zip(keys(c)).zip(keys(e)).zip(keys(g));
+            for (d, ((((a, b), c), e), g)) in d.zip(it) {
                 *d = f(*d, a.max(b).max(c.max(e)).max(g));
             }
         }
@@ -1232,30 +1243,30 @@ fn fold_in_place(a: &mut [Response], offs: &[usize]) {
     }
 }
 
-/// The suppression test of column `t` of the (packed) centre line `cen` (index `t`,
+/// The suppression test of column `t` of the centre line `cen` (index `t`,
 /// valid columns `tc0 ..= tc1`) against `m`, the maximum of the threshold
 /// minus one and the window of the rows above and below: `v > m`, `v` larger
 /// than its `n` left neighbours and not smaller than its `n` right ones.
-fn passes(cen: &[Packed], t: usize, n: usize, tc0: usize, tc1: usize, m: Response) -> bool {
-    let v = cen.get(t).copied().map_or(0, unpack);
+fn passes(cen: &[Response], t: usize, n: usize, tc0: usize, tc1: usize, m: Response) -> bool {
+    let v = cen.get(t).copied().unwrap_or(0);
     let left = cen
         .get(t.saturating_sub(n).max(tc0)..t)
         .unwrap_or(&[])
         .iter()
-        .fold(0, |a: Response, &x| a.max(unpack(x)));
+        .fold(0, |a: Response, &x| a.max(x));
     let right = cen
         .get(t.saturating_add(1)..=t.saturating_add(n).min(tc1))
         .unwrap_or(&[])
         .iter()
-        .fold(0, |a: Response, &x| a.max(unpack(x)));
+        .fold(0, |a: Response, &x| a.max(x));
     v > m && v > left && v >= right
 }
 
 /// What the candidate of a confirmed pixel of row `j` is made from.
 struct Confirm<'a, const W: usize> {
-    centre: &'a [Packed; W],
-    up: Option<&'a [Packed; W]>,
-    down: Option<&'a [Packed; W]>,
+    centre: &'a [Response; W],
+    up: Option<Split<'a, W>>,
+    down: Option<Split<'a, W>>,
     c0: usize,
     c1: usize,
     j: usize,
@@ -1274,9 +1285,12 @@ impl<const W: usize> Confirm<'_, W> {
             col.filter(|c| (self.c0..=self.c1).contains(c))
                 .and_then(|c| self.centre.get(c))
                 .copied()
-                .map_or(0, unpack)
+                .unwrap_or(0)
         };
-        let vert = |r: Option<&[Packed; W]>| r.and_then(|r| r.get(i)).copied().map_or(0, unpack);
+        let vert = |r: Option<Split<'_, W>>| {
+            r.and_then(|(l, h)| Some(key(*l.get(i)?, *h.get(i)?)))
+                .map_or(0, |k| k.wrapping_sub(RESPONSE_BIAS))
+        };
         let v = h(Some(i));
         let cand = Candidate {
             x: coord(i, peak(h(i.checked_sub(1)), v, h(i.checked_add(1)))),

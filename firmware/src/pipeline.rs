@@ -40,8 +40,8 @@
 //!
 //! # RAM
 //! [`Pipeline::RAM_BYTES`]: the ring (`W x H` bytes), the detector's line
-//! buffers ([`line_buffer_bytes`]: its box-sum rows and responses, packed
-//! two to a word, and one scratch line; it reads its raw rows from the ring,
+//! buffers ([`line_buffer_bytes`]: its box-sum rows and responses, two
+//! `u16` lines a slot, and one scratch line; it reads its raw rows from the ring,
 //! so nothing the ring holds is stored twice) and candidate list, the
 //! grid window and the list of accepted centres. For 640x480 frames and
 //! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 130,784 bytes
