@@ -19,10 +19,11 @@
 //! converted once ([`threshold_from_thousandths`]).
 //!
 //! # Streaming
-//! When row `y` arrives, the box sums of row `y - 1` are formed (from the two
-//! previous raw rows, kept here, and row `y`), then the responses of row
-//! `c = y - 1 - r` (they read box rows `c - r ..= c + r`), then the maxima of
-//! row `j = c - n` are confirmed (they read response rows `j - n ..= j + n`).
+//! When row `y` arrives, box row `y - 1` is formed (from raw rows `y - 2
+//! ..= y` of the [`RowSource`]: each box sum once), then the responses of
+//! row `c = y - 1 - r` (they read box rows `c - r ..= c + r`), then the
+//! maxima of row `j = c - n` are confirmed (they read response rows `j - n
+//! ..= j + n`).
 //! Candidates of row `j` are therefore final [`Detector::latency_rows`] `= 1 +
 //! r + n` rows later; the last row of the frame flushes the `n` rows still
 //! open (rows past the frame are absent, as in the reference).
@@ -32,19 +33,34 @@
 //! and the other columns of a response row are written as zero. As the ring
 //! reads box rows `c ± r` only, box rows 0 and `h - 1` (the only ones where the
 //! reference's vertical edge replication matters) are never read and never
-//! formed; columns are clamped exactly as the reference's `box3` (they too
-//! are never read, but cost nothing).
+//! formed; likewise the box columns read, `1 ..= len - 2`, never reach the
+//! edge, so no box sum needs the reference's column clamp.
 //!
 //! # Evaluation order
 //! Every stage runs as whole-row passes over slices (no per-pixel branch or
 //! bounds check), which a compiler maps to SIMD and an FPGA to a pipeline:
-//! the box sums as one 9-tap pass over the three raw rows (the clamped edge
-//! columns apart); the responses by blocks of `BLOCK` (64) columns, one pass
-//! over the 25 shifted box-sum lines accumulating `SR - DR` (as maxima, see
-//! `responses`), the ring sum and the local sum, exact in 16 bits, then one
-//! pass to `R9` in `i32`; the suppression as described below. Counters are
-//! added per row.
+//! the box sums of the new box row by blocks of `BLOCK` (128) columns, a
+//! vertical and a horizontal 3-tap pass over its three raw rows (its columns
+//! `1 ..= w - 2` are all interior: no clamp); the responses by blocks of
+//! `BLOCK` columns straight from the stored box-sum rows, one pass over the
+//! 25 shifted box-sum lines (each masked to its 12 box-sum bits) accumulating
+//! `SR - DR` (as maxima, see `responses`), the ring sum and the local sum,
+//! exact in 16 bits, then one pass to `R9` in `i32`; the suppression as
+//! described below. Counters are added per row.
 //!
+//! # Line slots
+//! Slot `b % L` holds box row `b` (`boxes`, 12 bits of each `u16`) and
+//! response row `b - r`, biased to 20 unsigned bits (`R + 2^19`,
+//! [`RESPONSE_BIAS`]): its low 16 bits in `lows`, its top 4 in the top bits
+//! of the `boxes` word. Both are written at the arrival of row `b + 1`.
+//! Box row `b` is last read by the responses of row `b + r` (at the arrival
+//! of row `b + 2r + 1`), response row `b - r` by the suppression of row `b -
+//! r + n` (at the arrival of row `b + 2n + 1`, the flush of the last row
+//! reading no later row); the slot is rewritten at the arrival of row `b +
+//! L + 1`, after both, as `L >= 2 max(r, n) + 1`. The biased response is
+//! monotonic in `R`, so the suppression takes its column maxima on the
+//! biased words and unbiases once.
+
 //! # Non-maximum suppression
 //! A pixel is a candidate when its response is at least the threshold, larger
 //! than every response before it in raster order within the `(2n+1)^2`
@@ -76,16 +92,27 @@
 //! are tested one at a time on `D` before step 2.
 //!
 //! # RAM (line buffers)
-//! `W * (2 + 6 L + 8)` bytes for `Detector<W, L, CAP>`: two raw rows (`u8`),
-//! `L` rows of box sums (`u16`), `L` rows of responses (`i32`) and two `i32`
-//! scratch lines of the suppression (steps 1 to 3 ping-pong between them).
-//! `L = 2 max(r, n) + 1` ([`DetectConfig::lines`]). Plus `CAP` candidates of
-//! 12 bytes. See [`line_buffer_bytes`]. The response passes keep their four
-//! `u16` accumulators of `BLOCK` columns on the stack (384 bytes, during
-//! [`Detector::push_row`] only).
+//! `W * (4 L + 4)` bytes for `Detector<W, L, CAP>`: `L` slots of a box-sum
+//! row and a response row (two `u16` lines, see above) and one `i32`
+//! scratch line of the suppression (its window passes widen in place). `L =
+//! 2 max(r, n) + 1` ([`DetectConfig::lines`]). Plus `CAP` candidates of 12
+//! bytes. See [`line_buffer_bytes`]. The raw rows are not copied:
+//! [`Detector::push_row`] reads the 3 it needs from a [`RowSource`] (the
+//! pipeline's ring).
+//!
+//! # Stack
+//! During [`Detector::push_row`] only, fixed by the build (`W`, `L`, not the
+//! pixels), the larger of: the response passes' block (its responses, 512
+//! bytes, three `u16` accumulators, 768 bytes, and the per-row tables of
+//! ring positions, 400 bytes), the box pass's vertical sums (260 bytes), and
+//! the suppression's unbiased centre row (`4 W` bytes: 2,560 for `W =
+//! 640`), test flags (512 bytes), in-place passes' chunk (516 bytes) and `2
+//! L` row references: about 4 KiB for `Detector<640, 9, _>` on a 64-bit
+//! host, less on a 32-bit MCU.
 
 use heapless::Vec;
 
+use crate::capture::RowRing;
 use crate::error::Error;
 use crate::format::{
     sin_cos, Angle, BoxSum, Coord, Length, Response, Sample, Trig, RESPONSE_PER_UNIT,
@@ -191,29 +218,38 @@ pub struct DetectWork {
 }
 
 impl DetectWork {
-    /// The work of a whole `width x height` frame: `width * (height - 2)` box
-    /// sums, `(width - 2r - 2) * (height - 2r - 2)` responses and as many
-    /// suppression tests (zero where negative).
+    /// The work of a whole `width x height` frame: `m = width - 2r - 2`
+    /// responses in each of the `height - 2r - 2` rows where the ring fits
+    /// and as many suppression tests (zero where negative); when there is
+    /// any, each box sum the rings read once: `(width - 2) (height - 2)`.
     ///
     /// # Work bound
     /// Constant: no loop.
     pub const fn bound(width: u16, height: u16, cfg: &DetectConfig) -> DetectWork {
-        let m2 = (cfg.radius as u32).saturating_add(1).saturating_mul(2);
+        let r = cfg.radius as u32;
+        let m2 = r.saturating_add(1).saturating_mul(2);
         let (w, h) = (width as u32, height as u32);
-        let inner = w.saturating_sub(m2).saturating_mul(h.saturating_sub(m2));
+        let (m, rows) = (w.saturating_sub(m2), h.saturating_sub(m2));
+        let inner = m.saturating_mul(rows);
+        let boxes = if inner > 0 {
+            w.saturating_sub(2).saturating_mul(h.saturating_sub(2))
+        } else {
+            0
+        };
         DetectWork {
-            box_sums: w.saturating_mul(h.saturating_sub(2)),
+            box_sums: boxes,
             responses: inner,
             nms_tests: inner,
         }
     }
 }
 
-/// Bytes of line buffers a `Detector<W, L, _>` holds: `W * (2 + 6 L + 8)`.
+/// Bytes of line buffers a `Detector<W, L, _>` holds: `W * (4 L + 4)` (`L`
+/// slots of a box-sum row and a response row, two `u16` lines, and one
+/// `i32` scratch line; the raw rows are read from the caller's
+/// [`RowSource`]).
 pub const fn line_buffer_bytes(w: usize, lines: usize) -> usize {
-    let per_column = 2usize
-        .saturating_add(lines.saturating_mul(2 + 4))
-        .saturating_add(8);
+    let per_column = lines.saturating_mul(4).saturating_add(4);
     w.saturating_mul(per_column)
 }
 
@@ -221,7 +257,8 @@ pub const fn line_buffer_bytes(w: usize, lines: usize) -> usize {
 /// buffers (`L >= DetectConfig::lines()`) and room for `CAP` candidates.
 ///
 /// # Work bound
-/// Per row pushed: `width` box sums (6 adds each); for rows `r+1..=h-r-2`,
+/// Per row pushed: `width - 2` box sums (6 adds each; none in frames too
+/// small for a response); for rows `r+1..=h-r-2`,
 /// `width - 2r - 2` responses (25 box-sum reads, 13 absolute values, about 50
 /// adds and 4 multiplies each) and, `n` rows later, as many suppression tests
 /// (per column about `2n + 1` maxima for `D`, `2 ceil(log3(2n + 1))` for its
@@ -237,14 +274,13 @@ pub struct Detector<const W: usize, const L: usize, const CAP: usize> {
     height: u16,
     /// `(dx, dy)` of ring samples `0..8`; sample `k + 8` lies at `(-dx, -dy)`.
     pairs: [(isize, isize); 8],
-    /// The two previous raw rows, slot `row % 2`.
-    raw: [[Sample; W]; 2],
-    /// Box sums, slot `row % L`.
+    /// Box-sum row `b` in slot `b % L` (its low 12 bits), below the top 4
+    /// bits of the biased response row `b - r` ([`RESPONSE_BIAS`]).
     boxes: [[BoxSum; W]; L],
-    /// Responses, slot `row % L`.
-    resp: [[Response; W]; L],
-    /// Scratch lines of the suppression (window maxima).
-    scratch: [[Response; W]; 2],
+    /// The low 16 bits of the biased response row `b - r`, slot `b % L`.
+    lows: [[u16; W]; L],
+    /// Scratch line of the suppression (window maxima, widened in place).
+    scratch: [Response; W],
     /// Rows pushed since the last reset.
     rows: u16,
     candidates: Vec<Candidate, CAP>,
@@ -342,6 +378,20 @@ fn keep<const CAP: usize>(list: &mut Vec<Candidate, CAP>, c: Candidate) -> bool 
     dropped
 }
 
+/// The rows of the frame the detector reads: the one just pushed and the two
+/// before it. The pipeline's [`RowRing`] is one: the detector keeps no copy
+/// of the raw rows.
+pub trait RowSource {
+    /// Frame row `y`, `None` when it is not (or no longer) held.
+    fn frame_row(&self, y: u32) -> Option<&[Sample]>;
+}
+
+impl<const W: usize, const H: usize> RowSource for RowRing<W, H> {
+    fn frame_row(&self, y: u32) -> Option<&[Sample]> {
+        self.row(i32::try_from(y).ok()?)
+    }
+}
+
 impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     /// Line-buffer RAM of this detector type, bytes ([`line_buffer_bytes`]).
     pub const LINE_BUFFER_BYTES: usize = line_buffer_bytes(W, L);
@@ -359,6 +409,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             || height == 0
             || cfg.radius == 0
             || cfg.nms_radius == 0
+            || usize::from(cfg.radius) > MAX_RADIUS
+            || usize::from(cfg.nms_radius) > MAX_RADIUS
             || cfg.lines() > L
             || cfg.threshold < 1
         {
@@ -369,10 +421,9 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             width,
             height,
             pairs: ring_pairs(cfg.radius),
-            raw: [[0; W]; 2],
             boxes: [[0; W]; L],
-            resp: [[0; W]; L],
-            scratch: [[0; W]; 2],
+            lows: [[0; W]; L],
+            scratch: [0; W],
             rows: 0,
             candidates: Vec::new(),
             dropped: 0,
@@ -444,41 +495,53 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     ///
     /// # Work bound
     /// See [`Detector`]: fixed per row, the last row adds `n` suppression rows.
-    pub fn push_row(&mut self, row: &[Sample]) -> Result<(), Error> {
+    pub fn push_row<R: RowSource + ?Sized>(&mut self, rows: &R) -> Result<(), Error> {
         let w = usize::from(self.width);
-        if row.len() != w {
-            return Err(Error::RowLength {
-                expected: self.width,
-                got: u32::try_from(row.len()).unwrap_or(u32::MAX),
-            });
-        }
         if self.rows >= self.height {
             return Err(Error::TooManyRows);
         }
         let y = usize::from(self.rows);
-        if y >= 2 {
-            self.box_row(y.saturating_sub(1), row);
-        }
-        if let Some(dst) = slot::<2>(y)
-            .and_then(|s| self.raw.get_mut(s))
-            .and_then(|r| r.get_mut(..w))
-        {
-            dst.copy_from_slice(row);
+        let newest = rows.frame_row(u32::from(self.rows));
+        if newest.is_none_or(|row| row.len() != w) {
+            return Err(Error::RowLength {
+                expected: self.width,
+                got: newest.map_or(0, |row| u32::try_from(row.len()).unwrap_or(u32::MAX)),
+            });
         }
         let (r, n) = (
             usize::from(self.cfg.radius),
             usize::from(self.cfg.nms_radius),
         );
-        let rows = self.valid_rows();
+        let valid = self.valid_rows();
+        let active = valid.is_some() && self.valid_cols().is_some();
+        // Box row `y - 1` (rows `1 ..= h - 2`, the only ones a ring reads),
+        // from raw rows `y - 2 ..= y`.
+        if let Some(b) = y
+            .checked_sub(1)
+            .filter(|&b| active && b >= 1 && b.saturating_add(1) < usize::from(self.height))
+        {
+            let mut raw: [&[Sample]; 3] = [&[]; 3];
+            for (k, dst) in (b.saturating_sub(1)..=y).zip(raw.iter_mut()) {
+                let row = u32::try_from(k)
+                    .ok()
+                    .and_then(|k| rows.frame_row(k))
+                    .filter(|row| row.len() == w);
+                match row {
+                    Some(row) => *dst = row,
+                    None => return Err(Error::NotBuffered),
+                }
+            }
+            self.box_row(b, &raw);
+        }
         if let Some(c) = y.checked_sub(r.saturating_add(1)) {
-            if within(rows, c) {
+            if within(valid, c) {
                 self.response_row(c);
             }
             let last = y.saturating_add(1) == usize::from(self.height);
             let extra = if last { n } else { 0 };
             for k in 0..=extra {
                 match c.saturating_add(k).checked_sub(n) {
-                    Some(j) if within(rows, j) => self.nms_row(j),
+                    Some(j) if within(valid, j) => self.nms_row(j),
                     _ => {}
                 }
             }
@@ -501,71 +564,135 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         span(self.width, self.margin())
     }
 
-    /// Box sums of row `b` (`1 <= b`), from raw rows `b - 1`, `b` (kept) and
-    /// `b + 1` (`cur`), columns clamped at the frame edge.
-    fn box_row(&mut self, b: usize, cur: &[Sample]) {
+    /// Box row `b` (`1 ..= h - 2`; `raw` its raw rows `b - 1 ..= b + 1`) into
+    /// slot `b % L`, its response bits zero: columns `1 ..= w - 2` (the ones
+    /// a ring reads), by blocks of [`BLOCK`] (a vertical 3-tap pass into a
+    /// stack line, then a horizontal one), and a box sum of 0 in columns 0
+    /// and `w - 1` (never read).
+    fn box_row(&mut self, b: usize, raw: &[&[Sample]; 3]) {
         let w = usize::from(self.width);
-        let p2 = slot::<2>(b.saturating_sub(1)).and_then(|s| self.raw.get(s));
-        let p1 = slot::<2>(b).and_then(|s| self.raw.get(s));
-        let (Some(p2), Some(p1)) = (p2, p1) else {
+        let Some(line) = slot::<L>(b)
+            .and_then(|s| self.boxes.get_mut(s))
+            .and_then(|o| o.get_mut(..w))
+        else {
             return;
         };
-        let Some(dst) = slot::<L>(b).and_then(|s| self.boxes.get_mut(s)) else {
+        // `w >= 2r + 3 >= 5` (the caller forms box rows only then).
+        let Some((first, rest)) = line.split_first_mut() else {
             return;
         };
-        box3(dst.get_mut(..w).unwrap_or(&mut []), [p2, p1, cur]);
-        self.work.box_sums = self.work.box_sums.saturating_add(u32::from(self.width));
+        *first = 0;
+        let Some((last, inner)) = rest.split_last_mut() else {
+            return;
+        };
+        *last = 0;
+        let mut vert = [0 as BoxSum; BLOCK + 2];
+        let mut from = 1usize;
+        for block in inner.chunks_mut(BLOCK) {
+            box_line(block, &mut vert, raw, from);
+            from = from.saturating_add(BLOCK);
+        }
+        let formed = u32::try_from(inner.len()).unwrap_or(u32::MAX);
+        self.work.box_sums = self.work.box_sums.saturating_add(formed);
     }
 
-    /// Responses of row `c` (a valid row: box rows `c - r ..= c + r` exist),
-    /// and zeros in the columns of the row where the ring does not fit.
+    /// Responses of row `c` (a valid row: box rows `c - r ..= c + r` are in
+    /// their slots), biased ([`RESPONSE_BIAS`]), into slot `(c + r) % L`:
+    /// the low 16 bits into `lows`, the top 4 into the top bits of box row
+    /// `c + r` (formed in this push: they are zero). By blocks of [`BLOCK`]
+    /// columns, straight from the box-sum rows (the kernel masks the box
+    /// sums out). The columns of the row where the ring does not fit get
+    /// `lows` 0, i.e. a response of `-2^19`: below the threshold, it never
+    /// decides a suppression test (the reference's zero would not either).
     fn response_row(&mut self, c: usize) {
         let Some((c0, c1)) = self.valid_cols() else {
             return;
         };
         let w = usize::from(self.width);
+        let r = usize::from(self.cfg.radius);
         let m = c1.saturating_sub(c0).saturating_add(1);
-        let boxes = &self.boxes;
-        // The box-sum line at `(dx, dy)` from the ring centre, index `t` for
-        // column `c0 + t`, `m` long: valid columns and rows guarantee that
-        // `c0 + dx >= 1`, `c1 + dx <= w - 2` and that box row `c + dy` is
-        // held (`|dx|, |dy| <= r`), so no line comes out short.
-        let line = |(dx, dy): (isize, isize)| -> &[BoxSum] {
-            c.checked_add_signed(dy)
-                .and_then(slot::<L>)
-                .and_then(|s| boxes.get(s))
-                .zip(c0.checked_add_signed(dx))
-                .and_then(|(row, from)| row.get(from..from.saturating_add(m)))
-                .unwrap_or(&[])
+        // Where the ring samples and the 3x3 neighbourhood lie: `(slot,
+        // column)` of `(dx, dy)` from the centre `(c0, c)`, box row `c + dy`
+        // in slot `(c + dy) % L` from column `c0 + dx` (`|dx|, |dy| <= r <
+        // c0, c`: never negative, the `unwrap_or` never taken), once per row.
+        let at = |(dx, dy): (isize, isize)| {
+            (
+                slot::<L>(c.checked_add_signed(dy).unwrap_or(0)).unwrap_or(0),
+                c0.checked_add_signed(dx).unwrap_or(0),
+            )
         };
         let neg = |(dx, dy): (isize, isize)| (dx.saturating_neg(), dy.saturating_neg());
         // Per group n < 4: samples n, n + 8, n + 4, n + 12.
-        let mut ring: [[&[BoxSum]; 4]; 4] = [[&[]; 4]; 4];
-        for (g, (&p0, &p4)) in ring
+        let mut ring_at = [[(0usize, 0usize); 4]; 4];
+        let pairs = &self.pairs;
+        for (g, (&p0, &p4)) in ring_at
             .iter_mut()
-            .zip(self.pairs.iter().zip(self.pairs.iter().skip(4)))
+            .zip(pairs.iter().zip(pairs.iter().skip(4)))
         {
-            *g = [line(p0), line(neg(p0)), line(p4), line(neg(p4))];
+            *g = [at(p0), at(neg(p0)), at(p4), at(neg(p4))];
         }
-        let local = LOCAL.map(line);
-        let Some(out) = slot::<L>(c)
-            .and_then(|s| self.resp.get_mut(s))
-            .and_then(|o| o.get_mut(..w))
-        else {
+        let mut local_at = [(0usize, 0usize); 9];
+        for (d, &o) in local_at.iter_mut().zip(LOCAL.iter()) {
+            *d = at(o);
+        }
+        let Some(out_slot) = slot::<L>(c.saturating_add(r)) else {
             return;
         };
-        let Some((head, rest)) = out.split_at_mut_checked(c0) else {
-            return;
-        };
-        head.fill(0);
-        let Some((dst, tail)) = rest.split_at_mut_checked(m) else {
-            return;
-        };
-        tail.fill(0);
+        let mut out = [0 as Response; BLOCK];
         let mut t = 0usize;
-        for block in dst.chunks_mut(BLOCK) {
-            responses(&ring, &local, t, block);
+        while t < m {
+            let len = m.saturating_sub(t).min(BLOCK);
+            let boxes = &self.boxes;
+            // The box-sum line at `(dx, dy)` from the ring centre: box row
+            // `c + dy` from column `c0 + t + dx`, `len` long (the last
+            // column read is `c1 + r = w - 2`).
+            let line = |(s, a): (usize, usize)| -> &[BoxSum] {
+                let a = a.saturating_add(t);
+                boxes
+                    .get(s)
+                    .and_then(|row| row.get(a..a.saturating_add(len)))
+                    .unwrap_or(&[])
+            };
+            let mut ring: [[&[BoxSum]; 4]; 4] = [[&[]; 4]; 4];
+            for (g, a) in ring.iter_mut().zip(&ring_at) {
+                for (l, &p) in g.iter_mut().zip(a) {
+                    *l = line(p);
+                }
+            }
+            let mut local: [&[BoxSum]; 9] = [&[]; 9];
+            for (l, &p) in local.iter_mut().zip(&local_at) {
+                *l = line(p);
+            }
+            let out = out.get_mut(..len).unwrap_or(&mut []);
+            responses(&ring, &local, 0, out);
+            let at = c0.saturating_add(t);
+            let to = at.saturating_add(len);
+            let lo = self
+                .lows
+                .get_mut(out_slot)
+                .and_then(|row| row.get_mut(at..to))
+                .unwrap_or(&mut []);
+            let hi = self
+                .boxes
+                .get_mut(out_slot)
+                .and_then(|row| row.get_mut(at..to))
+                .unwrap_or(&mut []);
+            for ((l, h), &v) in lo.iter_mut().zip(hi.iter_mut()).zip(out.iter()) {
+                // v in [-495720, 165240]: u in [28568, 689528] < 2^20.
+                let u = v.wrapping_add(RESPONSE_BIAS);
+                *l = u as u16;
+                *h |= (u.wrapping_shr(16) as BoxSum).wrapping_shl(12);
+            }
             t = t.saturating_add(BLOCK);
+        }
+        if let Some(row) = self.lows.get_mut(out_slot) {
+            let (head, tail) = (c0, c1.saturating_add(1));
+            if let Some(x) = row.get_mut(..head) {
+                x.fill(0);
+            }
+            if let Some(x) = row.get_mut(tail..w) {
+                x.fill(0);
+            }
         }
         self.work.responses = self
             .work
@@ -586,34 +713,47 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             .nms_tests
             .saturating_add(u32::try_from(count).unwrap_or(u32::MAX));
         // Every line below covers columns `lo ..= c1`, index `col - lo`. The
-        // response rows are zero in the columns `lo .. c0` (`response_row`),
-        // which is the same as leaving those columns out: a candidate is at
-        // least the (positive) threshold, so a zero never decides a test.
+        // response rows hold `-2^19` in the columns `lo .. c0`
+        // (`response_row`), which is the same as leaving those columns out: a
+        // candidate is at least the (positive) threshold, so a value below
+        // it never decides a test.
         let lo = c0.saturating_sub(n);
         let (tc0, tc1) = (c0.saturating_sub(lo), c1.saturating_sub(lo));
-        let resp = &self.resp;
-        let row = |r: usize| -> Option<&[Response; W]> {
+        let (boxes, lows) = (&self.boxes, &self.lows);
+        let radius = usize::from(self.cfg.radius);
+        // Response row `r` is in slot `(r + radius) % L` (biased, split).
+        let row = |r: usize| -> Option<Split<'_, W>> {
             if within(Some((r0, r1)), r) {
-                slot::<L>(r).and_then(|s| resp.get(s))
+                let s = slot::<L>(r.saturating_add(radius))?;
+                Some((lows.get(s)?, boxes.get(s)?))
             } else {
                 None
             }
         };
-        let part = |r: usize| row(r).and_then(|x| x.get(lo..=c1));
-        let Some(centre) = row(j) else {
+        let part = |r: usize| -> Option<Pair<'_>> {
+            let (l, h) = row(r)?;
+            Some((l.get(lo..=c1)?, h.get(lo..=c1)?))
+        };
+        let Some((cl, ch)) = part(j) else {
             return;
         };
+        // The centre row's responses, on the stack (4 W bytes).
+        let mut centre = [0 as Response; W];
+        let cdst = centre.get_mut(lo..=c1).unwrap_or(&mut []);
+        for (d, k) in cdst.iter_mut().zip(keys((cl, ch))) {
+            *d = k.wrapping_sub(RESPONSE_BIAS);
+        }
+        let centre = &centre;
         let cen = centre.get(lo..=c1).unwrap_or(&[]);
         let up = j.checked_sub(1).and_then(row);
         let down = j.checked_add(1).and_then(row);
-        let [xa, xb] = &mut self.scratch;
-        let (Some(xa), Some(xb)) = (xa.get_mut(lo..=c1), xb.get_mut(lo..=c1)) else {
+        let Some(xa) = self.scratch.get_mut(lo..=c1) else {
             return;
         };
         // D = max(column maxima of the n rows above, column maxima of the n
         // rows below - 1): `v > D` is `v > above` and `v >= below` at once.
-        let mut above: [&[Response]; L] = [&[]; L];
-        let mut below: [&[Response]; L] = [&[]; L];
+        let mut above: [Pair<'_>; L] = [(&[], &[]); L];
+        let mut below: [Pair<'_>; L] = [(&[], &[]); L];
         let (mut na, mut nb) = (0usize, 0usize);
         for r in j.saturating_sub(n)..j {
             if let (Some(src), Some(dst)) = (part(r), above.get_mut(na)) {
@@ -671,9 +811,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         if n <= 4 {
             // The last widening of the window and the left half of the
             // centre row go straight into the test: v > each of its taps.
-            let (in_a, [f0, f1, f2]) = window_max(xa, xb, w2, true);
-            let (fp, flags): (&[Response], &mut [Response]) =
-                if in_a { (xa, xb) } else { (xb, xa) };
+            let [f0, f1, f2] = window_max(xa, w2, true);
+            let fp: &[Response] = xa;
             // Columns `first ..= last` have every tap in the line (the
             // window's last tap `t - n + f2 <= tc1`); the others, past it,
             // are tested one at a time with the taps that remain.
@@ -687,32 +826,44 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             let c = |o: usize| at(cen, o.min(n.saturating_sub(1)));
             let taps = [at(fp, f0), at(fp, f1), at(fp, f2), c(0), c(1), c(2), c(3)];
             let [x0, x1, x2, x3, x4, x5, x6] = taps;
-            let it = x0.iter().zip(x1).zip(x2).zip(x3).zip(x4).zip(x5).zip(x6);
             let v = cen.get(first..).unwrap_or(&[]);
-            let flags = flags.get_mut(..count).unwrap_or(&mut []);
-            for ((o, &v), ((((((&x0, &x1), &x2), &x3), &x4), &x5), &x6)) in
-                flags.iter_mut().zip(v).zip(it)
-            {
-                // v > x is x <= v - 1, i.e. not x > v - 1 (responses are
-                // >= -495720: v - 1 cannot wrap).
-                let m = v.wrapping_sub(1);
-                let fail = (t1 > m)
-                    | (x0 > m)
-                    | (x1 > m)
-                    | (x2 > m)
-                    | (x3 > m)
-                    | (x4 > m)
-                    | (x5 > m)
-                    | (x6 > m);
-                let pass = !fail;
-                *o = Response::from(pass);
-            }
-            for (b, chunk) in flags.chunks(LANES).enumerate() {
-                if chunk.iter().fold(0, |a, &x| a | x) != 0 {
-                    let at = first
-                        .saturating_add(b.saturating_mul(LANES))
-                        .saturating_add(lo);
-                    for (k, _) in (at..).zip(chunk).filter(|(_, &x)| x != 0) {
+            // By chunks of LANES columns: the flags on the stack, the (rare)
+            // columns that pass confirmed one by one.
+            for b in 0..count.div_ceil(LANES) {
+                let at0 = b.saturating_mul(LANES);
+                let here = count.saturating_sub(at0).min(LANES);
+                fn skip(x: &[Response], at: usize) -> &[Response] {
+                    x.get(at..).unwrap_or(&[])
+                }
+                let sub = |x| skip(x, at0);
+                let it = sub(x0)
+                    .iter()
+                    .zip(sub(x1))
+                    .zip(sub(x2))
+                    .zip(sub(x3))
+                    .zip(sub(x4))
+                    .zip(sub(x5))
+                    .zip(sub(x6));
+                let mut flags = [0 as Response; LANES];
+                for ((o, &v), ((((((&x0, &x1), &x2), &x3), &x4), &x5), &x6)) in
+                    flags.iter_mut().take(here).zip(sub(v)).zip(it)
+                {
+                    // v > x is x <= v - 1, i.e. not x > v - 1 (responses are
+                    // >= -495720: v - 1 cannot wrap).
+                    let m = v.wrapping_sub(1);
+                    let fail = (t1 > m)
+                        | (x0 > m)
+                        | (x1 > m)
+                        | (x2 > m)
+                        | (x3 > m)
+                        | (x4 > m)
+                        | (x5 > m)
+                        | (x6 > m);
+                    *o = Response::from(!fail);
+                }
+                if flags.iter().fold(0, |a, &x| a | x) != 0 {
+                    let at = first.saturating_add(at0).saturating_add(lo);
+                    for (k, _) in (at..).zip(&flags).filter(|(_, &x)| x != 0) {
                         ctx.confirm(cands, dropped, k);
                     }
                 }
@@ -734,30 +885,16 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             }
             return;
         }
-        let (in_a, _) = window_max(xa, xb, w2, false);
-        let (m, spare): (&mut [Response], &mut [Response]) = if in_a { (xa, xb) } else { (xb, xa) };
-        // Taps of the centre row: the row itself for n = 1, else the maxima
-        // of column pairs S2[t] = max(row[t], row[t + 1]) (clipped at c1).
-        let (taps, tap): (&[Response], usize) = if n == 1 {
-            (cen, 1)
-        } else {
-            fold_taps(spare, cen, &[0, 1], |_, x| x);
-            (spare, 2)
-        };
+        window_max(xa, w2, false);
+        let m = xa;
         // M[s] = max(F[s], left, threshold - 1) for the pixel `t = s + n`:
-        // the left taps start at t - n, t - n + tap, ... and t - tap (the
-        // last may overlap the one before: a maximum does not mind).
-        let cnt = n.div_ceil(tap);
-        let mut left = [0usize; L];
-        for (i, l) in left.iter_mut().take(cnt).enumerate() {
-            *l = if i.saturating_add(1) == cnt {
-                n.saturating_sub(tap)
-            } else {
-                i.saturating_mul(tap)
-            };
+        // the left taps are the centre row's columns t - n ..= t - 1.
+        let mut left = [0usize; MAX_RADIUS];
+        for (i, l) in left.iter_mut().enumerate() {
+            *l = i;
         }
-        for g in left.get(..cnt).unwrap_or(&[]).chunks(4) {
-            fold_taps(m, taps, g, |d, x| d.max(x).max(t1));
+        for g in left.get(..n).unwrap_or(&[]).chunks(4) {
+            fold_taps(m, cen, g, |d, x| d.max(x).max(t1));
         }
         // The pixels: v > M, LANES at a time; the rare hits one at a time.
         let cs = cen.get(first..).unwrap_or(&[]);
@@ -776,6 +913,32 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     }
 }
 
+/// Added to a response to store it as a 20-bit unsigned number: `R + 2^19`
+/// lies in `[28568, 689528]` (`R` in `[-495720, 165240]`).
+pub const RESPONSE_BIAS: Response = 1 << 19;
+
+/// The box-sum bits of a `boxes` word (box sums `<= 2295 < 2^12`).
+const BOX_MASK: BoxSum = 0x0fff;
+
+/// A stored response row: its `lows` and `boxes` slots.
+type Split<'a, const W: usize> = (&'a [u16; W], &'a [BoxSum; W]);
+
+/// Columns of a stored response row: `lows` and `boxes` words.
+type Pair<'a> = (&'a [u16], &'a [BoxSum]);
+
+/// The biased response of a `lows` word `lo` and a `boxes` word `hi`: `(hi
+/// >> 12) * 2^16 + lo`, in `[0, 2^20)`, monotonic in the response.
+#[inline(always)]
+fn key(lo: u16, hi: BoxSum) -> Response {
+    (Response::from(hi >> 12).wrapping_shl(16)) | Response::from(lo)
+}
+
+/// The biased responses of a stored row's columns.
+#[inline(always)]
+fn keys<'a>(p: Pair<'a>) -> impl Iterator<Item = Response> + 'a {
+    p.0.iter().zip(p.1).map(|(&l, &h)| key(l, h))
+}
+
 /// Offsets `(dx, dy)` of the 3x3 neighbourhood.
 const LOCAL: [(isize, isize); 9] = [
     (-1, -1),
@@ -790,11 +953,14 @@ const LOCAL: [(isize, isize); 9] = [
 ];
 
 /// Columns computed together by the vectorised kernels.
-const LANES: usize = 32;
+const LANES: usize = 128;
 
-/// Columns per block of the response passes (three 16-bit accumulators of
-/// this many columns on the stack: 384 bytes).
-const BLOCK: usize = 64;
+/// Columns per block of the box and response passes (three 16-bit
+/// accumulators of this many columns on the stack: 768 bytes).
+const BLOCK: usize = 128;
+
+/// Largest ring and suppression radius a [`Detector`] takes.
+pub const MAX_RADIUS: usize = 32;
 
 /// Responses of the columns `t .. t + out.len()` of the lines (`out` at most
 /// [`BLOCK`] long), as whole-block passes over per-column accumulators.
@@ -840,7 +1006,12 @@ fn responses<'a>(
         let (mut h, mut u) = (0i16, 0u16);
         for (((&a0, &b0), &a4), &b4) in [q0, q1, q2, q3] {
             // Box sums are below 2^15: exact as i16.
-            let (a0, b0, a4, b4) = (a0 as i16, b0 as i16, a4 as i16, b4 as i16);
+            let (a0, b0, a4, b4) = (
+                (a0 & BOX_MASK) as i16,
+                (b0 & BOX_MASK) as i16,
+                (a4 & BOX_MASK) as i16,
+                (b4 & BOX_MASK) as i16,
+            );
             let (p0, p4) = (a0.saturating_add(b0), a4.saturating_add(b4));
             h = h
                 .saturating_add(p0.max(p4))
@@ -851,7 +1022,10 @@ fn responses<'a>(
         }
         let mut l = 0u16;
         for ((&x, &y), &z) in [l0, l1, l2] {
-            l = l.saturating_add(x).saturating_add(y).saturating_add(z);
+            l = l
+                .saturating_add(x & BOX_MASK)
+                .saturating_add(y & BOX_MASK)
+                .saturating_add(z & BOX_MASK);
         }
         (*half, *sum, *loc) = (h, u, l);
     }
@@ -871,98 +1045,87 @@ fn local_rows<'b>(local: &[&'b [BoxSum]; 9]) -> [[&'b [BoxSum]; 3]; 3] {
     [[a, b, c], [d, e, f], [g, h, i]]
 }
 
-/// 3x3 box sums of the rows `src` into `dst` (all `dst.len()` long), columns
-/// clamped at the edges. Sums of 9 samples: `<= 2295`, exact in `u16`.
-fn box3<'a>(dst: &mut [BoxSum], src: [&'a [Sample]; 3]) {
-    let w = dst.len();
-    let last = w.saturating_sub(1);
-    let v3 = |col: usize| -> BoxSum {
-        src.iter().fold(0, |s: BoxSum, r| {
-            s.saturating_add(BoxSum::from(r.get(col).copied().unwrap_or(0)))
-        })
+/// 3x3 box sums of the three raw rows `src` into `dst`: `dst[k]` is the box
+/// sum centred on column `from + k` (columns `from - 1 ..= from + dst.len()`
+/// must lie in the rows; `dst` at most [`BLOCK`] long). A vertical pass
+/// (sums of three samples, into `vert`, reused by the caller's blocks) then a
+/// horizontal one; sums of 9 samples are `<= 2295`, exact in `u16` (the
+/// saturating adds never saturate).
+fn box_line<'a>(
+    dst: &mut [BoxSum],
+    vert: &mut [BoxSum; BLOCK + 2],
+    src: &[&'a [Sample]],
+    from: usize,
+) {
+    let n = dst.len().saturating_add(2);
+    let at = from.saturating_sub(1);
+    let cols = |r: Option<&&'a [Sample]>| -> &'a [Sample] {
+        r.and_then(|r| r.get(at..at.saturating_add(n)))
+            .unwrap_or(&[])
     };
-    // Columns t, t + 1, t + 2 of a row: one slice read at three fixed
-    // offsets.
-    let tri = |r: &'a [Sample]| {
-        let r0 = r.get(..w).unwrap_or(&[]);
-        let (r1, r2) = (r0.get(1..).unwrap_or(&[]), r0.get(2..).unwrap_or(&[]));
-        r0.iter().zip(r1).zip(r2)
-    };
-    if let Some(mid) = dst.get_mut(1..last) {
-        let [p2, p1, p0] = src;
-        for (d, ((a, b), c)) in mid.iter_mut().zip(tri(p2).zip(tri(p1)).zip(tri(p0))) {
-            let mut v: BoxSum = 0;
-            for ((&x, &y), &z) in [a, b, c] {
-                v = v
-                    .saturating_add(BoxSum::from(x))
-                    .saturating_add(BoxSum::from(y))
-                    .saturating_add(BoxSum::from(z));
-            }
-            *d = v;
-        }
+    let (a, b, c) = (cols(src.first()), cols(src.get(1)), cols(src.get(2)));
+    let v = vert.get_mut(..n).unwrap_or(&mut []);
+    for (v, ((&x, &y), &z)) in v.iter_mut().zip(a.iter().zip(b).zip(c)) {
+        *v = BoxSum::from(x)
+            .saturating_add(BoxSum::from(y))
+            .saturating_add(BoxSum::from(z));
     }
-    // Edges: v(-1) = v(0), v(w) = v(w - 1).
-    let (v0, v1) = (v3(0), v3(1.min(last)));
-    if let Some(d) = dst.first_mut() {
-        *d = v0.saturating_add(v0).saturating_add(v1);
-    }
-    if last >= 1 {
-        let (a, b) = (v3(last.saturating_sub(1)), v3(last));
-        if let Some(d) = dst.last_mut() {
-            *d = a.saturating_add(b).saturating_add(b);
-        }
+    let v: &[BoxSum] = v;
+    let (v1, v2) = (v.get(1..).unwrap_or(&[]), v.get(2..).unwrap_or(&[]));
+    for (d, ((&x, &y), &z)) in dst.iter_mut().zip(v.iter().zip(v1).zip(v2)) {
+        *d = x.saturating_add(y).saturating_add(z);
     }
 }
 
 /// `dst = max(column maxima of above, column maxima of below - 1)` (0 where
 /// both are empty), by whole-line passes over groups of up to five rows;
-/// every line as long as `dst`. The lines hold responses (`>= -495720`):
-/// minus one cannot wrap.
-fn column_max(dst: &mut [Response], above: &[&[Response]], below: &[&[Response]]) {
+/// every line as long as `dst`. The rows are stored biased and split: the
+/// maxima are taken on the biased keys (monotonic) and unbiased once;
+/// responses are `>= -495720`: minus one cannot wrap.
+fn column_max(dst: &mut [Response], above: &[Pair<'_>], below: &[Pair<'_>]) {
+    let b1 = RESPONSE_BIAS.wrapping_add(1);
     let mut groups = above.chunks(5);
     match groups.next() {
-        Some(g) => fold_rows(dst, g, |_, x| x),
+        Some(g) => fold_rows(dst, g, |_, x| x.wrapping_sub(RESPONSE_BIAS)),
         None => dst.fill(0),
     }
     for g in groups {
-        fold_rows(dst, g, |d, x| d.max(x));
+        fold_rows(dst, g, |d, x| d.max(x.wrapping_sub(RESPONSE_BIAS)));
     }
     for g in below.chunks(5) {
-        fold_rows(dst, g, |d, x| d.max(x.wrapping_sub(1)));
+        fold_rows(dst, g, |d, x| d.max(x.wrapping_sub(b1)));
     }
 }
 
-/// `dst[t] = f(dst[t], max of rows[..][t])` for one to five rows.
+/// `dst[t] = f(dst[t], max of the keys of rows[..][t])` for one to five rows.
 #[inline(always)]
-fn fold_rows(
-    dst: &mut [Response],
-    rows: &[&[Response]],
-    f: impl Fn(Response, Response) -> Response,
-) {
+fn fold_rows(dst: &mut [Response], rows: &[Pair<'_>], f: impl Fn(Response, Response) -> Response) {
     let d = dst.iter_mut();
     match *rows {
         [a] => {
-            for (d, &a) in d.zip(a) {
+            for (d, a) in d.zip(keys(a)) {
                 *d = f(*d, a);
             }
         }
         [a, b] => {
-            for ((d, &a), &b) in d.zip(a).zip(b) {
+            for ((d, a), b) in d.zip(keys(a)).zip(keys(b)) {
                 *d = f(*d, a.max(b));
             }
         }
         [a, b, c] => {
-            for (((d, &a), &b), &c) in d.zip(a).zip(b).zip(c) {
+            for (((d, a), b), c) in d.zip(keys(a)).zip(keys(b)).zip(keys(c)) {
                 *d = f(*d, a.max(b).max(c));
             }
         }
         [a, b, c, e] => {
-            for ((((d, &a), &b), &c), &e) in d.zip(a).zip(b).zip(c).zip(e) {
+            let it = keys(a).zip(keys(b)).zip(keys(c)).zip(keys(e));
+            for (d, (((a, b), c), e)) in d.zip(it) {
                 *d = f(*d, a.max(b).max(c.max(e)));
             }
         }
         [a, b, c, e, g] => {
-            for (((((d, &a), &b), &c), &e), &g) in d.zip(a).zip(b).zip(c).zip(e).zip(g) {
+            let it = keys(a).zip(keys(b)).zip(keys(c)).zip(keys(e)).zip(keys(g));
+            for (d, ((((a, b), c), e), g)) in d.zip(it) {
                 *d = f(*d, a.max(b).max(c.max(e)).max(g));
             }
         }
@@ -1020,20 +1183,14 @@ fn fold_taps(
     }
 }
 
-/// Forward window maxima of width `w` over the line in `a`, clipped at its
-/// end: `F[t] = max a[t ..= min(t + w - 1, len - 1)]`, by passes between `a`
-/// and `b` that widen the window from `p` to `q <= 3p` with the taps `0`,
-/// `(q - p) / 2` and `q - p` (or `0`, `q - p`, `q - p` when `q <= 2p`): the
-/// windows overlap, the maximum does not mind. With `keep_last` the last
-/// widening is not applied but returned (its taps). Returns whether the
-/// result ended in `a`.
-fn window_max(
-    a: &mut [Response],
-    b: &mut [Response],
-    w: usize,
-    keep_last: bool,
-) -> (bool, [usize; 3]) {
-    let (mut in_a, mut p) = (true, 1usize);
+/// Forward window maxima of width `w` over the line `a`, in place, clipped
+/// at its end: `F[t] = max a[t ..= min(t + w - 1, len - 1)]`, by passes that
+/// widen the window from `p` to `q <= 3p` with the taps `0`, `(q - p) / 2`
+/// and `q - p` (or `0`, `q - p`, `q - p` when `q <= 2p`): the windows
+/// overlap, the maximum does not mind. With `keep_last` the last widening is
+/// not applied but returned (its taps).
+fn window_max(a: &mut [Response], w: usize, keep_last: bool) -> [usize; 3] {
+    let mut p = 1usize;
     while p < w {
         let q = w.min(p.saturating_mul(3));
         let hi = q.saturating_sub(p);
@@ -1043,19 +1200,47 @@ fn window_max(
             [0, hi >> 1, hi]
         };
         if keep_last && q == w {
-            return (in_a, taps);
+            return taps;
         }
-        let (src, dst) = if in_a { (&*a, &mut *b) } else { (&*b, &mut *a) };
         let [_, mid, hi] = taps;
         if mid == hi {
-            fold_taps(dst, src, &[0, hi], |_, x| x);
+            fold_in_place(a, &[0, hi]);
         } else {
-            fold_taps(dst, src, &[0, mid, hi], |_, x| x);
+            fold_in_place(a, &[0, mid, hi]);
         }
-        in_a = !in_a;
         p = q;
     }
-    (in_a, [0; 3])
+    [0; 3]
+}
+
+/// Columns per chunk of [`fold_in_place`].
+const FOLD_CHUNK: usize = 64;
+
+/// Most columns past a chunk that [`fold_in_place`] reads (its largest tap:
+/// below the window `2 MAX_RADIUS + 1`).
+const FOLD_HALO: usize = 2 * MAX_RADIUS + 1;
+
+/// `a[s] = max over the offsets o of a[s + o]` in place (`offs` ascending
+/// from 0, at most [`FOLD_HALO`]; the taps past the end left out), by chunks
+/// of [`FOLD_CHUNK`] columns copied to the stack first: a chunk reads only
+/// columns at or after its own, which no earlier chunk has written.
+fn fold_in_place(a: &mut [Response], offs: &[usize]) {
+    let last = offs.last().copied().unwrap_or(0).min(FOLD_HALO);
+    let len = a.len();
+    let mut tmp = [0 as Response; FOLD_CHUNK + FOLD_HALO];
+    for k in (0..len).step_by(FOLD_CHUNK) {
+        let end = k.saturating_add(FOLD_CHUNK).saturating_add(last).min(len);
+        let n = end.saturating_sub(k);
+        let (Some(src), Some(t)) = (a.get(k..end), tmp.get_mut(..n)) else {
+            return;
+        };
+        t.copy_from_slice(src);
+        let to = k.saturating_add(FOLD_CHUNK).min(len);
+        let (Some(dst), Some(t)) = (a.get_mut(k..to), tmp.get(..n)) else {
+            return;
+        };
+        fold_taps(dst, t, offs, |_, x| x);
+    }
 }
 
 /// The suppression test of column `t` of the centre line `cen` (index `t`,
@@ -1080,8 +1265,8 @@ fn passes(cen: &[Response], t: usize, n: usize, tc0: usize, tc1: usize, m: Respo
 /// What the candidate of a confirmed pixel of row `j` is made from.
 struct Confirm<'a, const W: usize> {
     centre: &'a [Response; W],
-    up: Option<&'a [Response; W]>,
-    down: Option<&'a [Response; W]>,
+    up: Option<Split<'a, W>>,
+    down: Option<Split<'a, W>>,
     c0: usize,
     c1: usize,
     j: usize,
@@ -1102,7 +1287,10 @@ impl<const W: usize> Confirm<'_, W> {
                 .copied()
                 .unwrap_or(0)
         };
-        let vert = |r: Option<&[Response; W]>| r.and_then(|r| r.get(i)).copied().unwrap_or(0);
+        let vert = |r: Option<Split<'_, W>>| {
+            r.and_then(|(l, h)| Some(key(*l.get(i)?, *h.get(i)?)))
+                .map_or(0, |k| k.wrapping_sub(RESPONSE_BIAS))
+        };
         let v = h(Some(i));
         let cand = Candidate {
             x: coord(i, peak(h(i.checked_sub(1)), v, h(i.checked_add(1)))),
@@ -1134,10 +1322,20 @@ mod tests {
         w: usize,
     ) {
         det.reset();
-        for row in pix.chunks(w) {
-            det.push_row(row).unwrap();
+        for y in 0..pix.len() / w {
+            det.push_row(&Frame(pix, w, y + 1)).unwrap();
         }
         assert!(det.is_complete());
+    }
+
+    /// The first `.2` rows of a `.1`-wide frame, as a [`RowSource`].
+    struct Frame<'a>(&'a [u8], usize, usize);
+
+    impl RowSource for Frame<'_> {
+        fn frame_row(&self, y: u32) -> Option<&[Sample]> {
+            let y = y as usize;
+            (y < self.2).then(|| self.0.chunks(self.1).nth(y)).flatten()
+        }
     }
 
     /// A saddle of contrast `amp` around 128 centred on pixel `(cx, cy)`,
@@ -1406,21 +1604,45 @@ mod tests {
     fn rows_of_the_wrong_length_and_extra_rows_are_refused() {
         let mut det = Detector::<16, 7, 4>::new(12, 3, cfg16()).unwrap();
         assert_eq!(
-            det.push_row(&[0; 11]),
+            det.push_row(&Frame(&[0; 11], 11, 1)),
             Err(Error::RowLength {
                 expected: 12,
                 got: 11
             })
         );
-        assert_eq!(det.push_row(&[0; 16]).unwrap_err().kind(), "row length");
+        let short = det.push_row(&Frame(&[0; 16], 16, 1));
+        assert_eq!(short.unwrap_err().kind(), "row length");
+        let missing = det.push_row(&Frame(&[0; 12], 12, 0));
+        assert_eq!(
+            missing,
+            Err(Error::RowLength {
+                expected: 12,
+                got: 0
+            })
+        );
         assert_eq!(det.rows_pushed(), 0);
-        for _ in 0..3 {
-            det.push_row(&[7; 12]).unwrap();
+        let frame = [7u8; 36];
+        for y in 0..3 {
+            det.push_row(&Frame(&frame, 12, y + 1)).unwrap();
         }
-        assert_eq!(det.push_row(&[7; 12]), Err(Error::TooManyRows));
+        assert_eq!(det.push_row(&Frame(&frame, 12, 3)), Err(Error::TooManyRows));
         det.reset();
         assert_eq!(det.rows_pushed(), 0);
-        assert!(det.push_row(&[7; 12]).is_ok());
+        assert!(det.push_row(&Frame(&frame, 12, 1)).is_ok());
+        // A source that no longer holds the rows a response row reads.
+        let mut det = Detector::<16, 7, 4>::new(12, 20, cfg16()).unwrap();
+        let frame = [7u8; 12 * 20];
+        for y in 0..8 {
+            det.push_row(&Frame(&frame, 12, y + 1)).unwrap();
+        }
+        struct Newest<'a>(&'a [u8]);
+        impl RowSource for Newest<'_> {
+            fn frame_row(&self, y: u32) -> Option<&[Sample]> {
+                (y == 8).then_some(self.0)
+            }
+        }
+        assert_eq!(det.push_row(&Newest(&[7; 12])), Err(Error::NotBuffered));
+        assert_eq!(det.rows_pushed(), 8);
     }
 
     #[test]
@@ -1610,7 +1832,7 @@ mod tests {
     #[test]
     fn line_buffer_bytes_are_the_arrays() {
         type D = Detector<640, 9, 0>;
-        assert_eq!(D::LINE_BUFFER_BYTES, 640 * (2 + 6 * 9 + 8));
+        assert_eq!(D::LINE_BUFFER_BYTES, 640 * (4 * 9 + 4));
         assert!(core::mem::size_of::<D>() >= D::LINE_BUFFER_BYTES);
         assert!(core::mem::size_of::<D>() < D::LINE_BUFFER_BYTES + 256);
     }
