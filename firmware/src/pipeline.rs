@@ -45,9 +45,10 @@
 //! so nothing the ring holds is stored twice) and candidate list, the
 //! grid window and the list of accepted centres. For 640x480 frames and
 //! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 130,784 bytes
-//! (ring 103,688, detector 23,720 of which line buffers 20,480, grid window
-//! 4,760), at most 128 KiB (tested); it was 143,584 with the detector's own
-//! raw rows, box-sum rows and a second scratch line.
+//! (ring 103,688; detector 21,416, of which line buffers 20,480 and
+//! candidates 768; grid window 4,760; accepted centres, counters and
+//! configuration 920), at most 128 KiB (tested); it was 143,584 with the
+//! detector's own raw rows, box-sum rows and a second scratch line.
 
 use crate::capture::RowRing;
 use crate::detect::{line_buffer_bytes, Candidate, DetectConfig, DetectWork, Detector};
