@@ -2073,35 +2073,9 @@ mod tests {
 
     #[test]
     fn single_edge_path_is_close_to_the_exact_path() {
-        // Poses from a fixed LCG: diameters 11-100 px, aspect up to 1.5,
-        // any angle, any sub-pixel centre.
-        let mut seed: u64 = 0x9e37_79b9_7f4a_7c15;
-        let mut next = || {
-            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let mut worst = [0.0f64; 4];
-        let (mut sq, mut cnt) = ([0.0f64; 4], [0.0f64; 4]);
-        let mut n_edge = 0usize;
-        for k in 0..160 {
-            let d = 16.0 + 80.0 * (k as f64 / 160.0); // 2 rho
-                                                      // Aspect up to 2.5 (foreshortening at 66 degrees of tilt). The
-                                                      // bands go by the tightest image radius of curvature of the outer
-                                                      // ring, rho = min(sx, sy)^2 / max(sx, sy), as the diameter of the
-                                                      // round marker with that radius, 2 rho.
-            let asp = 1.0 + 1.5 * next() * next();
-            let (sx, sy) = (d / 2.0 * asp, d / 2.0 * asp * asp);
-            let p = pose(130.0 + next(), 130.0 + next(), 180.0 * next(), sx, sy);
-            let f = MarkerFrame::new(&p).unwrap();
-            let band = if d < 16.0 {
-                0
-            } else if d < 24.0 {
-                1
-            } else if d < 48.0 {
-                2
-            } else {
-                3
-            };
+        // The single-edge pixels of the 260x260 box: (fit value - exact).
+        fn errors(f: &MarkerFrame) -> std::vec::Vec<f64> {
+            let mut out = std::vec::Vec::new();
             for j in 0..260 {
                 for i in 0..260 {
                     let Some((q, r2)) = f.centre_r2(i, j) else {
@@ -2112,13 +2086,52 @@ mod tests {
                     }
                     let (w, a, _) = f.exact_parts(f.corners(i, j), 0);
                     let exact = MarkerFrame::ratio(w, a) as f64 / 2f64.powi(30);
-                    let got = f.white_raw(i, j) as f64 / 2f64.powi(30);
-                    worst[band] = worst[band].max((got - exact).abs());
-                    sq[band] += (got - exact).powi(2);
-                    cnt[band] += 1.0;
-                    n_edge += 1;
+                    out.push(f.white_raw(i, j) as f64 / 2f64.powi(30) - exact);
                 }
             }
+            out
+        }
+        // The bands go by the tightest image radius of curvature of the
+        // outer ring, rho = min(sx, sy)^2 / max(sx, sy), as the diameter of
+        // the round marker with that radius, 2 rho.
+        let band_of = |sx: f64, sy: f64| {
+            let two_rho = 2.0 * sx.min(sy).powi(2) / sx.max(sy);
+            if two_rho < 16.0 {
+                0
+            } else if two_rho < 24.0 {
+                1
+            } else if two_rho < 48.0 {
+                2
+            } else {
+                3
+            }
+        };
+        let mut worst = [0.0f64; 4];
+        let (mut sq, mut cnt) = ([0.0f64; 4], [0.0f64; 4]);
+        let mut n_edge = 0usize;
+        let mut add = |sx: f64, sy: f64, f: &MarkerFrame| {
+            let band = band_of(sx, sy);
+            for e in errors(f) {
+                worst[band] = worst[band].max(e.abs());
+                sq[band] += e * e;
+                cnt[band] += 1.0;
+                n_edge += 1;
+            }
+        };
+        // Poses from a fixed LCG: 2 rho from 16 to 96 px, aspect up to 2.5
+        // (foreshortening at 66 degrees of tilt), any angle, any sub-pixel
+        // centre.
+        let mut seed: u64 = 0x9e37_79b9_7f4a_7c15;
+        let mut next = || {
+            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for k in 0..160 {
+            let two_rho = 16.0 + 80.0 * (k as f64 / 160.0);
+            let asp = 1.0 + 1.5 * next() * next();
+            let (sx, sy) = (two_rho / 2.0 * asp, two_rho / 2.0 * asp * asp);
+            let p = pose(130.0 + next(), 130.0 + next(), 180.0 * next(), sx, sy);
+            add(sx, sy, &MarkerFrame::new(&p).unwrap());
         }
         // Large and strongly foreshortened markers (the ranges of the
         // wrapping arithmetic at the far end): centres placed so that the
@@ -2132,39 +2145,12 @@ mod tests {
         .iter()
         .enumerate()
         {
-            let p = pose(
+            let (x, y, deg) = (
                 130.0 - 0.85 * sx,
                 130.0 + 0.3 * k as f64,
                 7.0 + 41.0 * k as f64,
-                sx,
-                sy,
             );
-            let f = MarkerFrame::new(&p).unwrap();
-            let two_rho = 2.0 * sx * sx / sy;
-            let band = if two_rho < 24.0 {
-                1
-            } else if two_rho < 48.0 {
-                2
-            } else {
-                3
-            };
-            for j in 0..260 {
-                for i in 0..260 {
-                    let Some((q, r2)) = f.centre_r2(i, j) else {
-                        continue;
-                    };
-                    if f.white_fast(q, r2).is_some() || f.single_edge(q, r2).is_none() {
-                        continue;
-                    }
-                    let (w, a, _) = f.exact_parts(f.corners(i, j), 0);
-                    let exact = MarkerFrame::ratio(w, a) as f64 / 2f64.powi(30);
-                    let got = f.white_raw(i, j) as f64 / 2f64.powi(30);
-                    worst[band] = worst[band].max((got - exact).abs());
-                    sq[band] += (got - exact).powi(2);
-                    cnt[band] += 1.0;
-                    n_edge += 1;
-                }
-            }
+            add(sx, sy, &MarkerFrame::new(&pose(x, y, deg, sx, sy)).unwrap());
         }
         let rms: [f64; 4] = core::array::from_fn(|k| (sq[k] / cnt[k].max(1.0)).sqrt());
         std::eprintln!(

@@ -494,21 +494,8 @@ impl PixelBox {
     /// Constant: one multiplication.
     fn mask_span(&self, p: &Pose) -> Span {
         let s = i64::from(p.sx.max(p.sy).to_bits());
-        // 1.3 s (Length raw, 16 fraction bits) rounded up to pixels, plus one.
-        let half = (mul_shr(s, R_MASK_Q30, 30).saturating_add(0xffff) >> 16).saturating_add(1);
-        let side = i64::try_from(self.side).unwrap_or(0);
-        let range = |c: Coord, origin: i32| {
-            let centre = i64::from(c.saturating_add(Coord::lit("0.5")).floor().to_num::<i32>())
-                .saturating_sub(i64::from(origin));
-            let lo = centre.saturating_sub(half).clamp(0, side);
-            let hi = centre
-                .saturating_add(half)
-                .saturating_add(1)
-                .clamp(lo, side);
-            (lo as usize, hi as usize)
-        };
-        let (c0, c1) = range(p.x, self.x0);
-        let (r0, r1) = range(p.y, self.y0);
+        let (c0, c1) = mask_range(i64::from(p.x.to_bits()), self.x0, s, self.side);
+        let (r0, r1) = mask_range(i64::from(p.y.to_bits()), self.y0, s, self.side);
         Span { r0, r1, c0, c1 }
     }
 
@@ -561,6 +548,27 @@ impl Iterator for SpanIter {
         }
         Some(item)
     }
+}
+
+/// The box indices `lo..hi` (clamped to `0..=side`) of the pixel centres
+/// within `ceil(1.3 s) + 1` px of the pixel nearest `c` (raw [`Coord`]):
+/// every pixel whose square may lie inside the mask of a marker centred at
+/// `c` with largest semi-axis `s` (raw [`crate::format::Length`]); `origin`
+/// is the box's first pixel. Shared by the refinement and the scale ladder.
+///
+/// # Work bound
+/// Constant.
+pub(crate) fn mask_range(c: i64, origin: i32, s: i64, side: usize) -> (usize, usize) {
+    // 1.3 s (16 fraction bits) rounded up to pixels, plus one.
+    let half = (mul_shr(s, R_MASK_Q30, 30).saturating_add(0xffff) >> 16).saturating_add(1);
+    let side = i64::try_from(side).unwrap_or(0);
+    let centre = (c.saturating_add(1 << 15) >> 16).saturating_sub(i64::from(origin));
+    let lo = centre.saturating_sub(half).clamp(0, side);
+    let hi = centre
+        .saturating_add(half)
+        .saturating_add(1)
+        .clamp(lo, side);
+    (lo as usize, hi as usize)
 }
 
 /// Box rows `r0..r1` and columns `c0..c1` (box indices, `c1 <= side`).
@@ -651,6 +659,24 @@ struct Normal {
 }
 
 impl Normal {
+    /// The per-pixel sums every fit pixel adds whatever its row: the
+    /// squared residual `r` (raw [`crate::format::Level`]), the pixel count, the
+    /// black / white / edge-coverage counts of `m0` and the sample sums of
+    /// `o`.
+    fn tally(&mut self, m0: i64, o: i64, r: i64) {
+        self.ss = self.ss.saturating_add(sq_level(r));
+        self.n = self.n.saturating_add(1);
+        if m0 == 0 {
+            self.n_black = self.n_black.saturating_add(1);
+        } else if m0 == ONE_Q30 {
+            self.n_white = self.n_white.saturating_add(1);
+        } else if let Some(h) = self.hist.get_mut((m0 >> (30 - EDGE_BIN_BITS)) as usize) {
+            *h = h.saturating_add(1);
+        }
+        self.sum_o = self.sum_o.saturating_add(o);
+        self.sum_oo = self.sum_oo.saturating_add(o.saturating_mul(o));
+    }
+
     const fn new() -> Self {
         Normal {
             a: [[0; N]; N],
@@ -713,17 +739,7 @@ fn jacobian_pass<W: Window>(
                 if let Some(gp) = nrm.g.get_mut(p) {
                     *gp = gp.saturating_add(prod_acc(1 << 22, r));
                 }
-                nrm.ss = nrm.ss.saturating_add(sq_level(r));
-                nrm.n = nrm.n.saturating_add(1);
-                if m0 == 0 {
-                    nrm.n_black = nrm.n_black.saturating_add(1);
-                } else if m0 == ONE_Q30 {
-                    nrm.n_white = nrm.n_white.saturating_add(1);
-                } else if let Some(h) = nrm.hist.get_mut((m0 >> (30 - EDGE_BIN_BITS)) as usize) {
-                    *h = h.saturating_add(1);
-                }
-                nrm.sum_o = nrm.sum_o.saturating_add(o);
-                nrm.sum_oo = nrm.sum_oo.saturating_add(o.saturating_mul(o));
+                nrm.tally(m0, o, r);
                 continue;
             }
         }
@@ -761,17 +777,7 @@ fn jacobian_pass<W: Window>(
                 }
             }
         }
-        nrm.ss = nrm.ss.saturating_add(sq_level(r));
-        nrm.n = nrm.n.saturating_add(1);
-        if m0 == 0 {
-            nrm.n_black = nrm.n_black.saturating_add(1);
-        } else if m0 == ONE_Q30 {
-            nrm.n_white = nrm.n_white.saturating_add(1);
-        } else if let Some(h) = nrm.hist.get_mut((m0 >> (30 - EDGE_BIN_BITS)) as usize) {
-            *h = h.saturating_add(1);
-        }
-        nrm.sum_o = nrm.sum_o.saturating_add(o);
-        nrm.sum_oo = nrm.sum_oo.saturating_add(o.saturating_mul(o));
+        nrm.tally(m0, o, r);
     }
     // Mirror the upper triangle.
     for p in 0..N {

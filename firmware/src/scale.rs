@@ -37,7 +37,7 @@ use crate::model::{
     div_round, isqrt_u128, mul_shr, sat64, Contrast, MarkerFrame, Params, Pose, ONE_Q30,
     R_MASK_Q30, S_MIN,
 };
-use crate::refine::WorkCount;
+use crate::refine::{mask_range, WorkCount};
 
 /// Most coarse rungs a ladder may have.
 pub const MAX_RUNGS: usize = 64;
@@ -298,19 +298,11 @@ impl<W: Window> Scorer<'_, W> {
         // Only the box pixels a square inside the rung's mask can occupy:
         // centres within ceil(1.3 max(sx, sy)) + 1 px of the seed (every
         // other pixel is no fit pixel, so skipping it changes no sum).
-        let reach =
-            (mul_shr(sx.max(sy), R_MASK_Q30, 30).saturating_add(0xffff) >> 16).saturating_add(1);
-        let side = i64::try_from(self.side).unwrap_or(0);
-        let span = |c: i64, origin: i32| {
-            let centre = (c.saturating_add(1 << 15) >> 16).saturating_sub(i64::from(origin));
-            let lo = centre.saturating_sub(reach).clamp(0, side);
-            let hi = centre
-                .saturating_add(reach)
-                .saturating_add(1)
-                .clamp(lo, side);
-            (lo as usize, hi as usize)
-        };
-        let ((c0, c1), (r0, r1)) = (span(cx, self.x0), span(cy, self.y0));
+        let s = sx.max(sy);
+        let ((c0, c1), (r0, r1)) = (
+            mask_range(cx, self.x0, s, self.side),
+            mask_range(cy, self.y0, s, self.side),
+        );
         // Ranges (the sums below cannot wrap): |dx|, |dy| < 2^8 px (the box
         // is at most MAX_SIDE = 160 wide) = 2^24 raw, |sin|, |cos| <= 2^30
         // raw, so |du|, |dv| < 2^55 and the wedge products stay below 2^85;
