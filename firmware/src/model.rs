@@ -1208,7 +1208,9 @@ struct SingleEdge {
     /// The (unnormalised) edge normal in local units the share is measured
     /// along, raw [`Local`].
     n: P2,
-    /// The chord's midpoint, local, raw [`Local`].
+    /// The pixel centre, local, raw [`Local`].
+    q: P2,
+    /// The chord's midpoint as pixel offsets `(alpha, beta)`, raw Q30.
     mid: P2,
 }
 
@@ -1227,7 +1229,7 @@ impl MarkerFrame {
     /// beta e2`, so shares are those of the unit square in `(alpha, beta)`.
     ///
     /// # Work bound
-    /// One 32-step square root (circles), one [`edge_share`].
+    /// For a circle two Taylor series (15 multiply-adds); one [`edge_share`].
     fn single_edge(&self, q: P2, r2: i64) -> Option<SingleEdge> {
         if !self.edge_ok {
             return None;
@@ -1235,16 +1237,11 @@ impl MarkerFrame {
         let h = self.reach;
         let clear_u = q.0.abs() >= h;
         let clear_v = q.1.abs() >= h;
-        let dotq = |e: P2| {
-            (q.0.saturating_mul(e.0)
-                .saturating_add(q.1.saturating_mul(e.1)))
-                >> 30
-        };
-        let perp = |e: P2| {
-            (q.0.saturating_mul(e.1)
-                .saturating_sub(q.1.saturating_mul(e.0)))
-                >> 30
-        };
+        // |q| < 1.2 (a band of the circles, reach below 0.09) and |e| <=
+        // 1/8 (min(sx, sy) >= 8 on this path): the products stay below
+        // 2^58, the wrapping operations cannot wrap.
+        let dotq = |e: P2| (q.0.wrapping_mul(e.0).wrapping_add(q.1.wrapping_mul(e.1))) >> 30;
+        let perp = |e: P2| (q.0.wrapping_mul(e.1).wrapping_sub(q.1.wrapping_mul(e.0))) >> 30;
         if r2 <= self.t_sec_in {
             // Inside the sector disk: one axis, the other clear.
             let (n, delta, ab, white_inner) = if clear_v && !clear_u {
@@ -1278,7 +1275,8 @@ impl MarkerFrame {
                     m: 0,
                     slope: 0,
                     n: (0, 0),
-                    mid: q,
+                    q,
+                    mid: (0, 0),
                 });
             }
             (&SECTOR_CIRCLE, true)
@@ -1309,13 +1307,13 @@ impl MarkerFrame {
         } else {
             (ONE_Q30.saturating_sub(es.cover), es.density)
         };
-        let mid = (
-            q.0.saturating_add(mul_shr(es.mid.0, self.e1.0, 30))
-                .saturating_add(mul_shr(es.mid.1, self.e2.0, 30)),
-            q.1.saturating_add(mul_shr(es.mid.0, self.e1.1, 30))
-                .saturating_add(mul_shr(es.mid.1, self.e2.1, 30)),
-        );
-        SingleEdge { m, slope, n, mid }
+        SingleEdge {
+            m,
+            slope,
+            n,
+            q,
+            mid: es.mid,
+        }
     }
 
     /// The pose derivatives of a [`SingleEdge`] share, as
@@ -1327,7 +1325,17 @@ impl MarkerFrame {
         if e.slope == 0 {
             return dm;
         }
-        let vel = self.velocity(e.mid);
+        // The chord's midpoint in local coordinates: q + alpha e1 + beta e2.
+        let (al, be) = e.mid;
+        let mid = (
+            e.q.0
+                .saturating_add(mul_shr(al, self.e1.0, 30))
+                .saturating_add(mul_shr(be, self.e2.0, 30)),
+            e.q.1
+                .saturating_add(mul_shr(al, self.e1.1, 30))
+                .saturating_add(mul_shr(be, self.e2.1, 30)),
+        );
+        let vel = self.velocity(mid);
         for (d, v) in dm.iter_mut().zip(vel) {
             // n (Q30, |n| < 2) . v (Q40, below 2^37): Q70 below 2^69;
             // times the slope (below 2^41): below 2^110.
