@@ -179,7 +179,9 @@ pub(crate) fn mul_shr(a: i64, b: i64, sh: u32) -> i64 {
             return x >> sh;
         }
     }
-    let p = i128::from(a).saturating_mul(i128::from(b));
+    // |a b| <= 2^126: the i128 product is exact (the saturating form never
+    // saturated; this one needs no overflow check).
+    let p = i128::from(a).wrapping_mul(i128::from(b));
     sat64(shr_round(p, sh))
 }
 
@@ -1338,11 +1340,20 @@ impl MarkerFrame {
         let vel = self.velocity(mid);
         for (d, v) in dm.iter_mut().zip(vel) {
             // n (Q30, |n| < 2) . v (Q40, below 2^37): Q70 below 2^69;
-            // times the slope (below 2^41): below 2^110.
+            // times the slope (below 2^41): below 2^110. Each i64 x i64
+            // product is exact in i128 (no overflow check needed); the last
+            // one is too whenever |n . v| < 2^64 (|slope| <= 2^63), which
+            // the bounds above give; the saturating form stays for the rest.
             let nv = i128::from(e.n.0)
-                .saturating_mul(i128::from(v.0))
-                .saturating_add(i128::from(e.n.1).saturating_mul(i128::from(v.1)));
-            *d = sat64(shr_round(nv.saturating_mul(i128::from(e.slope)), 70));
+                .wrapping_mul(i128::from(v.0))
+                .saturating_add(i128::from(e.n.1).wrapping_mul(i128::from(v.1)));
+            let slope = i128::from(e.slope);
+            let p = if nv.unsigned_abs() < 1u128 << 64 {
+                nv.wrapping_mul(slope)
+            } else {
+                nv.saturating_mul(slope)
+            };
+            *d = sat64(shr_round(p, 70));
         }
         dm
     }
@@ -1361,6 +1372,49 @@ pub struct Coverage {
     pub white: Cover,
     /// The whole pixel square lies inside the mask (the fit uses only these).
     pub inside: bool,
+}
+
+/// The local centres of one row of pixels, stepped exactly
+/// ([`MarkerFrame::row_centres`]).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct RowCentres {
+    /// `A (p - c)` of the current pixel before its rounding, 48 fraction bits.
+    u: i64,
+    v: i64,
+    /// Its change per column, `A e_x 2^16`.
+    du: i64,
+    dv: i64,
+}
+
+impl RowCentres {
+    /// The current pixel's local centre, raw [`Local`], bit for bit
+    /// [`MarkerFrame::centre`]'s; then one column on.
+    ///
+    /// # Work bound
+    /// Constant: four additions.
+    pub(crate) fn next_centre(&mut self) -> P2 {
+        let half = 1i64 << (LOCAL_SHIFT - 1);
+        // |u|, |v| < 2^62 (see `row_centres`): cannot wrap.
+        let q = (
+            self.u.wrapping_add(half) >> LOCAL_SHIFT,
+            self.v.wrapping_add(half) >> LOCAL_SHIFT,
+        );
+        self.u = self.u.wrapping_add(self.du);
+        self.v = self.v.wrapping_add(self.dv);
+        q
+    }
+}
+
+/// A fast path's decision on one pixel ([`MarkerFrame::fast_class`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Fast {
+    /// So far out that the pixel is plain quiet zone, outside the mask.
+    Far,
+    /// Clear of every edge: white share exactly 0 or 1, zero derivatives;
+    /// `inside` when its square lies wholly inside the mask.
+    Clear { white: bool, inside: bool },
+    /// An edge may cross it: the single-edge or exact path decides.
+    Edge,
 }
 
 /// A pose prepared for mapping pixels to marker-local coordinates.
@@ -1612,6 +1666,70 @@ impl MarkerFrame {
         // |q.0|, |q.1| < FAR (below 1.91 2^30): the sum of squares is below
         // 7.3 2^60 < 2^63, the wrapping operations cannot wrap.
         Some((q, q.0.wrapping_mul(q.0).wrapping_add(q.1.wrapping_mul(q.1))))
+    }
+
+    /// The local centres of the pixels `(i0 + k, j)`, `k = 0..=n`, stepping
+    /// one column at a time; `None` when an offset of the row from the
+    /// centre passes the map's clamp (2^14 px: never for a fit box).
+    ///
+    /// # Work bound
+    /// Constant: four multiplications.
+    pub(crate) fn row_centres(&self, i0: i32, j: i32, n: usize) -> Option<RowCentres> {
+        let lim = 1i64 << (14 + COORD_FRAC);
+        let n = i64::try_from(n).ok().filter(|&n| n < 1 << 16)?;
+        // |i0|, |j| < 2^31 and n < 2^16: every term below stays under 2^48,
+        // the wrapping operations cannot wrap.
+        let dx0 = (i64::from(i0) << COORD_FRAC).wrapping_sub(self.cx);
+        let dx1 = dx0.wrapping_add(n << COORD_FRAC);
+        let dy = (i64::from(j) << COORD_FRAC).wrapping_sub(self.cy);
+        if dx0.abs() > lim || dx1.abs() > lim || dy.abs() > lim {
+            return None;
+        }
+        // As in `local_raw` with no clamp active: |entry| <= 2^31 and every
+        // offset of the row (dx0 + k 2^16, k <= n) within 2^30, so the value
+        // after each step is the exact `a0 dx + a1 dy` (below 2^62).
+        let [a0, a1, a2, a3] = self.a;
+        Some(RowCentres {
+            u: a0.wrapping_mul(dx0).wrapping_add(a1.wrapping_mul(dy)),
+            v: a2.wrapping_mul(dx0).wrapping_add(a3.wrapping_mul(dy)),
+            du: a0.wrapping_mul(1 << COORD_FRAC),
+            dv: a2.wrapping_mul(1 << COORD_FRAC),
+        })
+    }
+
+    /// What the fast paths decide for pixel `(i, j)` whose centre maps to
+    /// `q` (from [`MarkerFrame::row_centres`]): the same decisions, in the
+    /// same order, as [`MarkerFrame::white_grad_raw`] and
+    /// [`MarkerFrame::white_inside_raw`] take before their edge paths.
+    ///
+    /// # Work bound
+    /// As [`MarkerFrame::white_fast_raw`] plus at most 4 corner maps.
+    pub(crate) fn fast_class(&self, q: P2, i: i32, j: i32) -> Fast {
+        self.fast_class_with(q, Some((i, j)))
+    }
+
+    /// [`MarkerFrame::fast_class`] without the mask test (`inside` is
+    /// `false`): for a pass over pixels already known to be fit pixels.
+    ///
+    /// # Work bound
+    /// As [`MarkerFrame::white_fast_raw`].
+    pub(crate) fn fast_share(&self, q: P2) -> Fast {
+        self.fast_class_with(q, None)
+    }
+
+    fn fast_class_with(&self, q: P2, at: Option<(i32, i32)>) -> Fast {
+        if q.0.abs() >= FAR_Q30 || q.1.abs() >= FAR_Q30 {
+            return Fast::Far;
+        }
+        // As in `centre_r2`: below 7.3 2^60, cannot wrap.
+        let r2 = q.0.wrapping_mul(q.0).wrapping_add(q.1.wrapping_mul(q.1));
+        match self.white_fast(q, r2) {
+            Some(w) => Fast::Clear {
+                white: w == ONE_Q30,
+                inside: at.is_some_and(|(i, j)| self.inside_at(i, j, r2)),
+            },
+            None => Fast::Edge,
+        }
     }
 
     /// Twice the area of the white part of the square given by `corners`
@@ -1969,6 +2087,62 @@ mod tests {
         let want_white = ab * (1.69 - 1.0 + 0.5 * 0.49);
         assert!((white - want_white).abs() < 1e-3, "{white} vs {want_white}");
         assert!((mask - ab * 1.69).abs() < 1e-3, "{mask}");
+    }
+
+    #[test]
+    fn row_centres_and_fast_class_match_the_per_pixel_path() {
+        for (k, &(deg, sx, sy)) in [
+            (0.0, 3.0, 3.0),
+            (33.0, 9.0, 7.5),
+            (91.0, 20.0, 12.0),
+            (147.3, 24.0, 9.5),
+            (179.9, 2.0, 2.5),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let f = MarkerFrame::new(&pose(30.0 + 0.17 * k as f64, 30.4, deg, sx, sy)).unwrap();
+            let (mut far, mut clear, mut edge) = (0, 0, 0);
+            for j in -5..65 {
+                let mut row = f.row_centres(-5, j, 70).unwrap();
+                for i in -5..65 {
+                    let q = row.next_centre();
+                    assert_eq!(q, f.centre(i, j), "{i} {j}");
+                    let (m, inside, dm) = f.white_grad_raw(i, j);
+                    assert_eq!(f.white_inside_raw(i, j), (m, inside));
+                    match f.fast_class(q, i, j) {
+                        Fast::Far => {
+                            far += 1;
+                            assert_eq!((m, inside, dm), (ONE_Q30, false, [0; N_POSE]));
+                        }
+                        Fast::Clear { white, inside: a } => {
+                            clear += 1;
+                            let w = if white { ONE_Q30 } else { 0 };
+                            assert_eq!((m, inside, dm), (w, a, [0; N_POSE]));
+                            assert_eq!(f.white_raw(i, j), w);
+                            assert_eq!(
+                                f.fast_share(q),
+                                Fast::Clear {
+                                    white,
+                                    inside: false
+                                }
+                            );
+                        }
+                        Fast::Edge => {
+                            edge += 1;
+                            assert_eq!(f.fast_share(q), Fast::Edge);
+                            assert_eq!(f.white_fast_raw(i, j), None);
+                        }
+                    }
+                }
+            }
+            assert!(clear > 0 && edge > 0 && far + clear + edge == 70 * 70);
+        }
+        // Offsets past the map's clamp: no row cursor.
+        let f = MarkerFrame::new(&pose(30.0, 30.0, 0.0, 5.0, 5.0)).unwrap();
+        assert!(f.row_centres(30 - (1 << 14) - 1, 30, 4).is_none());
+        assert!(f.row_centres(30, 30 + (1 << 14) + 1, 4).is_none());
+        assert!(f.row_centres(30, 30, 1 << 16).is_none());
     }
 
     #[test]

@@ -68,6 +68,7 @@ use crate::model::{
     div_round, isqrt_u128, mul_shr, sat64, shr_round, Contrast, Curve, MarkerFrame, Params, Pose,
     ONE_Q30, R_MASK_Q30, S_MIN,
 };
+use crate::model::{Fast, RowCentres};
 use crate::rng::Xorshift64;
 use rand_core::RngCore;
 
@@ -632,6 +633,12 @@ fn prod_acc(a: i64, b: i64) -> i64 {
     a.saturating_mul(b).saturating_add(1 << 13) >> 14
 }
 
+/// [`prod_acc`] for `|a|, |b| < 2^31`: the product and the bias below `2^62`
+/// cannot wrap, so this is the same value without the saturation checks.
+fn prod_acc_small(a: i64, b: i64) -> i64 {
+    a.wrapping_mul(b).wrapping_add(1 << 13) >> 14
+}
+
 /// Bins of the histogram of edge-pixel coverages (for the noise estimate).
 pub const EDGE_BINS: usize = 1 << EDGE_BIN_BITS;
 const EDGE_BIN_BITS: u32 = 8;
@@ -693,8 +700,239 @@ impl Normal {
     }
 }
 
+/// Sums over the fit pixels that lie clear of every edge, per model level:
+/// such a pixel's value is exactly the curve at coverage 0 (black) or 1
+/// (white), so its squared residual, its Jacobian row (one grey level at
+/// `yb` or `yw` where the curve saturates) and its sample sums follow from
+/// the count, `sum(o)` and `sum(o^2)` of its level, bit for bit:
+/// `sq_level(c - o 2^22) = ((c^2 + 2^21) >> 22) - 2 c o + 2^22 o^2`
+/// exactly (the terms after the first are multiples of `2^22`), and
+/// `prod_acc(2^22, c - o 2^22) = 2^8 (c - o 2^22)`.
+///
+/// Ranges: at most `MAX_SIDE^2 < 2^15` pixels of `o <= 255`, so `n < 2^15`,
+/// `so < 2^23`, `soo < 2^31`; with `|c| <= 2^30` (checked when built, else
+/// the per-pixel sums are used) every product below stays under `2^55`,
+/// and every partial sum of the per-pixel form stays far from saturation,
+/// so the totals are the same whatever the order.
+#[derive(Debug, Clone, Copy, Default)]
+struct LevelSums {
+    n: i64,
+    so: i64,
+    soo: i64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Levels {
+    /// The curve at coverage 0 and 1, raw [`Level`].
+    c: (i64, i64),
+    black: LevelSums,
+    white: LevelSums,
+    /// Both levels within `2^30`: the sums may be used.
+    ok: bool,
+}
+
+/// Largest model level (raw [`Level`]) the level sums take.
+const LEVEL_SUM_MAX: i64 = 1 << 30;
+
+impl Levels {
+    fn new(c0: i64, c1: i64, ok: bool) -> Self {
+        Levels {
+            c: (c0, c1),
+            black: LevelSums::default(),
+            white: LevelSums::default(),
+            ok: ok && c0.abs() <= LEVEL_SUM_MAX && c1.abs() <= LEVEL_SUM_MAX,
+        }
+    }
+
+    /// Count sample `o` (at most 255) at the white or the black level.
+    fn add(&mut self, white: bool, o: i64) {
+        let l = if white {
+            &mut self.white
+        } else {
+            &mut self.black
+        };
+        // Ranges in the type's docs: none of the sums can wrap.
+        l.n = l.n.wrapping_add(1);
+        l.so = l.so.wrapping_add(o);
+        l.soo = l.soo.wrapping_add(o.wrapping_mul(o));
+    }
+
+    /// `sum(sq_level(c - o 2^22))` over the pixels of one level.
+    fn ss_of(c: i64, l: &LevelSums) -> i64 {
+        // |c| <= 2^30: c^2 <= 2^60; each product below 2^55 (type docs).
+        l.n.wrapping_mul(c.wrapping_mul(c).wrapping_add(1 << 21) >> 22)
+            .wrapping_sub(c.wrapping_mul(2).wrapping_mul(l.so))
+            .wrapping_add(l.soo.wrapping_mul(1 << 22))
+    }
+
+    /// `sum(sq_level(r))` over every counted pixel.
+    fn ss(&self) -> i64 {
+        Self::ss_of(self.c.0, &self.black).wrapping_add(Self::ss_of(self.c.1, &self.white))
+    }
+
+    /// Add the counted pixels to `nrm` as the per-pixel saturated rows would.
+    fn fold_into(&self, nrm: &mut Normal) {
+        for (c, l, p, white) in [
+            (self.c.0, &self.black, N_POSE + 1, false),
+            (self.c.1, &self.white, N_POSE + 3, true),
+        ] {
+            if l.n == 0 {
+                continue;
+            }
+            if let Some(x) = nrm.a.get_mut(p).and_then(|row| row.get_mut(p)) {
+                *x = x.saturating_add(l.n.wrapping_mul(prod_acc(1 << 22, 1 << 22)));
+            }
+            if let Some(gp) = nrm.g.get_mut(p) {
+                // 2^8 (n c - 2^22 so): below 2^54.
+                let r = l.n.wrapping_mul(c).wrapping_sub(l.so.wrapping_mul(1 << 22));
+                *gp = gp.saturating_add(r.wrapping_mul(1 << 8));
+            }
+            nrm.ss = nrm.ss.saturating_add(Self::ss_of(c, l));
+            let n = u32::try_from(l.n).unwrap_or(u32::MAX);
+            nrm.n = nrm.n.saturating_add(n);
+            if white {
+                nrm.n_white = nrm.n_white.saturating_add(n);
+            } else {
+                nrm.n_black = nrm.n_black.saturating_add(n);
+            }
+            nrm.sum_o = nrm.sum_o.saturating_add(l.so);
+            nrm.sum_oo = nrm.sum_oo.saturating_add(l.soo);
+        }
+    }
+}
+
+/// The Jacobian rows whose entries and residual all lie below `2^31` in
+/// magnitude, summed apart with wrapping operations: each `prod_acc` term
+/// is below `2^48` and at most `MAX_SIDE^2 < 2^14.65` pixels add one, so no
+/// sum can wrap (below `2^62.7`); added to the saturating sums once at the
+/// end, they give the per-pixel saturating sums whenever those never
+/// saturate (always inside the box constraints).
+#[derive(Debug, Clone, Copy)]
+struct SmallSums {
+    a: Mat9,
+    g: Vec9,
+}
+
+impl SmallSums {
+    const fn new() -> Self {
+        SmallSums {
+            a: [[0; N]; N],
+            g: [0; N],
+        }
+    }
+
+    /// Add row `row` with residual `r` (all below `2^31` in magnitude).
+    fn add(&mut self, row: &[i64; N], r: i64) {
+        // The full square: straight loops that the compiler unrolls (the
+        // lower triangle is not used: `fold_into` takes the upper one).
+        for ((rp, gp), ap) in row.iter().zip(self.g.iter_mut()).zip(self.a.iter_mut()) {
+            *gp = gp.wrapping_add(prod_acc_small(*rp, r));
+            for (rq, x) in row.iter().zip(ap.iter_mut()) {
+                *x = x.wrapping_add(prod_acc_small(*rp, *rq));
+            }
+        }
+    }
+
+    /// Add these sums into `nrm`'s (upper triangle and gradient).
+    fn fold_into(&self, nrm: &mut Normal) {
+        for (p, (ap, gp)) in self.a.iter().zip(self.g).enumerate() {
+            if let Some(g) = nrm.g.get_mut(p) {
+                *g = g.saturating_add(gp);
+            }
+            if let Some(row) = nrm.a.get_mut(p) {
+                for (x, y) in row.iter_mut().zip(ap).skip(p) {
+                    *x = x.saturating_add(*y);
+                }
+            }
+        }
+    }
+}
+
+/// One fit pixel's contribution to the Jacobian pass: white share `m0`
+/// (raw [`Cover`]), its pose derivatives `dm`, sample `o`.
+fn accumulate(
+    nrm: &mut Normal,
+    small: &mut SmallSums,
+    curve: &Curve,
+    m0: i64,
+    dm: [i64; N_POSE],
+    o: i64,
+) {
+    if dm == [0; N_POSE] {
+        if let Some((c0, k)) = curve.saturated(m0) {
+            // A pixel clear of every edge where the curve saturates: its
+            // row is one grey level at yb or yw, so it adds
+            // prod_acc(2^22, 2^22) = 2^30 to that diagonal cell and
+            // prod_acc(2^22, r) = r 2^8 to the gradient, the same bits
+            // as the general accumulation below.
+            let r = c0.saturating_sub(o << 22);
+            let p = N_POSE.saturating_add(k);
+            if let Some(x) = nrm.a.get_mut(p).and_then(|row| row.get_mut(p)) {
+                *x = x.saturating_add(prod_acc(1 << 22, 1 << 22));
+            }
+            if let Some(gp) = nrm.g.get_mut(p) {
+                *gp = gp.saturating_add(prod_acc(1 << 22, r));
+            }
+            nrm.tally(m0, o, r);
+            return;
+        }
+    }
+    let (c0, gc) = curve.value_and_gradient(m0);
+    let r = c0.saturating_sub(o << 22);
+    let mut row = [0i64; N];
+    // The contrast curve's secant over the coverage change of one unit
+    // of the parameter: C(m + dm/2) - C(m - dm/2). It equals C'(m) dm on
+    // the linear part and smooths the kinks where the curve saturates.
+    for (cell, d) in row.iter_mut().take(N_POSE).zip(dm) {
+        let h = d >> 1;
+        if h == 0 {
+            // C(m) - C(m) = 0: the pixel lies clear of every edge.
+            continue;
+        }
+        *cell = curve
+            .apply_raw(m0.saturating_add(h))
+            .saturating_sub(curve.apply_raw(m0.saturating_sub(h)));
+    }
+    for (cell, g) in row.iter_mut().skip(N_POSE).zip(gc) {
+        *cell = g;
+    }
+    // With every entry and the residual below 2^31 in magnitude (always,
+    // for a contrast within the box constraints: levels below 2^30, curve
+    // derivatives below 2^27), each product is below 2^62 and `prod_acc`'s
+    // saturating operations never act: the products go, wrapping, into the
+    // separate sums of `small` (see [`SmallSums`]); a zero entry adds
+    // (0 + 2^13) >> 14 = 0, so none is skipped.
+    let within = |x: &i64| x.unsigned_abs() < 1 << 31;
+    if row.iter().all(within) && within(&r) {
+        small.add(&row, r);
+    } else {
+        for (p, rp) in row.iter().enumerate() {
+            if *rp == 0 {
+                continue;
+            }
+            if let Some(gp) = nrm.g.get_mut(p) {
+                *gp = gp.saturating_add(prod_acc(*rp, r));
+            }
+            if let Some(ap) = nrm.a.get_mut(p) {
+                for (q, rq) in row.iter().enumerate().skip(p) {
+                    if let Some(x) = ap.get_mut(q) {
+                        *x = x.saturating_add(prod_acc(*rp, *rq));
+                    }
+                }
+            }
+        }
+    }
+    nrm.tally(m0, o, r);
+}
+
 /// The Jacobian pass at `v`: the fit set (written to `set`), the normal
 /// equations, the cost and the pixel statistics.
+///
+/// Row by row, the pixel centres step exactly ([`MarkerFrame::row_centres`])
+/// and the fast paths classify them ([`MarkerFrame::fast_class`]); a fit
+/// pixel clear of every edge goes into [`Levels`], every other pixel takes
+/// [`MarkerFrame::white_grad_raw`]: the same sums, bit for bit, as that
+/// function on every pixel.
 ///
 /// # Work bound
 /// [`JACOBIAN_EVALS`] model evaluations.
@@ -715,70 +953,54 @@ fn jacobian_pass<W: Window>(
         return nrm;
     };
     set.span = bx.mask_span(&pose_of(v));
-    for (k, i, j) in bx.each(set.span) {
-        let (m0, inside, dm) = base.white_grad_raw(i, j);
-        let o = if inside { win.sample(i, j) } else { None };
-        set.put(k, o.is_some());
-        if inside {
+    // The level sums stand for the saturated rows of `accumulate`: both
+    // coverage 0 and 1 must saturate the curve (at yb and yw).
+    let (s0, s1) = (curve.saturated(0), curve.saturated(ONE_Q30));
+    let mut lv = match (s0, s1) {
+        (Some((c0, 1)), Some((c1, 3))) => Levels::new(c0, c1, true),
+        _ => Levels::new(0, 0, false),
+    };
+    let mut small = SmallSums::new();
+    let span = set.span;
+    let (c1, r1) = (span.c1.min(MAX_SIDE), span.r1.min(MAX_SIDE));
+    let n = c1.saturating_sub(span.c0);
+    for r in span.r0..r1 {
+        // r, c < MAX_SIDE = 160: the offsets and the index cannot wrap.
+        let j = bx.y0.wrapping_add(r as i32);
+        let i0 = bx.x0.wrapping_add(span.c0 as i32);
+        let mut row = base.row_centres(i0, j, n);
+        for c in 0..n {
+            let i = i0.wrapping_add(c as i32);
+            let k = r
+                .wrapping_mul(MAX_SIDE)
+                .wrapping_add(span.c0)
+                .wrapping_add(c);
+            let class = row.as_mut().map_or(Fast::Edge, |rc| {
+                let q = rc.next_centre();
+                base.fast_class(q, i, j)
+            });
+            let (m0, inside, dm) = match class {
+                Fast::Far => continue,
+                Fast::Clear { white, inside } => {
+                    (if white { ONE_Q30 } else { 0 }, inside, [0; N_POSE])
+                }
+                Fast::Edge => base.white_grad_raw(i, j),
+            };
+            if !inside {
+                continue;
+            }
             nrm.total = nrm.total.saturating_add(1);
-        }
-        let Some(o) = o else { continue };
-        let o = i64::from(o);
-        if dm == [0; N_POSE] {
-            if let Some((c0, k)) = curve.saturated(m0) {
-                // A pixel clear of every edge where the curve saturates: its
-                // row is one grey level at yb or yw, so it adds
-                // prod_acc(2^22, 2^22) = 2^30 to that diagonal cell and
-                // prod_acc(2^22, r) = r 2^8 to the gradient, the same bits
-                // as the general accumulation below.
-                let r = c0.saturating_sub(o << 22);
-                let p = N_POSE.saturating_add(k);
-                if let Some(x) = nrm.a.get_mut(p).and_then(|row| row.get_mut(p)) {
-                    *x = x.saturating_add(prod_acc(1 << 22, 1 << 22));
-                }
-                if let Some(gp) = nrm.g.get_mut(p) {
-                    *gp = gp.saturating_add(prod_acc(1 << 22, r));
-                }
-                nrm.tally(m0, o, r);
-                continue;
+            let Some(o) = win.sample(i, j) else { continue };
+            set.put(k, true);
+            let o = i64::from(o);
+            match class {
+                Fast::Clear { white, .. } if lv.ok => lv.add(white, o),
+                _ => accumulate(&mut nrm, &mut small, &curve, m0, dm, o),
             }
         }
-        let (c0, gc) = curve.value_and_gradient(m0);
-        let r = c0.saturating_sub(o << 22);
-        let mut row = [0i64; N];
-        // The contrast curve's secant over the coverage change of one unit
-        // of the parameter: C(m + dm/2) - C(m - dm/2). It equals C'(m) dm on
-        // the linear part and smooths the kinks where the curve saturates.
-        for (cell, d) in row.iter_mut().take(N_POSE).zip(dm) {
-            let h = d >> 1;
-            if h == 0 {
-                // C(m) - C(m) = 0: the pixel lies clear of every edge.
-                continue;
-            }
-            *cell = curve
-                .apply_raw(m0.saturating_add(h))
-                .saturating_sub(curve.apply_raw(m0.saturating_sub(h)));
-        }
-        for (cell, g) in row.iter_mut().skip(N_POSE).zip(gc) {
-            *cell = g;
-        }
-        for (p, rp) in row.iter().enumerate() {
-            if *rp == 0 {
-                continue;
-            }
-            if let Some(gp) = nrm.g.get_mut(p) {
-                *gp = gp.saturating_add(prod_acc(*rp, r));
-            }
-            if let Some(ap) = nrm.a.get_mut(p) {
-                for (q, rq) in row.iter().enumerate().skip(p) {
-                    if let Some(x) = ap.get_mut(q) {
-                        *x = x.saturating_add(prod_acc(*rp, *rq));
-                    }
-                }
-            }
-        }
-        nrm.tally(m0, o, r);
     }
+    lv.fold_into(&mut nrm);
+    small.fold_into(&mut nrm);
     // Mirror the upper triangle.
     for p in 0..N {
         for q in 0..p {
@@ -793,6 +1015,10 @@ fn jacobian_pass<W: Window>(
 
 /// Sum of squared residuals at `v` over the pixels of `set`, raw
 /// [`crate::format::SumSq`]; `i64::MAX` if `v` is not a valid model.
+///
+/// Row by row as [`jacobian_pass`]: a fit pixel clear of every edge goes
+/// into [`Levels`] (the curve at coverage 0 or 1), every other pixel takes
+/// [`MarkerFrame::white_raw`]; the same sum, bit for bit.
 ///
 /// # Work bound
 /// One model evaluation.
@@ -810,17 +1036,48 @@ fn cost_pass<W: Window>(
     ) else {
         return i64::MAX;
     };
+    let mut lv = Levels::new(curve.apply_raw(0), curve.apply_raw(ONE_Q30), true);
     let mut ss: i64 = 0;
-    for (k, i, j) in bx.each(set.span) {
-        if !set.has(k) {
-            continue;
+    let span = set.span;
+    let (c1, r1) = (span.c1.min(MAX_SIDE), span.r1.min(MAX_SIDE));
+    let n = c1.saturating_sub(span.c0);
+    for r in span.r0..r1 {
+        // r, c < MAX_SIDE = 160: the offsets and the index cannot wrap.
+        let j = bx.y0.wrapping_add(r as i32);
+        let i0 = bx.x0.wrapping_add(span.c0 as i32);
+        let mut row = f.row_centres(i0, j, n);
+        for c in 0..n {
+            let i = i0.wrapping_add(c as i32);
+            let k = r
+                .wrapping_mul(MAX_SIDE)
+                .wrapping_add(span.c0)
+                .wrapping_add(c);
+            let q = row.as_mut().map(RowCentres::next_centre);
+            if !set.has(k) {
+                continue;
+            }
+            let Some(o) = win.sample(i, j) else { continue };
+            let o = i64::from(o);
+            let m = match q.map(|q| f.fast_share(q)) {
+                Some(Fast::Far) => ONE_Q30,
+                Some(Fast::Clear { white, .. }) if lv.ok => {
+                    lv.add(white, o);
+                    continue;
+                }
+                Some(Fast::Clear { white, .. }) => {
+                    if white {
+                        ONE_Q30
+                    } else {
+                        0
+                    }
+                }
+                _ => f.white_raw(i, j),
+            };
+            let r = curve.apply_raw(m).saturating_sub(o << 22);
+            ss = ss.saturating_add(sq_level(r));
         }
-        let m = f.white_raw(i, j);
-        let Some(o) = win.sample(i, j) else { continue };
-        let r = curve.apply_raw(m).saturating_sub(i64::from(o) << 22);
-        ss = ss.saturating_add(sq_level(r));
     }
-    ss
+    ss.saturating_add(lv.ss())
 }
 
 /// The fit set at `v` (written to `set`) and the cost on it.
@@ -1923,6 +2180,81 @@ mod tests {
     use crate::format::Coord;
     extern crate std;
     use std::vec::Vec;
+
+    /// A small xorshift for the sum tests.
+    fn draws(seed: u64) -> impl FnMut() -> u64 {
+        let mut x = seed | 1;
+        move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        }
+    }
+
+    #[test]
+    fn level_sums_equal_the_per_pixel_sums() {
+        let mut next = draws(0x1e7e1);
+        for round in 0..200 {
+            // Levels anywhere in [-2^30, 2^30], the extremes included.
+            let lvl = |x: u64| (x % (1 << 31)) as i64 - (1 << 30);
+            let (c0, c1) = match round {
+                0 => (-(1 << 30), 1 << 30),
+                1 => (0, 255 << 22),
+                _ => (lvl(next()), lvl(next())),
+            };
+            let curve_sat = [(c0, 1usize), (c1, 3usize)];
+            let mut lv = Levels::new(c0, c1, true);
+            assert!(lv.ok);
+            let (mut a, mut b) = (Normal::new(), Normal::new());
+            let mut small = SmallSums::new();
+            let mut ss = 0i64;
+            for _ in 0..(next() % 3000) {
+                let white = next() % 2 == 1;
+                let o = if round == 0 {
+                    255
+                } else {
+                    (next() % 256) as i64
+                };
+                lv.add(white, o);
+                let (c, k) = curve_sat[usize::from(white)];
+                let r = c.saturating_sub(o << 22);
+                ss = ss.saturating_add(sq_level(r));
+                // The per-pixel saturated row of `accumulate`.
+                let p = N_POSE + k;
+                a.a[p][p] = a.a[p][p].saturating_add(prod_acc(1 << 22, 1 << 22));
+                a.g[p] = a.g[p].saturating_add(prod_acc(1 << 22, r));
+                a.tally(if white { ONE_Q30 } else { 0 }, o, r);
+                // A dense row through both accumulations.
+                let mut row = [0i64; N];
+                for x in row.iter_mut() {
+                    *x = (lvl(next()) * 2).clamp(1 - (1 << 31), (1 << 31) - 1);
+                }
+                let rr = lvl(next());
+                small.add(&row, rr);
+                for (p, rp) in row.iter().enumerate() {
+                    a.g[p] = a.g[p].saturating_add(prod_acc(*rp, rr));
+                    for (q, rq) in row.iter().enumerate().skip(p) {
+                        a.a[p][q] = a.a[p][q].saturating_add(prod_acc(*rp, *rq));
+                    }
+                }
+            }
+            assert_eq!(lv.ss(), ss);
+            lv.fold_into(&mut b);
+            small.fold_into(&mut b);
+            assert_eq!(a.g, b.g);
+            for p in 0..N {
+                assert_eq!(a.a[p][p..], b.a[p][p..], "row {p}");
+            }
+            assert_eq!(
+                (a.ss, a.n, a.n_black, a.n_white, a.sum_o, a.sum_oo),
+                (b.ss, b.n, b.n_black, b.n_white, b.sum_o, b.sum_oo)
+            );
+        }
+        // Out of range: the sums refuse, the per-pixel path is taken.
+        assert!(!Levels::new((1 << 30) + 1, 0, true).ok);
+        assert!(!Levels::new(0, 0, false).ok);
+    }
 
     /// A frame rendered by the firmware's own model: `C(m)` rounded to 8 bits.
     struct Img {
