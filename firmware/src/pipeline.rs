@@ -29,8 +29,11 @@
 //! With the grid now cheap against the later stages (about 1/15 of a
 //! candidate's instructions), a frame full of noise or clutter candidates no
 //! longer exhausts the budget before the markers lower in the frame. A
-//! candidate inside the sector disk of a marker already reported this frame
-//! is that marker again and costs nothing (as in the reference). Every
+//! candidate inside the mask disk (1.3 of the smaller semi-axis: the outer
+//! edge of the quiet zone) of a marker already reported this frame is that
+//! marker again, or a response of its ring or quiet-zone edge, and costs
+//! nothing (as in the reference): printed markers do not overlap, so no
+//! other marker's centre lies there. Every
 //! estimated candidate does the full work of every stage it reaches; one
 //! whose scale ladder finds no rung, or whose start fits with `r2` below
 //! the screen (the reference's second early exit), stops before the
@@ -58,6 +61,14 @@ use crate::grid::{grid_work, Grid, GridConfig, GridResult};
 use crate::refine::{refine, refine_work, Fit, RefineConfig, WorkCount};
 use crate::scale::{scale_work, search_scale, ScaleConfig, ScaleSeed};
 use heapless::Vec;
+
+/// The sector disk's radius in semi-axes (MARKER.md §1): an accepted fit
+/// whose centre lies within it of a reported marker's (either one's) is a
+/// repeat.
+const SECTOR_SHARE: Length = Length::lit("0.7");
+/// The mask disk's radius in semi-axes (MARKER.md §1): a candidate within
+/// it of a reported marker's centre is skipped.
+const MASK_SHARE: Length = Length::lit("1.3");
 
 /// What a fit must show to be reported (the reference's `AcceptConfig`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -228,7 +239,7 @@ pub struct Pipeline<
     grid: Grid<N>,
     /// The next candidate band to estimate.
     next_band: u32,
-    /// Centres and sector radii of the markers reported this frame.
+    /// Centres and smaller semi-axes of the markers reported this frame.
     reported: Vec<(Coord, Coord, Length), CAP>,
     stats: FrameStats,
 }
@@ -370,9 +381,9 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
             }
         }
         for c in &todo {
-            // A candidate inside a reported marker's sector disk is that
+            // A candidate inside a reported marker's mask disk is that
             // marker again (the reference skips it the same way): no work.
-            if self.repeats_reported(c.x, c.y, Length::ZERO) {
+            if self.repeats_reported(c.x, c.y, MASK_SHARE, Length::ZERO) {
                 self.stats.duplicates = self.stats.duplicates.saturating_add(1);
                 continue;
             }
@@ -431,14 +442,14 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
             .then_some(fit)
     }
 
-    /// Whether `(x, y)` lies within the sector-disk radius (0.7 of the smaller
-    /// semi-axis) of a marker reported this frame, or within `r` of it.
-    fn repeats_reported(&self, x: Coord, y: Coord, r: Length) -> bool {
-        self.reported.iter().any(|&(rx, ry, rr)| {
+    /// Whether `(x, y)` lies within `share` of the smaller semi-axis of a
+    /// marker reported this frame, or within `r` of its centre.
+    fn repeats_reported(&self, x: Coord, y: Coord, share: Length, r: Length) -> bool {
+        self.reported.iter().any(|&(rx, ry, rs)| {
             let dx = i64::from(rx.to_bits()).saturating_sub(i64::from(x.to_bits()));
             let dy = i64::from(ry.to_bits()).saturating_sub(i64::from(y.to_bits()));
             let d2 = dx.saturating_mul(dx).saturating_add(dy.saturating_mul(dy));
-            let lim = i64::from(r.max(rr).to_bits());
+            let lim = i64::from(r.max(rs.saturating_mul(share)).to_bits());
             d2 < lim.saturating_mul(lim)
         })
     }
@@ -447,12 +458,13 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
     /// within 0.7 of the smaller semi-axis of either).
     fn report<F: FnMut(&Marker)>(&mut self, c: &Candidate, fit: Fit, emit: &mut F) {
         let p = &fit.params.pose;
-        let r = p.sx.min(p.sy).saturating_mul(Length::lit("0.7"));
-        if self.repeats_reported(p.x, p.y, r) {
+        let s = p.sx.min(p.sy);
+        let r = s.saturating_mul(SECTOR_SHARE);
+        if self.repeats_reported(p.x, p.y, SECTOR_SHARE, r) {
             self.stats.duplicates = self.stats.duplicates.saturating_add(1);
             return;
         }
-        let _ = self.reported.push((p.x, p.y, r));
+        let _ = self.reported.push((p.x, p.y, s));
         self.stats.reported = self.stats.reported.saturating_add(1);
         emit(&Marker {
             candidate: *c,

@@ -294,3 +294,34 @@ fn large_markers_up_to_96_px_are_measured() {
         );
     }
 }
+
+/// Candidates on a reported marker's ring or quiet-zone edge (inside its
+/// mask disk, 1.3 of the smaller semi-axis) are repeats: skipped before any
+/// work, counted, and no marker is lost or added (the bench frame has three
+/// such candidates, 9.5 to 10.3 px from centres of 13.4 and 14.1 px
+/// semi-axes, outside the sector disks).
+#[test]
+fn ring_candidates_of_reported_markers_cost_nothing() {
+    let s = render(&SceneConfig {
+        markers: 8,
+        clutter: 10,
+        lookalikes: 4,
+        seed: 11,
+        ..SceneConfig::default()
+    });
+    let (fixed, stats) = estimate_frame_fixed(&s.image, 24.0, 48.0, 64).unwrap();
+    let float = estimate_frame(&s.image, &EstimatorConfig::for_diameters(24.0, 48.0));
+    assert_eq!(fixed.len(), s.truth.len(), "{stats:?}");
+    assert_eq!(float.len(), s.truth.len());
+    assert!(stats.duplicates >= 3, "{stats:?}");
+    for t in &s.truth {
+        let (_, pos, ..) = nearest(t, &fixed).expect("fixed found it");
+        assert!(pos < 0.1, "{pos}");
+    }
+    // Every candidate is accounted for: estimated, screened or a repeat.
+    assert_eq!(
+        u32::from(stats.estimated) + u32::from(stats.screened) + u32::from(stats.duplicates),
+        15,
+        "{stats:?}"
+    );
+}

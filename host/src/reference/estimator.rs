@@ -100,10 +100,12 @@ pub fn estimate_frame(img: &Gray8, cfg: &EstimatorConfig) -> Vec<Estimate> {
     let cands = detect::detect(&pix, img.width, img.height, &cfg.detect);
     let mut out: Vec<Estimate> = Vec::new();
     for c in &cands {
-        // A candidate inside an accepted marker's sector disk is the same marker.
+        // A candidate inside an accepted marker's mask disk is the same marker
+        // (or a response of its ring or quiet-zone edge): printed markers do
+        // not overlap, so no other marker's centre lies there.
         if out.iter().any(|e| {
             let p = &e.params.pose;
-            (p.x - c.x).hypot(p.y - c.y) < 0.7 * p.sx.min(p.sy)
+            (p.x - c.x).hypot(p.y - c.y) < 1.3 * p.sx.min(p.sy)
         }) {
             continue;
         }
