@@ -14,6 +14,53 @@ use crate::format::Sample;
 pub trait Window {
     /// Sample at column `x`, row `y` of the frame.
     fn sample(&self, x: i32, y: i32) -> Option<Sample>;
+
+    /// Row `y` from column 0, when the window holds it as one slice: then
+    /// `sample(x, y)` is `None` for `x < 0` and `row_samples(y)?.get(x)`
+    /// otherwise, and a caller scanning the row may index it instead (the
+    /// same values, without the per-sample row lookup). `None` (the
+    /// default) when it does not, or when row `y` is missing.
+    ///
+    /// # Work bound
+    /// Constant.
+    fn row_samples(&self, _y: i32) -> Option<&[Sample]> {
+        None
+    }
+}
+
+/// Samples of one row of a [`Window`] read column by column: through
+/// [`Window::row_samples`] where the window has it, else
+/// [`Window::sample`]; the same values either way.
+#[derive(Debug, Clone, Copy)]
+pub struct RowReader<'a, W: Window + ?Sized> {
+    win: &'a W,
+    row: Option<&'a [Sample]>,
+    y: i32,
+}
+
+impl<'a, W: Window + ?Sized> RowReader<'a, W> {
+    /// A reader of row `y` of `win`.
+    ///
+    /// # Work bound
+    /// Constant: one row lookup.
+    pub fn new(win: &'a W, y: i32) -> Self {
+        RowReader {
+            win,
+            row: win.row_samples(y),
+            y,
+        }
+    }
+
+    /// `win.sample(x, y)`.
+    ///
+    /// # Work bound
+    /// Constant.
+    pub fn get(&self, x: i32) -> Option<Sample> {
+        match self.row {
+            Some(r) => usize::try_from(x).ok().and_then(|x| r.get(x)).copied(),
+            None => self.win.sample(x, self.y),
+        }
+    }
 }
 
 /// The last `H` rows of a frame at most `W` samples wide.
@@ -107,6 +154,10 @@ impl<const W: usize, const H: usize> Window for RowRing<W, H> {
         }
         self.row(y)?.get(x as usize).copied()
     }
+
+    fn row_samples(&self, y: i32) -> Option<&[Sample]> {
+        self.row(y)
+    }
 }
 
 #[cfg(test)]
@@ -126,6 +177,21 @@ mod tests {
         assert_eq!(r.sample(4, 4), None, "column 4 is outside the frame");
         assert_eq!(r.sample(-1, 4), None);
         assert_eq!(r.sample(0, -1), None);
+        // The row reader gives the same samples, both ways.
+        struct PerSample<'a>(&'a RowRing<4, 3>);
+        impl Window for PerSample<'_> {
+            fn sample(&self, x: i32, y: i32) -> Option<Sample> {
+                self.0.sample(x, y)
+            }
+        }
+        let per = PerSample(&r);
+        for y in -1..7 {
+            let (a, b) = (RowReader::new(&r, y), RowReader::new(&per, y));
+            for x in -2..6 {
+                assert_eq!(a.get(x), r.sample(x, y), "{x} {y}");
+                assert_eq!(b.get(x), r.sample(x, y), "{x} {y}");
+            }
+        }
     }
 
     #[test]

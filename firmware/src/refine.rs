@@ -61,7 +61,7 @@
 //! far clip point of a saturated pixel is ignored (it lies `0.1 / sigma`
 //! deviations or more away).
 
-use crate::capture::Window;
+use crate::capture::{RowReader, Window};
 use crate::error::Error;
 use crate::format::{Coord, Cover, Degrees, EsScale, FineAngle, Length, Level, Ratio, L2};
 use crate::model::{
@@ -969,6 +969,7 @@ fn jacobian_pass<W: Window>(
         let j = bx.y0.wrapping_add(r as i32);
         let i0 = bx.x0.wrapping_add(span.c0 as i32);
         let mut row = base.row_centres(i0, j, n);
+        let samples = RowReader::new(win, j);
         for c in 0..n {
             let i = i0.wrapping_add(c as i32);
             let k = r
@@ -990,7 +991,7 @@ fn jacobian_pass<W: Window>(
                 continue;
             }
             nrm.total = nrm.total.saturating_add(1);
-            let Some(o) = win.sample(i, j) else { continue };
+            let Some(o) = samples.get(i) else { continue };
             set.put(k, true);
             let o = i64::from(o);
             match class {
@@ -1046,6 +1047,7 @@ fn cost_pass<W: Window>(
         let j = bx.y0.wrapping_add(r as i32);
         let i0 = bx.x0.wrapping_add(span.c0 as i32);
         let mut row = f.row_centres(i0, j, n);
+        let samples = RowReader::new(win, j);
         for c in 0..n {
             let i = i0.wrapping_add(c as i32);
             let k = r
@@ -1056,7 +1058,7 @@ fn cost_pass<W: Window>(
             if !set.has(k) {
                 continue;
             }
-            let Some(o) = win.sample(i, j) else { continue };
+            let Some(o) = samples.get(i) else { continue };
             let o = i64::from(o);
             let m = match q.map(|q| f.fast_share(q)) {
                 Some(Fast::Far) => ONE_Q30,
