@@ -216,7 +216,7 @@ pub struct RefineConfig {
 impl RefineConfig {
     /// Defaults for markers of diameter `d_min..=d_max` px: semi-axes within
     /// `[0.4 d_min, 0.6 d_max]`, centre within 3 px of the start, one pass
-    /// of 6 Gauss–Newton iterations and 4 generations: 18 model evaluations.
+    /// of 6 Gauss–Newton iterations and 4 generations: 13 model evaluations.
     ///
     /// The Monte Carlo (300 trials per setting, paper protocol, fixed engine)
     /// chose them: (passes, iterations, generations) = (2, 8, 8), (1, 6, 8),
@@ -295,11 +295,14 @@ impl WorkCount {
     }
 }
 
-/// The exact work of [`refine`] for one candidate:
-/// `passes * (gn_iters * (JACOBIAN_EVALS + 1) + E) + JACOBIAN_EVALS` model
-/// evaluations, `E = 1 + es_gens` when `es_gens > 0` else 0, each over
-/// `box_side()^2` pixels. The default configuration on `d = 24..48`:
-/// `1 (6 * 2 + 5) + 1 = 18` evaluations of `85^2` pixels.
+/// The exact work of [`refine`] for one candidate: per pass, `G =
+/// gn_iters * JACOBIAN_EVALS + 1` model evaluations when `gn_iters > 0`
+/// (the Jacobian at the start; one for each trial but the last, whose cost
+/// comes with it; the last trial's cost) else 0, and `E = 1 + es_gens` when
+/// `es_gens > 0` else 0; then [`JACOBIAN_EVALS`] for the result:
+/// `passes * (G + E) + JACOBIAN_EVALS`, each over `box_side()^2` pixels.
+/// The default configuration on `d = 24..48`: `1 (7 + 5) + 1 = 13`
+/// evaluations of `85^2` pixels.
 ///
 /// # Errors
 /// As [`RefineConfig::box_half`].
@@ -313,11 +316,15 @@ pub fn refine_work(cfg: &RefineConfig) -> Result<WorkCount, Error> {
     } else {
         0
     };
-    let per_pass = u32::from(cfg.gn_iters)
-        .saturating_mul(JACOBIAN_EVALS.saturating_add(1))
-        .saturating_add(es);
+    let gn = if cfg.gn_iters > 0 {
+        u32::from(cfg.gn_iters)
+            .saturating_mul(JACOBIAN_EVALS)
+            .saturating_add(1)
+    } else {
+        0
+    };
     let evals = u32::from(cfg.passes)
-        .saturating_mul(per_pass)
+        .saturating_mul(gn.saturating_add(es))
         .saturating_add(JACOBIAN_EVALS);
     let mut w = WorkCount::default();
     w.add(evals, side.saturating_mul(side));
@@ -926,7 +933,9 @@ fn accumulate(
 }
 
 /// The Jacobian pass at `v`: the fit set (written to `set`), the normal
-/// equations, the cost and the pixel statistics.
+/// equations, the cost and the pixel statistics; with `old`, in the same
+/// pixel loop, the cost at `v` over the pixels of `old` (what
+/// [`cost_pass`] gives, bit for bit; else 0).
 ///
 /// Row by row, the pixel centres step exactly ([`MarkerFrame::row_centres`])
 /// and the fast paths classify them ([`MarkerFrame::fast_class`]); a fit
@@ -935,22 +944,24 @@ fn accumulate(
 /// function on every pixel.
 ///
 /// # Work bound
-/// [`JACOBIAN_EVALS`] model evaluations.
+/// [`JACOBIAN_EVALS`] model evaluations (the cost over `old` reuses them).
 fn jacobian_pass<W: Window>(
     win: &W,
     v: &Vec9,
     bx: &PixelBox,
     set: &mut PixelSet,
+    old: Option<&PixelSet>,
     work: &mut WorkCount,
-) -> Normal {
+) -> (Normal, i64) {
     work.add(JACOBIAN_EVALS, bx.pixels());
     let mut nrm = Normal::new();
     let base = MarkerFrame::new(&pose_of(v));
     let curve = Curve::new(&params_of(v).contrast);
     *set = PixelSet::new();
     let (Ok(base), Ok(curve)) = (base, curve) else {
-        // Unreachable inside the bounds of a valid configuration: no fit set.
-        return nrm;
+        // Unreachable inside the bounds of a valid configuration: no fit set
+        // (and the cost of an invalid model, as `cost_pass`).
+        return (nrm, i64::MAX);
     };
     set.span = bx.mask_span(&pose_of(v));
     // The level sums stand for the saturated rows of `accumulate`: both
@@ -960,40 +971,69 @@ fn jacobian_pass<W: Window>(
         (Some((c0, 1)), Some((c1, 3))) => Levels::new(c0, c1, true),
         _ => Levels::new(0, 0, false),
     };
+    // The cost over `old`, as `cost_pass` sums it.
+    let mut lv_old = Levels::new(curve.apply_raw(0), curve.apply_raw(ONE_Q30), true);
+    let mut ss_old: i64 = 0;
     let mut small = SmallSums::new();
     let span = set.span;
-    let (c1, r1) = (span.c1.min(MAX_SIDE), span.r1.min(MAX_SIDE));
-    let n = c1.saturating_sub(span.c0);
-    for r in span.r0..r1 {
+    // The loop covers both spans (no pixel outside `span` is a fit pixel at
+    // `v`, none outside `old.span` is in `old`).
+    let all = old.map_or(span, |o| Span {
+        r0: span.r0.min(o.span.r0),
+        r1: span.r1.max(o.span.r1),
+        c0: span.c0.min(o.span.c0),
+        c1: span.c1.max(o.span.c1),
+    });
+    let (c1, r1) = (all.c1.min(MAX_SIDE), all.r1.min(MAX_SIDE));
+    let n = c1.saturating_sub(all.c0);
+    for r in all.r0..r1 {
         // r, c < MAX_SIDE = 160: the offsets and the index cannot wrap.
         let j = bx.y0.wrapping_add(r as i32);
-        let i0 = bx.x0.wrapping_add(span.c0 as i32);
+        let i0 = bx.x0.wrapping_add(all.c0 as i32);
         let mut row = base.row_centres(i0, j, n);
         let samples = RowReader::new(win, j);
+        let row_in = span.r0 <= r && r < span.r1;
         for c in 0..n {
             let i = i0.wrapping_add(c as i32);
-            let k = r
-                .wrapping_mul(MAX_SIDE)
-                .wrapping_add(span.c0)
-                .wrapping_add(c);
+            let col = all.c0.wrapping_add(c);
+            let k = r.wrapping_mul(MAX_SIDE).wrapping_add(col);
             let class = row.as_mut().map_or(Fast::Edge, |rc| {
                 let q = rc.next_centre();
                 base.fast_class(q, i, j)
             });
+            let in_old = old.is_some_and(|o| o.has(k));
+            let in_span = row_in && span.c0 <= col && col < span.c1;
             let (m0, inside, dm) = match class {
-                Fast::Far => continue,
+                Fast::Far if !in_old => continue,
+                Fast::Far => (ONE_Q30, false, [0; N_POSE]),
                 Fast::Clear { white, inside } => {
                     (if white { ONE_Q30 } else { 0 }, inside, [0; N_POSE])
                 }
-                Fast::Edge => base.white_grad_raw(i, j),
+                Fast::Edge if in_span || in_old => base.white_grad_raw(i, j),
+                Fast::Edge => continue,
             };
+            let inside = inside && in_span;
+            if !inside && !in_old {
+                continue;
+            }
+            if inside {
+                nrm.total = nrm.total.saturating_add(1);
+            }
+            let Some(o) = samples.get(i) else { continue };
+            let o = i64::from(o);
+            if in_old {
+                match class {
+                    Fast::Clear { white, .. } if lv_old.ok => lv_old.add(white, o),
+                    _ => {
+                        let r = curve.apply_raw(m0).saturating_sub(o << 22);
+                        ss_old = ss_old.saturating_add(sq_level(r));
+                    }
+                }
+            }
             if !inside {
                 continue;
             }
-            nrm.total = nrm.total.saturating_add(1);
-            let Some(o) = samples.get(i) else { continue };
             set.put(k, true);
-            let o = i64::from(o);
             match class {
                 Fast::Clear { white, .. } if lv.ok => lv.add(white, o),
                 _ => accumulate(&mut nrm, &mut small, &curve, m0, dm, o),
@@ -1011,7 +1051,12 @@ fn jacobian_pass<W: Window>(
             }
         }
     }
-    nrm
+    let cost = if old.is_some() {
+        ss_old.saturating_add(lv_old.ss())
+    } else {
+        0
+    };
+    (nrm, cost)
 }
 
 /// Sum of squared residuals at `v` over the pixels of `set`, raw
@@ -2043,9 +2088,19 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
     let mut seed = cfg.seed
         ^ (i64::from(s.x.to_bits()) as u64).rotate_left(17)
         ^ (i64::from(s.y.to_bits()) as u64);
+    // The pixel set of the trial's Jacobian pass (kept apart until the
+    // step is accepted).
+    let mut set_t = PixelSet::new();
     for pass in 0..cfg.passes {
-        for _ in 0..cfg.gn_iters {
-            let nrm = jacobian_pass(win, &v, &bx, &mut set, &mut work);
+        // The Jacobian at v; each later one comes with the trial that
+        // becomes v (a rejected trial leaves v, and so its Jacobian, as it
+        // was): the same normal equations as a fresh pass at v, bit for bit.
+        let mut nrm = if cfg.gn_iters > 0 {
+            jacobian_pass(win, &v, &bx, &mut set, None, &mut work).0
+        } else {
+            Normal::new()
+        };
+        for it in 0..cfg.gn_iters {
             let sc = scale_normal(&nrm);
             if nrm.n > N as u32 {
                 let s2 = nrm
@@ -2068,10 +2123,21 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
                 }
                 bounds.project(&mut trial);
             }
-            let c1 = cost_pass(win, &trial, &bx, &set, &mut work);
+            // The trial's cost on v's pixel set; but for the last iteration
+            // (whose Jacobian nothing would use), with the trial's Jacobian.
+            let (c1, nrm_t) = if it.wrapping_add(1) == cfg.gn_iters {
+                (cost_pass(win, &trial, &bx, &set, &mut work), None)
+            } else {
+                let (nt, c) = jacobian_pass(win, &trial, &bx, &mut set_t, Some(&set), &mut work);
+                (c, Some(nt))
+            };
             if step.is_some() && c1 < nrm.ss {
                 v = trial;
                 lambda = (lambda.saturating_mul(LAMBDA_DOWN.0) >> LAMBDA_DOWN.1).max(LAMBDA_MIN);
+                if let Some(nt) = nrm_t {
+                    nrm = nt;
+                    core::mem::swap(&mut set, &mut set_t);
+                }
             } else {
                 lambda = lambda.saturating_mul(LAMBDA_UP).min(LAMBDA_MAX);
             }
@@ -2085,7 +2151,7 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
             );
         }
     }
-    let nrm = jacobian_pass(win, &v, &bx, &mut set, &mut work);
+    let (nrm, _) = jacobian_pass(win, &v, &bx, &mut set, None, &mut work);
     let params = params_of(&v);
     let sc = scale_normal(&nrm);
     let std = noise_var(&nrm, &params.contrast)
