@@ -268,7 +268,254 @@ struct Scorer<'a, W: Window> {
     work: WorkCount,
 }
 
+/// One half plane `c_k >= 0` of a wedge along a box row, `c_k = c_0 + k
+/// slope` exactly (`k` the column counted from the row's first one), and
+/// where its boundary was on the last row.
+///
+/// The walk uses `g_k = c_k` for a slope not negative, `g_k = !c_k = -c_k -
+/// 1` for a negative one: `g_k = g_0 + k |slope|` does not decrease with `k`,
+/// and `c_k >= 0` exactly when `g_k >= 0` (not negative slope) or `g_k < 0`
+/// (negative slope).
+#[derive(Debug, Clone, Copy)]
+struct Edge {
+    /// `|slope|`, the change of `g` per column (the same on every row).
+    rise: i128,
+    /// Whether the slope is negative.
+    down: bool,
+    /// The last row's boundary, `0..=MAX_SIDE`.
+    z: usize,
+}
+
+impl Edge {
+    /// The half plane of `slope`, its boundary not yet walked.
+    ///
+    /// # Work bound
+    /// Constant.
+    fn new(slope: i128) -> Self {
+        Edge {
+            rise: slope.wrapping_abs(),
+            down: slope < 0,
+            z: 0,
+        }
+    }
+
+    /// The columns `k` of `0..n` (`n <= MAX_SIDE`) with `c0 + k slope >= 0`,
+    /// as `lo..hi`.
+    ///
+    /// # Exactness
+    /// `g_k >= 0` is false up to one boundary `m` and true from it on (`g`
+    /// does not decrease): `{c_k >= 0}` is `m..n`, or `0..m` for a negative
+    /// slope. The walk from the last row's boundary `z` (keeping `g = g_z`)
+    /// steps left while `g_{z-1} >= 0`, or else right while `g_z < 0`; it
+    /// stops at `m` (`n` when no `g_k >= 0`), where neither holds, from any
+    /// start in `0..=n`, after at most `n <= MAX_SIDE` steps. Ranges: `|c0| < 2^87`,
+    /// `|slope| < 2^78` and `k <= MAX_SIDE < 2^8` (see [`Cone`]), so no
+    /// `i128` wraps.
+    ///
+    /// # Work bound
+    /// At most `MAX_SIDE` steps; the boundary of a straight line moves
+    /// monotonically from row to row, so over the rows of a box it walks at
+    /// most `n` steps in all.
+    fn span(&mut self, c0: i128, n: usize) -> (usize, usize) {
+        let rise = self.rise;
+        let mut z = self.z.min(n);
+        let g0 = if self.down { !c0 } else { c0 };
+        let mut g = g0.wrapping_add((z as i128).wrapping_mul(rise));
+        // Each pass steps left (the column to the left is past the
+        // boundary), right (this column is not) or stops. Once it stepped
+        // right it cannot step left (`g_{z-1} < 0` now), and after a left
+        // step `g_z >= 0`: at most `n` steps, then the stop.
+        for _ in 0..MAX_SIDE + 1 {
+            let left = g.wrapping_sub(rise);
+            if z > 0 && left >= 0 {
+                z = z.wrapping_sub(1);
+                g = left;
+            } else if z < n && g < 0 {
+                z = z.wrapping_add(1);
+                g = g.wrapping_add(rise);
+            } else {
+                break;
+            }
+        }
+        self.z = z;
+        if self.down {
+            (0, z)
+        } else {
+            (z, n)
+        }
+    }
+}
+
+/// The columns of the box rows that a [`Wedge`] keeps.
+///
+/// # Exactness
+/// With `(a, b) = (du, dv)` for [`Wedge::U`], `(dv, du)` for [`Wedge::V`]
+/// and `T = tan 25 deg` (Q30, positive), the per-pixel test `|b| 2^30 <= T
+/// |a|` holds exactly when
+/// - `P = T a - 2^30 b >= 0` and `Q = T a + 2^30 b >= 0` (then `a >= 0`, as
+///   `P + Q = 2 T a`: the half cone `a >= 0`), or
+/// - `-P >= 0` and `-Q >= 0` (then `a <= 0`: the half cone `a <= 0`);
+///
+/// for `a >= 0` the test reads `-T a <= 2^30 b <= T a`, for `a <= 0` `T a
+/// <= 2^30 b <= -T a`. Along a row `a_k = a_0 + k step_a` and `b_k = b_0 + k
+/// step_b` exactly (the `i64` column steps of the per-pixel form never wrap:
+/// `|du|, |dv| < 2^55`), so `P`, `Q` are exact linear functions of `k` in
+/// `i128` (`|T a|, |2^30 b| < 2^85`, slopes below `2^29 2^47 + 2^30 2^47 <
+/// 2^78`): each of the four half planes is one [`Edge`], each half cone the
+/// intersection `lo..hi` of two. The half cones meet only where `P = Q = 0`
+/// (the apex `a = b = 0`); the second is visited less the first, as the
+/// parts of it left and right of the first, so no pixel is visited twice.
+#[derive(Debug, Clone, Copy)]
+struct Cone {
+    wedge: Wedge,
+    /// `P >= 0`, `Q >= 0`, `-P >= 0`, `-Q >= 0`.
+    edges: [Edge; 4],
+}
+
+impl Cone {
+    /// The cone of `wedge` for column steps `(step_u, step_v)` of `(du, dv)`.
+    ///
+    /// # Work bound
+    /// Constant.
+    fn new(wedge: Wedge, step_u: i64, step_v: i64) -> Self {
+        let (sa, sb) = match wedge {
+            Wedge::V => (step_v, step_u),
+            Wedge::U | Wedge::All => (step_u, step_v),
+        };
+        let ta = i128::from(TAN_WEDGE_Q30_I64).wrapping_mul(i128::from(sa));
+        let b30 = i128::from(sb).wrapping_shl(30);
+        let (p, q) = (ta.wrapping_sub(b30), ta.wrapping_add(b30));
+        Cone {
+            wedge,
+            edges: [
+                Edge::new(p),
+                Edge::new(q),
+                Edge::new(p.wrapping_neg()),
+                Edge::new(q.wrapping_neg()),
+            ],
+        }
+    }
+
+    /// The kept columns `k` of `0..n` of the row whose first column has the
+    /// offsets `(du0, dv0)`: three disjoint spans `lo..hi` (an empty one
+    /// may have `lo >= hi`).
+    ///
+    /// # Work bound
+    /// Four [`Edge::span`]s.
+    fn spans(&mut self, du0: i64, dv0: i64, n: usize) -> [(usize, usize); 3] {
+        let (a, b) = match self.wedge {
+            Wedge::U => (du0, dv0),
+            Wedge::V => (dv0, du0),
+            Wedge::All => return [(0, n), (0, 0), (0, 0)],
+        };
+        let ta = i128::from(TAN_WEDGE_Q30_I64).wrapping_mul(i128::from(a));
+        let b30 = i128::from(b).wrapping_shl(30);
+        let (p, q) = (ta.wrapping_sub(b30), ta.wrapping_add(b30));
+        let [ep, eq, em, en] = &mut self.edges;
+        let ((p0, p1), (q0, q1)) = (ep.span(p, n), eq.span(q, n));
+        let ((m0, m1), (n0, n1)) = (em.span(p.wrapping_neg(), n), en.span(q.wrapping_neg(), n));
+        // The half cone a >= 0, lo <= hi; the other one before and after it.
+        let (a0, b0) = (p0.max(q0), m0.max(n0));
+        let (a1, b1) = (p1.min(q1).max(a0), m1.min(n1));
+        [(a0, a1), (b0, b1.min(a0)), (b0.max(a1), b1)]
+    }
+}
+
 impl<W: Window> Scorer<'_, W> {
+    /// Calls `visit(i, j)` once for each box pixel of the rung of largest
+    /// semi-axis `s` (raw [`Length`]) that `wedge` keeps and a square inside
+    /// the rung's mask can occupy, row by row (in no fixed order within a
+    /// row).
+    ///
+    /// # Work bound
+    /// At most `MAX_SIDE^2` visits, [`Cone::spans`] per row.
+    fn each_kept(&self, s: i64, wedge: Wedge, mut visit: impl FnMut(i32, i32)) {
+        let (sn, cs) = self.sc;
+        let (cx, cy) = (
+            i64::from(self.seed.x.to_bits()),
+            i64::from(self.seed.y.to_bits()),
+        );
+        // Only the box pixels a square inside the rung's mask can occupy:
+        // centres within ceil(1.3 s) + 1 px of the seed (every other pixel
+        // is no fit pixel, so skipping it changes no sum).
+        let ((c0, c1), (r0, r1)) = (
+            mask_range(cx, self.x0, s, self.side),
+            mask_range(cy, self.y0, s, self.side),
+        );
+        // Ranges: |dx|, |dy| < 2^8 px (the box is at most MAX_SIDE = 160
+        // wide) = 2^24 raw, |sin|, |cos| <= 2^30 raw, so |du|, |dv| < 2^55.
+        // The rotated offsets step by (cs, -sn) 2^16 per column (|step| <=
+        // 2^46): exact, the same values as the products at each pixel.
+        let (step_u, step_v) = (
+            cs.wrapping_mul(1 << 16),
+            sn.wrapping_neg().wrapping_mul(1 << 16),
+        );
+        let mut cone = Cone::new(wedge, step_u, step_v);
+        // Columns 0..n from c0, n <= MAX_SIDE (c0 <= c1 <= side).
+        let n = c1.min(MAX_SIDE).saturating_sub(c0);
+        let i0 = self.x0.saturating_add(c0 as i32);
+        let dx0 = (i64::from(i0) << 16).saturating_sub(cx);
+        // Rows and columns r0..r1, c0..c1, both at most MAX_SIDE (constant
+        // bounds: the ranges are clamped to it).
+        for r in r0..r1.min(MAX_SIDE) {
+            let j = self.y0.saturating_add(r as i32);
+            let dy = (i64::from(j) << 16).saturating_sub(cy);
+            // Rotated offsets of the row's first column, 46 fraction bits.
+            let du = cs.wrapping_mul(dx0).wrapping_add(sn.wrapping_mul(dy));
+            let dv = cs.wrapping_mul(dy).wrapping_sub(sn.wrapping_mul(dx0));
+            for (lo, hi) in cone.spans(du, dv, n) {
+                // k < n <= MAX_SIDE: i0 + k cannot wrap.
+                for k in lo..hi.min(MAX_SIDE) {
+                    visit(i0.wrapping_add(k as i32), j);
+                }
+            }
+        }
+    }
+
+    /// [`Scorer::each_kept`] by the per-pixel wedge test, column by column
+    /// (the reference of the span form).
+    #[cfg(test)]
+    fn each_kept_ref(&self, s: i64, wedge: Wedge, mut visit: impl FnMut(i32, i32)) {
+        let (sn, cs) = self.sc;
+        let (cx, cy) = (
+            i64::from(self.seed.x.to_bits()),
+            i64::from(self.seed.y.to_bits()),
+        );
+        let ((c0, c1), (r0, r1)) = (
+            mask_range(cx, self.x0, s, self.side),
+            mask_range(cy, self.y0, s, self.side),
+        );
+        let (step_u, step_v) = (
+            cs.wrapping_mul(1 << 16),
+            sn.wrapping_neg().wrapping_mul(1 << 16),
+        );
+        let tan = i128::from(TAN_WEDGE_Q30_I64);
+        for r in r0..r1.min(MAX_SIDE) {
+            let j = self.y0.saturating_add(r as i32);
+            let dy = (i64::from(j) << 16).saturating_sub(cy);
+            let i0 = self.x0.saturating_add(c0 as i32);
+            let dx0 = (i64::from(i0) << 16).saturating_sub(cx);
+            let mut du = cs.wrapping_mul(dx0).wrapping_add(sn.wrapping_mul(dy));
+            let mut dv = cs.wrapping_mul(dy).wrapping_sub(sn.wrapping_mul(dx0));
+            let mut i = i0;
+            for _ in c0..c1.min(MAX_SIDE) {
+                let (au, av) = (i128::from(du.wrapping_abs()), i128::from(dv.wrapping_abs()));
+                let here = i;
+                du = du.wrapping_add(step_u);
+                dv = dv.wrapping_add(step_v);
+                i = i.wrapping_add(1);
+                let keep = match wedge {
+                    Wedge::U => av << 30 <= tan.wrapping_mul(au),
+                    Wedge::V => au << 30 <= tan.wrapping_mul(av),
+                    Wedge::All => true,
+                };
+                if keep {
+                    visit(here, j);
+                }
+            }
+        }
+    }
+
     /// Fit rung `(sx, sy)` (raw [`Length`]) over `wedge`; `None` when fewer
     /// than [`MIN_RUNG_PIXELS`] pixels, no variance of the model or no
     /// positive gain.
@@ -290,77 +537,29 @@ impl<W: Window> Scorer<'_, W> {
             sy: Length::from_bits(sy.clamp(0, i64::from(i32::MAX)) as i32),
         };
         let f = MarkerFrame::new(&pose).ok()?;
-        let (sn, cs) = self.sc;
-        let (cx, cy) = (
-            i64::from(self.seed.x.to_bits()),
-            i64::from(self.seed.y.to_bits()),
-        );
-        // Only the box pixels a square inside the rung's mask can occupy:
-        // centres within ceil(1.3 max(sx, sy)) + 1 px of the seed (every
-        // other pixel is no fit pixel, so skipping it changes no sum).
-        let s = sx.max(sy);
-        let ((c0, c1), (r0, r1)) = (
-            mask_range(cx, self.x0, s, self.side),
-            mask_range(cy, self.y0, s, self.side),
-        );
-        // Ranges (the sums below cannot wrap): |dx|, |dy| < 2^8 px (the box
-        // is at most MAX_SIDE = 160 wide) = 2^24 raw, |sin|, |cos| <= 2^30
-        // raw, so |du|, |dv| < 2^55 and the wedge products stay below 2^85;
-        // per pixel w <= 2^30, o <= 255, and at most 2^15 pixels: sw < 2^45,
-        // sww < 2^75, swo < 2^53, so < 2^23, soo < 2^31.
+        // Ranges (the sums below cannot wrap): per pixel w <= 2^30, o <= 255,
+        // and at most 2^15 pixels: sw < 2^45, sww < 2^75, swo < 2^53,
+        // so < 2^23, soo < 2^31. Wrapping integer sums: the order in which
+        // `each_kept` visits the pixels changes none of them.
         let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) =
             (0i64, 0i64, 0i64, 0i128, 0i64, 0i64);
-        // The rotated offsets step by (cs, -sn) 2^16 per column: exact, the
-        // same values as the products at each pixel.
-        let (step_u, step_v) = (
-            cs.wrapping_mul(1 << 16),
-            sn.wrapping_neg().wrapping_mul(1 << 16),
-        );
-        // Rows and columns r0..r1, c0..c1, both at most MAX_SIDE (constant
-        // bounds: the ranges are clamped to it).
-        let tan = i128::from(TAN_WEDGE_Q30_I64);
-        for r in r0..r1.min(MAX_SIDE) {
-            let j = self.y0.saturating_add(r as i32);
-            let dy = (i64::from(j) << 16).saturating_sub(cy);
-            let i0 = self.x0.saturating_add(c0 as i32);
-            let dx0 = (i64::from(i0) << 16).saturating_sub(cx);
-            // Rotated offsets, 46 fraction bits.
-            let mut du = cs.wrapping_mul(dx0).wrapping_add(sn.wrapping_mul(dy));
-            let mut dv = cs.wrapping_mul(dy).wrapping_sub(sn.wrapping_mul(dx0));
-            let mut i = i0;
-            for _ in c0..c1.min(MAX_SIDE) {
-                let (au, av) = (i128::from(du.wrapping_abs()), i128::from(dv.wrapping_abs()));
-                let here = i;
-                du = du.wrapping_add(step_u);
-                dv = dv.wrapping_add(step_v);
-                // i < x0 + MAX_SIDE: cannot wrap.
-                i = i.wrapping_add(1);
-                // |du|, |dv| < 2^55: one widening product per test.
-                let keep = match wedge {
-                    Wedge::U => av << 30 <= tan.wrapping_mul(au),
-                    Wedge::V => au << 30 <= tan.wrapping_mul(av),
-                    Wedge::All => true,
-                };
-                if !keep {
-                    continue;
-                }
-                let (w, inside) = f.white_inside_raw(here, j);
-                if !inside {
-                    continue;
-                }
-                let Some(o) = self.win.sample(here, j) else {
-                    continue;
-                };
-                let o = i64::from(o);
-                n = n.wrapping_add(1);
-                sw = sw.wrapping_add(w);
-                so = so.wrapping_add(o);
-                // w <= 2^30: w^2 <= 2^60 in i64, summed in i128.
-                sww = sww.wrapping_add(i128::from(w.wrapping_mul(w)));
-                swo = swo.wrapping_add(w.wrapping_mul(o));
-                soo = soo.wrapping_add(o.wrapping_mul(o));
+        self.each_kept(sx.max(sy), wedge, |i, j| {
+            let (w, inside) = f.white_inside_raw(i, j);
+            if !inside {
+                return;
             }
-        }
+            let Some(o) = self.win.sample(i, j) else {
+                return;
+            };
+            let o = i64::from(o);
+            n = n.wrapping_add(1);
+            sw = sw.wrapping_add(w);
+            so = so.wrapping_add(o);
+            // w <= 2^30: w^2 <= 2^60 in i64, summed in i128.
+            sww = sww.wrapping_add(i128::from(w.wrapping_mul(w)));
+            swo = swo.wrapping_add(w.wrapping_mul(o));
+            soo = soo.wrapping_add(o.wrapping_mul(o));
+        });
         let (n, sw, so, swo, soo) = (
             i128::from(n),
             i128::from(sw),
@@ -533,5 +732,103 @@ mod tests {
             Length::lit("8")
         ))
         .is_err());
+    }
+    /// No samples: the span test needs the geometry only.
+    struct Blank;
+
+    impl Window for Blank {
+        fn sample(&self, _: i32, _: i32) -> Option<crate::format::Sample> {
+            None
+        }
+    }
+
+    #[test]
+    fn spans_visit_the_pixels_of_the_per_pixel_test() {
+        let cfg = ScaleConfig::for_diameters(Length::lit("24"), Length::lit("48"));
+        let l = Ladder::new(&cfg).unwrap();
+        let side = usize::try_from(l.box_side()).unwrap();
+        let mut rng = crate::rng::Xorshift64::new(0x5ca1e);
+        let mut below = |m: u64| rng.step() % m;
+        let (mut apexes, mut kept) = (0u32, 0u64);
+        for case in 0..4000u64 {
+            // Angles: random, or multiples of 45 degrees and their
+            // neighbours (steps of zero and edges along the rows).
+            let theta = if case % 4 == 0 {
+                FineAngle(
+                    ((below(8) as u32) << 29)
+                        .wrapping_add(below(3) as u32)
+                        .wrapping_sub(1),
+                )
+            } else {
+                FineAngle(below(1 << 32) as u32)
+            };
+            // Seeds: random, on a pixel centre (the apex is a pixel) or on
+            // a pixel corner.
+            let mut coord = || {
+                let c = (40i32 << 16).wrapping_add(below(120 << 16) as i32);
+                match below(3) {
+                    0 => c & !0xffff,
+                    1 => (c & !0xffff) | 0x8000,
+                    _ => c,
+                }
+            };
+            let seed = ScaleSeed {
+                x: Coord::from_bits(coord()),
+                y: Coord::from_bits(coord()),
+                theta,
+            };
+            let (sn, cs) = sin_cos_fine(theta);
+            // The box as search_scale places it, sometimes shifted (the
+            // ranges clipped by the box).
+            let shift = |c: Coord, k: u64| {
+                let s = if k % 2 == 0 {
+                    k as i32 / 2 % 40 - 20
+                } else {
+                    0
+                };
+                c.saturating_add(Coord::lit("0.5")).floor().to_num::<i32>() - l.half + s
+            };
+            let (kx, ky) = (below(80), below(80));
+            let scorer = Scorer {
+                win: &Blank,
+                seed: &seed,
+                sc: (i64::from(sn.to_bits()), i64::from(cs.to_bits())),
+                x0: shift(seed.x, kx),
+                y0: shift(seed.y, ky),
+                side,
+                work: WorkCount::default(),
+            };
+            // Semi-axes from below the ladder to beyond it.
+            let s = (l.d0 >> 2) + below((l.d0 as u64) * 3) as i64;
+            for wedge in [Wedge::U, Wedge::V, Wedge::All] {
+                let mut new = [[0u8; MAX_SIDE]; MAX_SIDE];
+                let mut old = [[0u8; MAX_SIDE]; MAX_SIDE];
+                let at = |i: i32, j: i32| {
+                    (
+                        usize::try_from(j - scorer.y0).unwrap(),
+                        usize::try_from(i - scorer.x0).unwrap(),
+                    )
+                };
+                scorer.each_kept(s, wedge, |i, j| {
+                    let (r, c) = at(i, j);
+                    new[r][c] += 1;
+                });
+                scorer.each_kept_ref(s, wedge, |i, j| {
+                    let (r, c) = at(i, j);
+                    old[r][c] += 1;
+                    kept += 1;
+                    if wedge != Wedge::All
+                        && i64::from(i) << 16 == i64::from(seed.x.to_bits())
+                        && i64::from(j) << 16 == i64::from(seed.y.to_bits())
+                    {
+                        apexes += 1;
+                    }
+                });
+                assert!(new == old, "case {case} {wedge:?}");
+            }
+        }
+        // The apex pixel (in both half cones) was met, and many others.
+        assert!(apexes > 100, "{apexes}");
+        assert!(kept > 4_000_000, "{kept}");
     }
 }
