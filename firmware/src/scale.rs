@@ -30,11 +30,11 @@
 //! (fast or exact path, [`crate::model`]) unless the rung's wedge leaves the
 //! pixel out.
 
-use crate::capture::Window;
+use crate::capture::{RowReader, Window};
 use crate::error::Error;
 use crate::format::{sin_cos_fine, Coord, Cover, FineAngle, Length, LengthRatio, Level, Ratio, L2};
 use crate::model::{
-    div_round, isqrt_u128, mul_shr, sat64, Contrast, MarkerFrame, Params, Pose, ONE_Q30,
+    div_round, isqrt_u128, mul_shr, sat64, Contrast, Fast, MarkerFrame, Params, Pose, ONE_Q30,
     R_MASK_Q30, S_MIN,
 };
 use crate::refine::{mask_range, WorkCount};
@@ -422,14 +422,26 @@ impl Cone {
 }
 
 impl<W: Window> Scorer<'_, W> {
-    /// Calls `visit(i, j)` once for each box pixel of the rung of largest
-    /// semi-axis `s` (raw [`Length`]) that `wedge` keeps and a square inside
-    /// the rung's mask can occupy, row by row (in no fixed order within a
-    /// row).
+    /// [`Scorer::each_kept_run`] pixel by pixel (for the tests).
+    #[cfg(test)]
+    fn each_kept(&self, s: i64, wedge: Wedge, mut visit: impl FnMut(i32, i32)) {
+        self.each_kept_run(s, wedge, |i, j, len| {
+            for k in 0..len.min(MAX_SIDE) {
+                // k < MAX_SIDE: cannot wrap.
+                visit(i.wrapping_add(k as i32), j);
+            }
+        });
+    }
+
+    /// Calls `visit(i, j, len)` for runs `i..i + len` of row `j` (`len <=
+    /// MAX_SIDE`) that together hold, once each, the box pixels of the rung
+    /// of largest semi-axis `s` (raw [`Length`]) that `wedge` keeps and a
+    /// square inside the rung's mask can occupy, row by row (in no fixed
+    /// order within a row).
     ///
     /// # Work bound
-    /// At most `MAX_SIDE^2` visits, [`Cone::spans`] per row.
-    fn each_kept(&self, s: i64, wedge: Wedge, mut visit: impl FnMut(i32, i32)) {
+    /// At most `MAX_SIDE^2` pixels, [`Cone::spans`] per row.
+    fn each_kept_run(&self, s: i64, wedge: Wedge, mut visit: impl FnMut(i32, i32, usize)) {
         let (sn, cs) = self.sc;
         let (cx, cy) = (
             i64::from(self.seed.x.to_bits()),
@@ -464,9 +476,10 @@ impl<W: Window> Scorer<'_, W> {
             let du = cs.wrapping_mul(dx0).wrapping_add(sn.wrapping_mul(dy));
             let dv = cs.wrapping_mul(dy).wrapping_sub(sn.wrapping_mul(dx0));
             for (lo, hi) in cone.spans(du, dv, n) {
-                // k < n <= MAX_SIDE: i0 + k cannot wrap.
-                for k in lo..hi.min(MAX_SIDE) {
-                    visit(i0.wrapping_add(k as i32), j);
+                // lo < n <= MAX_SIDE: i0 + lo cannot wrap.
+                let hi = hi.min(MAX_SIDE);
+                if lo < hi {
+                    visit(i0.wrapping_add(lo as i32), j, hi.wrapping_sub(lo));
                 }
             }
         }
@@ -543,22 +556,39 @@ impl<W: Window> Scorer<'_, W> {
         // `each_kept` visits the pixels changes none of them.
         let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) =
             (0i64, 0i64, 0i64, 0i128, 0i64, 0i64);
-        self.each_kept(sx.max(sy), wedge, |i, j| {
-            let (w, inside) = f.white_inside_raw(i, j);
-            if !inside {
-                return;
+        let win = self.win;
+        self.each_kept_run(sx.max(sy), wedge, |i0, j, len| {
+            // Along the run the pixel centres step exactly and the fast
+            // paths classify them, as `white_inside_raw` does first; the
+            // other pixels take it.
+            let mut row = f.row_centres(i0, j, len);
+            let samples = RowReader::new(win, j);
+            for k in 0..len.min(MAX_SIDE) {
+                // k < MAX_SIDE: cannot wrap.
+                let i = i0.wrapping_add(k as i32);
+                let class = row
+                    .as_mut()
+                    .map_or(Fast::Edge, |rc| f.fast_class(rc.next_centre(), i, j));
+                let (w, inside) = match class {
+                    Fast::Far => continue,
+                    Fast::Clear { white, inside } => (if white { ONE_Q30 } else { 0 }, inside),
+                    Fast::Edge => f.white_inside_raw(i, j),
+                };
+                if !inside {
+                    continue;
+                }
+                let Some(o) = samples.get(i) else {
+                    continue;
+                };
+                let o = i64::from(o);
+                n = n.wrapping_add(1);
+                sw = sw.wrapping_add(w);
+                so = so.wrapping_add(o);
+                // w <= 2^30: w^2 <= 2^60 in i64, summed in i128.
+                sww = sww.wrapping_add(i128::from(w.wrapping_mul(w)));
+                swo = swo.wrapping_add(w.wrapping_mul(o));
+                soo = soo.wrapping_add(o.wrapping_mul(o));
             }
-            let Some(o) = self.win.sample(i, j) else {
-                return;
-            };
-            let o = i64::from(o);
-            n = n.wrapping_add(1);
-            sw = sw.wrapping_add(w);
-            so = so.wrapping_add(o);
-            // w <= 2^30: w^2 <= 2^60 in i64, summed in i128.
-            sww = sww.wrapping_add(i128::from(w.wrapping_mul(w)));
-            swo = swo.wrapping_add(w.wrapping_mul(o));
-            soo = soo.wrapping_add(o.wrapping_mul(o));
         });
         let (n, sw, so, swo, soo) = (
             i128::from(n),
