@@ -216,7 +216,7 @@ pub struct RefineConfig {
 impl RefineConfig {
     /// Defaults for markers of diameter `d_min..=d_max` px: semi-axes within
     /// `[0.4 d_min, 0.6 d_max]`, centre within 3 px of the start, one pass
-    /// of 6 Gauss–Newton iterations and 4 generations: 13 model evaluations.
+    /// of 6 Gauss–Newton iterations and 4 generations: 12 model evaluations.
     ///
     /// The Monte Carlo (300 trials per setting, paper protocol, fixed engine)
     /// chose them: (passes, iterations, generations) = (2, 8, 8), (1, 6, 8),
@@ -298,11 +298,13 @@ impl WorkCount {
 /// The exact work of [`refine`] for one candidate: per pass, `G =
 /// gn_iters * JACOBIAN_EVALS + 1` model evaluations when `gn_iters > 0`
 /// (the Jacobian at the start; one for each trial but the last, whose cost
-/// comes with it; the last trial's cost) else 0, and `E = 1 + es_gens` when
-/// `es_gens > 0` else 0; then [`JACOBIAN_EVALS`] for the result:
-/// `passes * (G + E) + JACOBIAN_EVALS`, each over `box_side()^2` pixels.
-/// The default configuration on `d = 24..48`: `1 (7 + 5) + 1 = 13`
-/// evaluations of `85^2` pixels.
+/// comes with it; the last trial's cost with its own pixel set and cost,
+/// where the evolutionary step starts) else 0, and `E = es_gens` (plus one
+/// for the step's start when `gn_iters = 0`) when `es_gens > 0` else 0;
+/// then [`JACOBIAN_EVALS`] for the result: `passes * (G + E) +
+/// JACOBIAN_EVALS`, each over `box_side()^2` pixels. The default
+/// configuration on `d = 24..48`: `1 (7 + 4) + 1 = 12` evaluations of
+/// `85^2` pixels.
 ///
 /// # Errors
 /// As [`RefineConfig::box_half`].
@@ -311,10 +313,10 @@ impl WorkCount {
 /// Constant: a few multiplications.
 pub fn refine_work(cfg: &RefineConfig) -> Result<WorkCount, Error> {
     let side = cfg.box_side()?;
-    let es = if cfg.es_gens > 0 {
-        u32::from(cfg.es_gens).saturating_add(1)
-    } else {
-        0
+    let es = match (cfg.es_gens, cfg.gn_iters) {
+        (0, _) => 0,
+        (g, 0) => u32::from(g).saturating_add(1),
+        (g, _) => u32::from(g),
     };
     let gn = if cfg.gn_iters > 0 {
         u32::from(cfg.gn_iters)
@@ -505,56 +507,6 @@ impl PixelBox {
         let (c0, c1) = mask_range(i64::from(p.x.to_bits()), self.x0, s, self.side);
         let (r0, r1) = mask_range(i64::from(p.y.to_bits()), self.y0, s, self.side);
         Span { r0, r1, c0, c1 }
-    }
-
-    /// `(bit index, column, row)` of every box pixel of `span`, row by row.
-    fn each(&self, span: Span) -> SpanIter {
-        let (c1, r1) = (span.c1.min(MAX_SIDE), span.r1.min(MAX_SIDE));
-        // An empty column range yields nothing (the row range is emptied).
-        let r1 = if span.c0 < c1 { r1 } else { span.r0 };
-        SpanIter {
-            r: span.r0,
-            c: span.c0,
-            c0: span.c0,
-            c1,
-            r1,
-            x0: self.x0,
-            y0: self.y0,
-        }
-    }
-}
-
-/// The pixels of a [`Span`], row by row: at most `MAX_SIDE^2` items (both
-/// ranges are clamped to `MAX_SIDE`).
-struct SpanIter {
-    r: usize,
-    c: usize,
-    c0: usize,
-    c1: usize,
-    r1: usize,
-    x0: i32,
-    y0: i32,
-}
-
-impl Iterator for SpanIter {
-    type Item = (usize, i32, i32);
-
-    fn next(&mut self) -> Option<Self::Item> {
-        if self.r >= self.r1 {
-            return None;
-        }
-        // r, c < MAX_SIDE = 160: the index and the offsets cannot wrap.
-        let item = (
-            self.r.wrapping_mul(MAX_SIDE).wrapping_add(self.c),
-            self.x0.wrapping_add(self.c as i32),
-            self.y0.wrapping_add(self.r as i32),
-        );
-        self.c = self.c.wrapping_add(1);
-        if self.c >= self.c1 {
-            self.c = self.c0;
-            self.r = self.r.wrapping_add(1);
-        }
-        Some(item)
     }
 }
 
@@ -1127,7 +1079,10 @@ fn cost_pass<W: Window>(
     ss.saturating_add(lv.ss())
 }
 
-/// The fit set at `v` (written to `set`) and the cost on it.
+/// The fit set at `v` (written to `set`) and the cost on it; with `old`,
+/// in the same pixel loop, the cost at `v` over the pixels of `old` (what
+/// [`cost_pass`] gives, bit for bit; else 0). Both `i64::MAX` when `v` is
+/// not a valid model.
 ///
 /// # Work bound
 /// One model evaluation.
@@ -1136,28 +1091,90 @@ fn set_pass<W: Window>(
     v: &Vec9,
     bx: &PixelBox,
     set: &mut PixelSet,
+    old: Option<&PixelSet>,
     work: &mut WorkCount,
-) -> i64 {
+) -> (i64, i64) {
     work.add(1, bx.pixels());
+    *set = PixelSet::new();
     let (Ok(f), Ok(curve)) = (
         MarkerFrame::new(&pose_of(v)),
         Curve::new(&params_of(v).contrast),
     ) else {
-        *set = PixelSet::new();
-        return i64::MAX;
+        return (i64::MAX, i64::MAX);
     };
-    *set = PixelSet::new();
     set.span = bx.mask_span(&pose_of(v));
-    let mut ss: i64 = 0;
-    for (k, i, j) in bx.each(set.span) {
-        let (m, inside) = f.white_inside_raw(i, j);
-        let o = if inside { win.sample(i, j) } else { None };
-        set.put(k, o.is_some());
-        let Some(o) = o else { continue };
-        let r = curve.apply_raw(m).saturating_sub(i64::from(o) << 22);
-        ss = ss.saturating_add(sq_level(r));
+    let (c0, c1) = (curve.apply_raw(0), curve.apply_raw(ONE_Q30));
+    let (mut lv, mut lv_old) = (Levels::new(c0, c1, true), Levels::new(c0, c1, true));
+    let (mut ss, mut ss_old) = (0i64, 0i64);
+    let span = set.span;
+    let all = old.map_or(span, |o| Span {
+        r0: span.r0.min(o.span.r0),
+        r1: span.r1.max(o.span.r1),
+        c0: span.c0.min(o.span.c0),
+        c1: span.c1.max(o.span.c1),
+    });
+    let (cm, rm) = (all.c1.min(MAX_SIDE), all.r1.min(MAX_SIDE));
+    let n = cm.saturating_sub(all.c0);
+    for r in all.r0..rm {
+        // r, c < MAX_SIDE = 160: the offsets and the index cannot wrap.
+        let j = bx.y0.wrapping_add(r as i32);
+        let i0 = bx.x0.wrapping_add(all.c0 as i32);
+        let mut row = f.row_centres(i0, j, n);
+        let samples = RowReader::new(win, j);
+        let row_in = span.r0 <= r && r < span.r1;
+        for c in 0..n {
+            let i = i0.wrapping_add(c as i32);
+            let col = all.c0.wrapping_add(c);
+            let k = r.wrapping_mul(MAX_SIDE).wrapping_add(col);
+            let class = row
+                .as_mut()
+                .map_or(Fast::Edge, |rc| f.fast_class(rc.next_centre(), i, j));
+            let in_old = old.is_some_and(|o| o.has(k));
+            let in_span = row_in && span.c0 <= col && col < span.c1;
+            if !in_old && !in_span {
+                continue;
+            }
+            let (m, inside) = match class {
+                Fast::Far => (ONE_Q30, false),
+                Fast::Clear { white, inside } => (if white { ONE_Q30 } else { 0 }, inside),
+                Fast::Edge => f.white_inside_raw(i, j),
+            };
+            let inside = inside && in_span;
+            if !inside && !in_old {
+                continue;
+            }
+            let Some(o) = samples.get(i) else { continue };
+            let o = i64::from(o);
+            if inside {
+                set.put(k, true);
+            }
+            match class {
+                Fast::Clear { white, .. } if lv.ok => {
+                    if inside {
+                        lv.add(white, o);
+                    }
+                    if in_old {
+                        lv_old.add(white, o);
+                    }
+                }
+                _ => {
+                    let q = sq_level(curve.apply_raw(m).saturating_sub(o << 22));
+                    if inside {
+                        ss = ss.saturating_add(q);
+                    }
+                    if in_old {
+                        ss_old = ss_old.saturating_add(q);
+                    }
+                }
+            }
+        }
     }
-    ss
+    let cost_old = if old.is_some() {
+        ss_old.saturating_add(lv_old.ss())
+    } else {
+        0
+    };
+    (ss.saturating_add(lv.ss()), cost_old)
 }
 
 // ---------------------------------------------------------------------------
@@ -2095,6 +2112,9 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
         // The Jacobian at v; each later one comes with the trial that
         // becomes v (a rejected trial leaves v, and so its Jacobian, as it
         // was): the same normal equations as a fresh pass at v, bit for bit.
+        // The evolutionary step's start: v's pixel set (in `set`) and its
+        // cost, known after the last Gauss–Newton trial.
+        let mut es_start = None;
         let mut nrm = if cfg.gn_iters > 0 {
             jacobian_pass(win, &v, &bx, &mut set, None, &mut work).0
         } else {
@@ -2123,23 +2143,32 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
                 }
                 bounds.project(&mut trial);
             }
-            // The trial's cost on v's pixel set; but for the last iteration
-            // (whose Jacobian nothing would use), with the trial's Jacobian.
-            let (c1, nrm_t) = if it.wrapping_add(1) == cfg.gn_iters {
-                (cost_pass(win, &trial, &bx, &set, &mut work), None)
+            // The trial's cost on v's pixel set, with the trial's Jacobian;
+            // for the last iteration (whose Jacobian nothing would use),
+            // with the trial's own pixel set and cost instead, where the
+            // evolutionary step starts.
+            let last = it.wrapping_add(1) == cfg.gn_iters;
+            let (c1, nrm_t, cost_t) = if last {
+                let (ct, c) = set_pass(win, &trial, &bx, &mut set_t, Some(&set), &mut work);
+                (c, None, ct)
             } else {
                 let (nt, c) = jacobian_pass(win, &trial, &bx, &mut set_t, Some(&set), &mut work);
-                (c, Some(nt))
+                (c, Some(nt), 0)
             };
             if step.is_some() && c1 < nrm.ss {
                 v = trial;
                 lambda = (lambda.saturating_mul(LAMBDA_DOWN.0) >> LAMBDA_DOWN.1).max(LAMBDA_MIN);
+                core::mem::swap(&mut set, &mut set_t);
                 if let Some(nt) = nrm_t {
                     nrm = nt;
-                    core::mem::swap(&mut set, &mut set_t);
                 }
+                es_start = Some(cost_t);
             } else {
                 lambda = lambda.saturating_mul(LAMBDA_UP).min(LAMBDA_MAX);
+                // v stays: its pixel set is `set` and its cost the one its
+                // Jacobian pass summed (the same sum `set_pass` forms; an
+                // invalid model costs i64::MAX there).
+                es_start = Some(if valid_model(&v) { nrm.ss } else { i64::MAX });
             }
         }
         if cfg.es_gens > 0 {
@@ -2147,7 +2176,7 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
                 .wrapping_mul(0x9e37_79b9_7f4a_7c15)
                 .wrapping_add(u64::from(pass));
             v = evolve(
-                win, v, &bounds, &std_est, cfg, seed, &bx, &mut set, &mut work,
+                win, v, es_start, &bounds, &std_est, cfg, seed, &bx, &mut set, &mut work,
             );
         }
     }
@@ -2185,14 +2214,22 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
     })
 }
 
-/// The (1+1) evolutionary step over the fit set of its start.
+/// Whether `v` is a model the passes can evaluate (a valid pose and curve).
+fn valid_model(v: &Vec9) -> bool {
+    MarkerFrame::new(&pose_of(v)).is_ok() && Curve::new(&params_of(v).contrast).is_ok()
+}
+
+/// The (1+1) evolutionary step over the fit set of its start: `set` and
+/// `start` when given (the fit set at `v` and its cost), else from one
+/// [`set_pass`].
 ///
 /// # Work bound
-/// `1 + es_gens` model evaluations.
+/// `es_gens` model evaluations, plus one without `start`.
 #[allow(clippy::too_many_arguments)]
 fn evolve<W: Window>(
     win: &W,
     mut v: Vec9,
+    start: Option<i64>,
     bounds: &Bounds,
     std_est: &Vec9,
     cfg: &RefineConfig,
@@ -2202,7 +2239,10 @@ fn evolve<W: Window>(
     work: &mut WorkCount,
 ) -> Vec9 {
     let mut rng = Xorshift64::new(seed);
-    let mut best = set_pass(win, &v, bx, set, work);
+    let mut best = match start {
+        Some(c) => c,
+        None => set_pass(win, &v, bx, set, None, work).0,
+    };
     let mut scale = cfg.mutation_scale.to_bits();
     let mut wins: u16 = 0;
     for gen in 0..cfg.es_gens {
@@ -2489,6 +2529,54 @@ mod tests {
         -0.822_152_23,
         0.170_872_77,
     ];
+
+    #[test]
+    fn work_is_the_stated_count_for_every_schedule() {
+        let t = truth();
+        let img = render(&t, 75, 75);
+        let mut start = t;
+        start.pose.x = Coord::from_num(37.3);
+        start.pose.sx = Length::from_num(15.2);
+        for (passes, gn_iters, es_gens) in [
+            (1, 6, 4),
+            (2, 3, 5),
+            (1, 1, 0),
+            (2, 0, 3),
+            (1, 0, 0),
+            (3, 2, 1),
+        ] {
+            let c = RefineConfig {
+                passes,
+                gn_iters,
+                es_gens,
+                ..cfg()
+            };
+            let want = refine_work(&c).unwrap();
+            let g = if gn_iters > 0 {
+                u32::from(gn_iters) + 1
+            } else {
+                0
+            };
+            let e = match (es_gens, gn_iters) {
+                (0, _) => 0,
+                (n, 0) => u32::from(n) + 1,
+                (n, _) => u32::from(n),
+            };
+            assert_eq!(want.model_evals, u32::from(passes) * (g + e) + 1);
+            // On the marker and on a flat frame: the same count.
+            assert_eq!(refine(&img, &start, &c).unwrap().work, want);
+            let flat = Img {
+                w: 75,
+                h: 75,
+                px: std::vec![128; 75 * 75],
+            };
+            let w = match refine(&flat, &start, &c) {
+                Ok(f) => f.work,
+                Err(e) => panic!("{e:?}"),
+            };
+            assert_eq!(w, want, "{passes} {gn_iters} {es_gens}");
+        }
+    }
 
     #[test]
     fn recovers_a_noise_free_marker_from_a_rough_start() {
