@@ -54,14 +54,24 @@
 //! and per grid point, with `V = c oy - s ox`:
 //!
 //! - the *quadrant sum*: every pixel scored as uncut, `q1` where it lies on
-//!   the same side of both lines (`P >= U` and `Q >= V`, or both `<`), `q0`
-//!   elsewhere. It is kept from one grid point to the next: the pixels that
-//!   change sides lie between the old and the new partition point of the
-//!   sorted lists, and each adds `+-(q1 - q0)`;
+//!   the same side of both lines, `q0` elsewhere, the sides taken at the
+//!   bands' lower edges (`P >= U'` and `Q >= V'`, or both `<`, with `U' = U
+//!   \+ 2^15 - floor((|c| + |s|) / 2) 2^16` the first `P` a line cuts; for a
+//!   pixel no line cuts that is its side of the line). It is kept from one
+//!   grid point to the next: the pixels that change sides lie between the
+//!   old and the new partition point of the sorted lists, and each adds
+//!   `+-(q1 - q0)`;
 //! - plus, for every pixel a line cuts (a contiguous run of each sorted
-//!   list, found by walking its two ends), its exact rounded square minus
-//!   its quadrant term; a pixel both lines cut is taken from the first
-//!   list only.
+//!   list: from the partition point above, which is where the band starts,
+//!   to its upper end, walked), its exact rounded square minus its quadrant
+//!   term; a pixel both lines cut is taken from the first list only (the
+//!   second list's loop scores it too, branch-free, and masks it off).
+//!
+//! In the hot loops the complement `1 - a` a side calls for is folded into
+//! the coverage's own (the upper corner is `1 - v`) and into the residual
+//! (`value - hi` and a ceiling in place of `lo - value` and a floor, exact:
+//! see `model_sq_flip`), so an uncut side costs no extra product; the
+//! pixels both lines cut (a few) take a branch.
 //!
 //! Every term is an integer below `2^41` and at most `2^18` pixels exist
 //! ([`Grid::new`] refuses a window radius or `half_range` above 256 px), so the `i64` sums are exact and equal
@@ -83,7 +93,7 @@
 //! # RAM
 //! Per pixel of `N`: the window (12 bytes: offsets and sample) and the two
 //! sorted band lists of the current orientation (40 bytes each: the two
-//! Q.46 projections, `q0`, `q1` and `lo - value`), 92 bytes in all:
+//! Q.46 projections, `q0`, `q1`, `lo - value` and `value - hi`), 92 bytes in all:
 //! 12.0 KiB for `N = 134`, 56 KiB for `N = 623`.
 
 use heapless::Vec;
@@ -246,16 +256,17 @@ struct WindowPixel {
 
 /// A window pixel as an orientation's band list holds it: its projections on
 /// the list's own line normal and on the other line's normal (Q.46, exact:
-/// [`Trig`] x [`Coord`]), `l = lo - value` ([`Level`] bits, `|l| < 2^30`),
-/// and its squared residuals where the model is black (`q0`, `w = 0`) and
-/// white (`q1`, `w = 1`), [`SumSq`] bits below `2^40`.
+/// [`Trig`] x [`Coord`]), its squared residuals where the model is black
+/// (`q[0]`, `w = 0`) and white (`q[1]`, `w = 1`), [`SumSq`] bits below
+/// `2^40`, and `ls = [lo - value, value - hi]` ([`Level`] bits, both below
+/// `2^30` in magnitude: `lo`, `hi` and the sample lie in `[0, 255 * 2^22]`),
+/// the residual's offsets for [`model_sq_flip`].
 #[derive(Debug, Clone, Copy, Default)]
 struct BandPixel {
     own: i64,
     other: i64,
-    q0: i64,
-    q1: i64,
-    l: i32,
+    q: [i64; 2],
+    ls: [i32; 2],
 }
 
 impl BandPixel {
@@ -263,21 +274,18 @@ impl BandPixel {
     /// quadrants, `q0` on the black.
     #[inline(always)]
     fn side_sq(&self, white: bool) -> i64 {
-        if white {
-            self.q1
-        } else {
-            self.q0
-        }
+        self.q.get(usize::from(white)).copied().unwrap_or(0)
     }
 
     /// The change of the quadrant sum when it turns `white` (or black):
     /// `q(new) - q(old)`, below `2^40` in magnitude.
     #[inline(always)]
     fn flip(&self, white: bool) -> i64 {
+        let [q0, q1] = self.q;
         if white {
-            self.q1.wrapping_sub(self.q0)
+            q1.wrapping_sub(q0)
         } else {
-            self.q0.wrapping_sub(self.q1)
+            q0.wrapping_sub(q1)
         }
     }
 }
@@ -319,6 +327,17 @@ fn q46_to_q30(v: i64) -> i64 {
 #[inline(always)]
 fn sq_round(e: i64) -> i64 {
     e.wrapping_mul(e).wrapping_add(1 << 21) >> 22
+}
+
+/// `1 - v` where `flip`, else `v`, for a coverage or white share `v` in
+/// `[0, 2^30]` (Q.30): no wrap.
+#[inline(always)]
+fn flip_if(flip: bool, v: i64) -> i64 {
+    if flip {
+        ONE_Q30.wrapping_sub(v)
+    } else {
+        v
+    }
 }
 
 impl Rotation {
@@ -394,28 +413,38 @@ impl Rotation {
     }
 
     /// The coverage at `t = d + hb` strictly inside `(0, ab)`, where the
-    /// line cuts the pixel.
+    /// line cuts the pixel: [`Rotation::cover_piece`]'s value, complemented
+    /// in the upper corner.
+    #[inline(always)]
+    fn cover_cut(&self, t: i64) -> i64 {
+        let (v, upper) = self.cover_piece(t);
+        flip_if(upper, v)
+    }
+
+    /// The coverage at `t` strictly inside `(0, ab)` as `(v, upper)`: the
+    /// coverage is `1 - v` where `upper` (the upper corner, `t > a`) and `v`
+    /// elsewhere, so that a caller wanting the complement flips once
+    /// (`1 - (1 - v) = v`).
     ///
     /// From here 0 < t < ab < 2^31, 2^29.5 < a <= 2^30, b <= 2^29.5:
     /// t * inv_a < 2^31 * 2^30.5; t * t < b^2 <= 2^59 in the corners, and
     /// round(t^2 / 2^30) * inv_2ab <= (b^2 / 2^30 + 1) * 2^90 / (2ab) < 2^59
     /// \+ 2^59.5 (b >= 1 LSB there): all products below 2^62. Each branch
-    /// lands in `[0, 2^30]` (the corners in `[0, 2^29]` and `[2^29, 2^30]`,
-    /// the ramp from `(b - b/2) / a >= 0` to `(a - floor(b/2)) / a`, whose
-    /// rounding cannot pass `2^30`), so the reference's clamp to `[0, 1]` is
-    /// the identity here.
+    /// lands in `[0, 2^30]` (the corners' `v` in `[0, 2^29]`, the ramp from
+    /// `(b - b/2) / a >= 0` to `(a - floor(b/2)) / a`, whose rounding cannot
+    /// pass `2^30`), so the reference's clamp to `[0, 1]` is the identity
+    /// here. With b = 0 (0 and 90 deg) the ramp `t <= a = ab` holds
+    /// throughout and reads t / a, the reference's `b < 1e-12` branch.
     #[inline(always)]
-    fn cover_cut(&self, t: i64) -> i64 {
-        // With b = 0 (0 and 90 deg) the ramp `t <= a = ab` holds throughout
-        // and reads t / a, the reference's `b < 1e-12` branch.
+    fn cover_piece(&self, t: i64) -> (i64, bool) {
         let (a, b) = (self.a, self.b);
         if t < b {
-            mul_q30(mul_q30(t, t), self.inv_2ab)
+            (mul_q30(mul_q30(t, t), self.inv_2ab), false)
         } else if t <= a {
-            mul_q30(t.wrapping_sub(b >> 1), self.inv_a)
+            (mul_q30(t.wrapping_sub(b >> 1), self.inv_a), false)
         } else {
             let s = self.ab.wrapping_sub(t);
-            ONE_Q30.wrapping_sub(mul_q30(mul_q30(s, s), self.inv_2ab))
+            (mul_q30(mul_q30(s, s), self.inv_2ab), true)
         }
     }
 
@@ -451,15 +480,46 @@ fn model_sq(w: i64, l: i64, span: i64) -> i64 {
     sq_round(l.wrapping_add(mul_q30(span, w)))
 }
 
+/// [`model_sq`] of the white share `w = 1 - v` where `flip`, else `w = v`
+/// (`v` in `[0, 2^30]`), without forming `w`. With `P = span v` (below
+/// `2^60`): unflipped, the residual is `e = l + ((P + 2^29) >> 30)`;
+/// flipped, `span w = span 2^30 - P`, so `e = l + span + floor((2^29 - P) /
+/// 2^30) = l + span - ((P + 2^29 - 1) >> 30)` (a ceiling as a floor), and
+/// `-e = ((P + 2^29 - 1) >> 30) + (value - hi)`. A square does not see the
+/// sign: `e = ((P + 2^29 - flip) >> 30) + ls[flip]` in either case, the
+/// same bits as `model_sq(w, l, span)`. `|e| < 2^31`: no wrap.
+#[inline(always)]
+fn model_sq_flip(v: i64, flip: bool, p: &BandPixel, span: i64) -> i64 {
+    let f = usize::from(flip);
+    let l = i64::from(p.ls.get(f).copied().unwrap_or(0));
+    let r = span
+        .wrapping_mul(v)
+        .wrapping_add((1i64 << 29).wrapping_sub(i64::from(flip)))
+        >> 30;
+    sq_round(r.wrapping_add(l))
+}
+
 /// A line at one grid point, as thresholds on a pixel's Q.46 projection
-/// `P` on its normal: `t = (P - t) >> 16` is the coverage argument `du +
-/// hb` (Q.30), the line cuts the pixel for `cut <= P < full`, and the
-/// pixel lies on its positive side for `P >= at`.
+/// `P` on its normal: `(P - t) >> 16` is the coverage argument `du + hb`
+/// (Q.30), and the line cuts the pixel for `0 <= P - cut < width` (`cut =
+/// t + 2^16`, `width = (ab - 1) 2^16`, the same for both lines). The
+/// quadrant sum puts a pixel on the line's positive side for `P >= cut`.
 struct CutLine {
     t: i64,
     cut: i64,
-    full: i64,
-    at: i64,
+    width: u64,
+}
+
+impl CutLine {
+    /// Where `p` lies against the line: `(cut, positive)`, whether the line
+    /// cuts the pixel and whether `p >= cut`, from one difference (`p - cut`
+    /// stays below 2^56 in magnitude, the window and offsets within 256
+    /// px: no wrap; `p < cut` makes it negative, a huge unsigned value).
+    #[inline(always)]
+    fn place(&self, p: i64) -> (bool, bool) {
+        let d = p.wrapping_sub(self.cut);
+        ((d as u64) < self.width, d >= 0)
+    }
 }
 
 /// `xs[a..b]`, empty where that is out of range.
@@ -468,64 +528,67 @@ fn run(xs: &[BandPixel], a: usize, b: usize) -> &[BandPixel] {
     xs.get(a..b).unwrap_or(&[])
 }
 
-/// Over a run of `band_u` (pixels the first line cuts, all on its side
-/// `side1`): each pixel's exact squared residual minus its quadrant term.
-/// The differences `P - t` stay below 2^55 (window and offsets within
-/// 256 px): no wrap; each term is below 2^41 in magnitude, at most 2^18.
+/// Over the run of `band_u` the first line cuts: each pixel's exact squared
+/// residual minus its quadrant term. Every pixel of the run has `own >=
+/// first.cut`, so its quadrant term is white exactly where `other >=
+/// second.cut`. The differences `P - t` stay below 2^55 (window and
+/// offsets within 256 px): no wrap; each term is below 2^41 in magnitude,
+/// at most 2^18 of them.
 #[inline(always)]
 fn cut_first(
     rot: &Rotation,
     run: &[BandPixel],
-    side1: bool,
     first: &CutLine,
     second: &CutLine,
     span: i64,
 ) -> i64 {
     let mut acc = 0i64;
     for p in run {
-        let ca = rot.cover_cut(p.own.wrapping_sub(first.t) >> 16);
+        let (va, upper) = rot.cover_piece(p.own.wrapping_sub(first.t) >> 16);
+        let (cut2, side2) = second.place(p.other);
         // Where the second line does not cut the pixel, its coverage is 0
-        // (w = 1 - a, the pixel on its negative side) or 1 (w = a):
-        // `white_share` with cb = 0, 1.
-        let (w, side2) = if p.other < second.cut {
-            (ONE_Q30.wrapping_sub(ca), false)
-        } else if p.other >= second.full {
-            (ca, true)
-        } else {
+        // (w = 1 - a, the negative side, `other < cut`) or 1 (w = a, `other
+        // >= cut + width`): `white_share` with cb = 0, 1, exactly. With a =
+        // v or 1 - v (`upper`), w is 1 - v where `side2 == upper`, else v.
+        // The pixels both lines cut are few: a branch.
+        // Scored as if only the first line cut it; where the second cuts it
+        // too (`cut2`), the difference to the exact square is added after.
+        let sq = model_sq_flip(va, side2 == upper, p, span);
+        acc = acc.wrapping_add(sq.wrapping_sub(p.side_sq(side2)));
+        if cut2 {
             let cb = rot.cover_cut(p.other.wrapping_sub(second.t) >> 16);
-            (rot.white_share(ca, cb), p.other >= second.at)
-        };
-        let sq = model_sq(w, i64::from(p.l), span);
-        acc = acc.wrapping_add(sq.wrapping_sub(p.side_sq(side1 == side2)));
+            let w = rot.white_share(flip_if(upper, va), cb);
+            let [l, _] = p.ls;
+            acc = acc.wrapping_add(model_sq(w, i64::from(l), span).wrapping_sub(sq));
+        }
     }
     acc
 }
 
-/// Over a run of `band_v` (pixels the second line cuts, all on its side
-/// `side2`): the same for those the first line does not cut (the others
-/// are [`cut_first`]'s). Ranges as there.
+/// Over the run of `band_v` the second line cuts: the same for those the
+/// first line does not cut (the others are [`cut_first`]'s), which lie on
+/// its positive side, and are white in the quadrant sum, exactly where
+/// `other >= first.cut` (every pixel of the run has `own >= second.cut`).
+/// The pixels both lines cut are scored too, branch-free, and masked off.
+/// Ranges as there.
 #[inline(always)]
 fn cut_second(
     rot: &Rotation,
     run: &[BandPixel],
-    side2: bool,
     first: &CutLine,
     second: &CutLine,
     span: i64,
 ) -> i64 {
     let mut acc = 0i64;
     for p in run {
-        let side1 = if p.other < first.cut {
-            false
-        } else if p.other >= first.full {
-            true
-        } else {
-            continue;
-        };
-        let cb = rot.cover_cut(p.own.wrapping_sub(second.t) >> 16);
-        let w = if side1 { cb } else { ONE_Q30.wrapping_sub(cb) };
-        let sq = model_sq(w, i64::from(p.l), span);
-        acc = acc.wrapping_add(sq.wrapping_sub(p.side_sq(side1 == side2)));
+        let (cut1, side1) = first.place(p.other);
+        // w = b or 1 - b (side1), b = v or 1 - v (upper), as there.
+        let (vb, upper) = rot.cover_piece(p.own.wrapping_sub(second.t) >> 16);
+        let sq = model_sq_flip(vb, side1 == upper, p, span);
+        let term = sq.wrapping_sub(p.side_sq(side1));
+        // The mask: 0 or -1, so `and` keeps or drops the term.
+        let keep = i64::from(!cut1).wrapping_neg();
+        acc = acc.wrapping_add(term & keep);
     }
     acc
 }
@@ -590,7 +653,7 @@ fn round_coord(x: Coord) -> Option<i32> {
 /// module docs describe. Per orientation: 2 divisions, 4 multiplies per
 /// window pixel for its projections, two sorts of the `n` window pixels
 /// (`O(n log n)` comparisons) and one pass over them. Per grid point: 4
-/// multiplies for the offset's projections, 6 partition walks over the
+/// multiplies for the offset's projections, 4 partition walks over the
 /// sorted lists (at most `n` steps each; a few where consecutive grid points
 /// are 0.1 px apart), 1 add per pixel that changes sides, and the exact
 /// squared residual (at most 2 coverages of 2 comparisons and 2 multiplies,
@@ -861,108 +924,84 @@ impl<const N: usize> Grid<N> {
             let rot = Rotation::new(self.angle(ka));
             self.load_orientation(&rot, lo, span)?;
             let (hb, ab) = (rot.hb, rot.ab);
+            // `t = round((own - u) / 2^16) + hb = (own - ut) >> 16` with `ut
+            // = u - 2^15 - hb 2^16` (adding a multiple of 2^16 commutes with
+            // the floor), `t > 0` from `own >= cut = ut + 2^16` on, `t >=
+            // ab` from `own >= ut + ab 2^16 = cut + width` on: `cut = u +
+            // shift` (hb < 2^30, ab < 2^31: below 2^47).
+            let shift = (1i64 << 15).wrapping_sub(hb << 16);
+            let width = u64::try_from(ab.saturating_sub(1) << 16).unwrap_or(0);
             // The quadrant sum: every pixel scored as if no line cut it,
             // white where it lies on the same side of both lines (`own >=
-            // u`, `other >= v`), at the last grid point scored.
+            // u_cut`, `other >= v_cut`), at the last grid point scored.
+            // Outside a line's band, `own >= cut` is its positive side.
             let (u0, v0) = rot.project(self.cfg.offset(0), self.cfg.offset(0));
+            let (u0, v0) = (u0.saturating_add(shift), v0.saturating_add(shift));
             let mut v_ref = v0;
             let mut quad = 0i64;
             for p in &self.band_u {
                 // At most 2^18 pixels of q < 2^40: below 2^58.
                 quad = quad.wrapping_add(p.side_sq((p.own >= u0) == (p.other >= v0)));
             }
-            // Partition points: the pixels on the negative side of each line.
-            let mut neg_u = walk(&self.band_u, 0, |p| p.own < u0);
-            let mut neg_v = walk(&self.band_v, 0, |p| p.own < v0);
-            let (mut u_lo, mut u_hi, mut v_lo, mut v_hi) = (0usize, 0usize, 0usize, 0usize);
+            // Partition points: the pixels below each line's band, which
+            // starts there (its cut pixels `u_lo..u_hi`, `v_lo..v_hi`).
+            let mut u_lo = walk(&self.band_u, 0, |p| p.own < u0);
+            let mut v_lo = walk(&self.band_v, 0, |p| p.own < v0);
+            let (mut u_hi, mut v_hi) = (0usize, 0usize);
             for ky in 0..self.cfg.positions {
                 let oy = self.cfg.offset(ky);
                 let (s_oy, c_oy) = (rot.s.saturating_mul(oy), rot.c.saturating_mul(oy));
                 for kx in 0..self.cfg.positions {
                     // The offset's projections (as `project`): |c|, |s| <=
                     // 2^30 and |offsets| <= 2^24 (256 px): each product
-                    // below 2^54, no wrap.
+                    // below 2^54, no wrap; nor with `shift` (below 2^47).
                     let ox = self.cfg.offset(kx);
                     let u = rot.c.wrapping_mul(ox).wrapping_add(s_oy);
                     let v = c_oy.wrapping_sub(rot.s.wrapping_mul(ox));
-                    // `t = round((own - u) / 2^16) + hb = (own - ut) >>
-                    // 16` with `ut = u - 2^15 - hb 2^16`: adding a multiple
-                    // of 2^16 commutes with the floor. |ut| < 2^55.
-                    let hb16 = hb << 16;
-                    let (ut, vt) = (
-                        u.wrapping_sub(1 << 15).wrapping_sub(hb16),
-                        v.wrapping_sub(1 << 15).wrapping_sub(hb16),
-                    );
-                    // The band edges: `t > 0` from `own >= ut + 2^16` on,
-                    // `t >= ab` from `own >= ut + ab 2^16` on (ab < 2^31).
-                    let ab16 = ab << 16;
-                    let (u_cut, u_full) = (ut.wrapping_add(1 << 16), ut.wrapping_add(ab16));
-                    let (v_cut, v_full) = (vt.wrapping_add(1 << 16), vt.wrapping_add(ab16));
-                    // Move the first line from the last point's u to u (the
-                    // second at v_ref), then the second from v_ref to v: the pixels
-                    // that change sides flip between black and white. The
-                    // change of a flip: q(new) - q(old), each below 2^40.
-                    let moved = move_line(&self.band_u, &mut neg_u, u, v_ref)
-                        .wrapping_add(move_line(&self.band_v, &mut neg_v, v, u));
+                    let (u_cut, v_cut) = (u.wrapping_add(shift), v.wrapping_add(shift));
+                    // Move the first line from the last point's cut to u_cut
+                    // (the second at v_ref), then the second from v_ref to
+                    // v_cut: the pixels that change sides flip between black
+                    // and white. The change of a flip: q(new) - q(old), each
+                    // below 2^40.
+                    let moved = move_line(&self.band_u, &mut u_lo, u_cut, v_ref)
+                        .wrapping_add(move_line(&self.band_v, &mut v_lo, v_cut, u_cut));
                     // Below 2^58 (every pixel's q), as the sums below.
                     quad = quad.wrapping_add(moved);
-                    v_ref = v;
-                    // The pixels a line cuts: their exact square replaces the
-                    // quadrant's. Those cut by the first line (whatever the
-                    // second does) from `band_u`, the rest from `band_v`.
-                    // Projection differences stay below 2^55 (window and
-                    // offsets within 256 px): no wrap.
-                    u_lo = walk(&self.band_u, u_lo, |p| p.own < u_cut);
-                    u_hi = walk(&self.band_u, u_hi, |p| p.own < u_full);
-                    v_lo = walk(&self.band_v, v_lo, |p| p.own < v_cut);
-                    v_hi = walk(&self.band_v, v_hi, |p| p.own < v_full);
-                    // `u_cut < u < u_full` (hb >= 2^29, ab - hb >= 2^29):
-                    // u_lo <= neg_u <= u_hi, and the run splits into the
-                    // pixels on the negative side of the line and the rest.
+                    v_ref = v_cut;
+                    // The pixels a line cuts, `cut <= own < cut + width`:
+                    // their exact square replaces the quadrant's. Those cut
+                    // by the first line (whatever the second does) from
+                    // `band_u`, the rest from `band_v`. |cut| < 2^55, width <
+                    // 2^47: no wrap.
                     let (cut_u, cut_v) = (
                         CutLine {
-                            t: ut,
+                            t: u_cut.wrapping_sub(1 << 16),
                             cut: u_cut,
-                            full: u_full,
-                            at: u,
+                            width,
                         },
                         CutLine {
-                            t: vt,
+                            t: v_cut.wrapping_sub(1 << 16),
                             cut: v_cut,
-                            full: v_full,
-                            at: v,
+                            width,
                         },
                     );
+                    let full = i64::try_from(width).unwrap_or(0);
+                    let (u_full, v_full) = (u_cut.wrapping_add(full), v_cut.wrapping_add(full));
+                    u_hi = walk(&self.band_u, u_hi, |p| p.own < u_full);
+                    v_hi = walk(&self.band_v, v_hi, |p| p.own < v_full);
                     // Each run's sum: terms below 2^41, at most 2^18 of them.
                     let acc = quad
                         .wrapping_add(cut_first(
                             &rot,
-                            run(&self.band_u, u_lo, neg_u),
-                            false,
-                            &cut_u,
-                            &cut_v,
-                            span,
-                        ))
-                        .wrapping_add(cut_first(
-                            &rot,
-                            run(&self.band_u, neg_u, u_hi),
-                            true,
+                            run(&self.band_u, u_lo, u_hi),
                             &cut_u,
                             &cut_v,
                             span,
                         ))
                         .wrapping_add(cut_second(
                             &rot,
-                            run(&self.band_v, v_lo, neg_v),
-                            false,
-                            &cut_u,
-                            &cut_v,
-                            span,
-                        ))
-                        .wrapping_add(cut_second(
-                            &rot,
-                            run(&self.band_v, neg_v, v_hi),
-                            true,
+                            run(&self.band_v, v_lo, v_hi),
                             &cut_u,
                             &cut_v,
                             span,
@@ -988,16 +1027,13 @@ impl<const N: usize> Grid<N> {
             let (pu, pv) = rot.project(i64::from(p.dx.to_bits()), i64::from(p.dy.to_bits()));
             // |l| < 2^30: lo and the sample both lie in [0, 255 * 2^22].
             let l = i32::try_from(lo.saturating_sub(i64::from(p.value) << LEVEL_FRAC)).unwrap_or(0);
-            let (q0, q1) = (
-                sq_round(i64::from(l)),
-                sq_round(i64::from(l).saturating_add(span)),
-            );
+            // value - hi = -(l + span), in (-2^30, 2^30) likewise.
+            let l_hi = i64::from(l).saturating_add(span);
             let px = BandPixel {
                 own: pu,
                 other: pv,
-                q0,
-                q1,
-                l,
+                q: [sq_round(i64::from(l)), sq_round(l_hi)],
+                ls: [l, i32::try_from(l_hi.saturating_neg()).unwrap_or(0)],
             };
             let ok = self.band_u.push(px).is_ok()
                 && self
