@@ -18,7 +18,13 @@ use core::sync::atomic::{AtomicU32, Ordering};
 use cortex_m::peripheral::{syst::SystClkSource, SYST};
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hprintln};
-use quadmark_firmware::selftest;
+use quadmark_firmware::capture::{RowRing, Window};
+use quadmark_firmware::detect::{DetectConfig, Detector};
+use quadmark_firmware::format::Length;
+use quadmark_firmware::grid::{Grid, GridConfig};
+use quadmark_firmware::refine::{refine, RefineConfig};
+use quadmark_firmware::scale::{search_scale, ScaleConfig, ScaleSeed};
+use quadmark_firmware::selftest::{self, VECTOR, VECTOR_HEIGHT, VECTOR_WIDTH};
 
 /// SysTick wraps (24-bit down-counter) since it was started.
 static WRAPS: AtomicU32 = AtomicU32::new(0);
@@ -37,6 +43,60 @@ fn ticks() -> u64 {
             return (u64::from(w) << 24) | u64::from(0x00ff_ffff - v);
         }
     }
+}
+
+/// The whole test vector as a window (rows in place).
+struct Vector;
+
+impl Window for Vector {
+    fn sample(&self, x: i32, y: i32) -> Option<u8> {
+        self.row_samples(y)?.get(usize::try_from(x).ok()?).copied()
+    }
+
+    fn row_samples(&self, y: i32) -> Option<&[u8]> {
+        let w = usize::from(VECTOR_WIDTH);
+        let y = usize::try_from(y).ok()?;
+        VECTOR.get(y.checked_mul(w)?..y.checked_add(1)?.checked_mul(w)?)
+    }
+}
+
+/// Ticks of each stage on the test vector, run one by one: the detector over
+/// the 96 rows, then the grid, the scale ladder and the refinement of its
+/// strongest candidate (the stages the pipeline runs per candidate).
+fn stage_ticks() -> Option<[u64; 4]> {
+    let (d_min, d_max) = (Length::lit("24"), Length::lit("48"));
+    let mut ring: RowRing<96, 16> = RowRing::new(VECTOR_WIDTH).ok()?;
+    let mut det: Detector<96, 9, 8> = Detector::new(
+        VECTOR_WIDTH,
+        VECTOR_HEIGHT,
+        DetectConfig::for_diameters(d_min),
+    )
+    .ok()?;
+    let mut grid: Grid<200> = Grid::new(GridConfig::for_diameters(d_min)).ok()?;
+    let t0 = ticks();
+    for row in VECTOR.chunks_exact(usize::from(VECTOR_WIDTH)) {
+        ring.push(row).ok()?;
+        det.push_row(&ring).ok()?;
+    }
+    let t1 = ticks();
+    let c = *det.candidates().first()?;
+    let g = grid.search(&Vector, c.x, c.y).ok()??;
+    let t2 = ticks();
+    let start = search_scale(
+        &Vector,
+        &ScaleSeed::from(&g),
+        &ScaleConfig::for_diameters(d_min, d_max),
+    )
+    .ok()?;
+    let t3 = ticks();
+    refine(
+        &Vector,
+        &start.params,
+        &RefineConfig::for_diameters(d_min, d_max),
+    )
+    .ok()?;
+    let t4 = ticks();
+    Some([t1 - t0, t2 - t1, t3 - t2, t4 - t3])
 }
 
 /// Instructions of the calibration loop.
@@ -68,6 +128,21 @@ fn main() -> ! {
         t2.saturating_sub(t1),
         cal_insns / cal_ticks
     );
+    match stage_ticks() {
+        Some(st) => {
+            let [d, g, sc, r] = st.map(|t| t * cal_insns / cal_ticks);
+            hprintln!(
+                "stages on the 96x96 vector, Cortex-M4 instructions: detector {} ({} per pixel), grid {}, scale {}, refine {} (one candidate: {})",
+                d,
+                d / (96 * 96),
+                g,
+                sc,
+                r,
+                g + sc + r
+            );
+        }
+        None => hprintln!("stages: the vector's candidate did not run through"),
+    }
     let pipeline = match pipeline {
         Ok((digest, markers)) => {
             hprintln!("pipeline: {} marker(s) in the 96x96 vector", markers);
