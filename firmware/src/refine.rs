@@ -782,13 +782,28 @@ impl SmallSums {
 
     /// Add row `row` with residual `r` (all below `2^31` in magnitude).
     fn add(&mut self, row: &[i64; N], r: i64) {
-        // The full square: straight loops that the compiler unrolls (the
-        // lower triangle is not used: `fold_into` takes the upper one).
-        for ((rp, gp), ap) in row.iter().zip(self.g.iter_mut()).zip(self.a.iter_mut()) {
+        for (gp, rp) in self.g.iter_mut().zip(row) {
             *gp = gp.wrapping_add(prod_acc_small(*rp, r));
-            for (rq, x) in row.iter().zip(ap.iter_mut()) {
-                *x = x.wrapping_add(prod_acc_small(*rp, *rq));
-            }
+        }
+        // The upper triangle, written out cell by cell (constant indices
+        // into the 9 x 9 arrays: no bounds to check, no loop to run).
+        macro_rules! upper {
+            ($($p:literal: $($q:literal)*;)*) => {
+                $($(
+                    self.a[$p][$q] = self.a[$p][$q].wrapping_add(prod_acc_small(row[$p], row[$q]));
+                )*)*
+            };
+        }
+        upper! {
+            0: 0 1 2 3 4 5 6 7 8;
+            1: 1 2 3 4 5 6 7 8;
+            2: 2 3 4 5 6 7 8;
+            3: 3 4 5 6 7 8;
+            4: 4 5 6 7 8;
+            5: 5 6 7 8;
+            6: 6 7 8;
+            7: 7 8;
+            8: 8;
         }
     }
 
