@@ -112,6 +112,9 @@ const ONE_Q30: i64 = 1 << 30;
 /// then stays below `2^54.01` in Q.46 and `2^28.01` in its Q.20 floor.
 const MAX_EXTENT_PX: i32 = 256;
 
+/// Grid offsets [`Grid`]'s scan keeps on its stack (the default grid has 21).
+const OFFSETS: usize = 64;
+
 /// Fraction bits of [`Level`].
 const LEVEL_FRAC: u32 = Level::FRAC_NBITS;
 
@@ -920,6 +923,12 @@ impl<const N: usize> Grid<N> {
     ) -> Result<Option<(SumSq, GridPoint)>, Error> {
         let span = hi.saturating_sub(lo);
         let mut best: Option<(SumSq, GridPoint)> = None;
+        // The grid offsets, one division each, once per search (the first
+        // OFFSETS of them; a larger grid computes the rest where used).
+        let mut offsets = [0i64; OFFSETS];
+        for (k, o) in (0..self.cfg.positions).zip(offsets.iter_mut()) {
+            *o = self.cfg.offset(k);
+        }
         for ka in 0..self.cfg.angles {
             let rot = Rotation::new(self.angle(ka));
             self.load_orientation(&rot, lo, span)?;
@@ -949,13 +958,19 @@ impl<const N: usize> Grid<N> {
             let mut v_lo = walk(&self.band_v, 0, |p| p.own < v0);
             let (mut u_hi, mut v_hi) = (0usize, 0usize);
             for ky in 0..self.cfg.positions {
-                let oy = self.cfg.offset(ky);
+                let oy = offsets
+                    .get(usize::from(ky))
+                    .copied()
+                    .unwrap_or_else(|| self.cfg.offset(ky));
                 let (s_oy, c_oy) = (rot.s.saturating_mul(oy), rot.c.saturating_mul(oy));
                 for kx in 0..self.cfg.positions {
                     // The offset's projections (as `project`): |c|, |s| <=
                     // 2^30 and |offsets| <= 2^24 (256 px): each product
                     // below 2^54, no wrap; nor with `shift` (below 2^47).
-                    let ox = self.cfg.offset(kx);
+                    let ox = offsets
+                        .get(usize::from(kx))
+                        .copied()
+                        .unwrap_or_else(|| self.cfg.offset(kx));
                     let u = rot.c.wrapping_mul(ox).wrapping_add(s_oy);
                     let v = c_oy.wrapping_sub(rot.s.wrapping_mul(ox));
                     let (u_cut, v_cut) = (u.wrapping_add(shift), v.wrapping_add(shift));
