@@ -1819,6 +1819,7 @@ impl MarkerFrame {
     }
 
     /// Whether the square of pixel `(i, j)` lies wholly inside the mask.
+    #[inline]
     fn inside_at(&self, i: i32, j: i32, r2: i64) -> bool {
         if r2 < self.t_mask_in {
             return true;
@@ -1826,6 +1827,13 @@ impl MarkerFrame {
         if r2 >= self.t_mask_out {
             return false;
         }
+        self.corners_inside(i, j)
+    }
+
+    /// Whether every corner of pixel `(i, j)` lies inside the mask (the
+    /// pixels near the mask's edge).
+    #[cold]
+    fn corners_inside(&self, i: i32, j: i32) -> bool {
         self.corners(i, j)
             .iter()
             .all(|c| norm2(*c) < R2_MASK_Q30 << 30)
