@@ -9,6 +9,7 @@ use crate::reference::model::{Contrast, Params, Pose};
 use quadmark_firmware::format::Length;
 use quadmark_firmware::pipeline::{FrameStats, Marker, Pipeline, PipelineConfig};
 use quadmark_firmware::refine::Fit;
+use std::cell::RefCell;
 
 /// Widest frame the host build of the pipeline takes, samples.
 pub const MAX_WIDTH: usize = 2048;
@@ -129,30 +130,47 @@ pub fn estimate_frame_fixed(
         Length::from_num(d_max),
         max_estimates,
     );
-    // The pipeline's state (about 600 KB) is built by value; give it a thread
-    // whose stack holds it and its temporaries whatever the caller's stack
-    // (rayon workers and test threads have 2 MiB).
+    PIPELINE.with(|slot| {
+        let mut slot = slot.borrow_mut();
+        let pipe = match slot.take() {
+            Some(p) if *p.config() == cfg => p,
+            _ => build(cfg)?,
+        };
+        let pipe = slot.insert(pipe);
+        pipe.reset();
+        let mut out = Vec::new();
+        for row in img.data.chunks_exact(img.width) {
+            pipe.push_row(row, |m| out.push(to_estimate(m)))?;
+        }
+        Ok((out, pipe.stats()))
+    })
+}
+
+thread_local! {
+    /// The pipeline this thread ran last: the next frame of the same
+    /// configuration reuses it (reset, as a camera's frames do), so that a
+    /// frame costs the pipeline's work and not the building of its state.
+    static PIPELINE: RefCell<Option<Box<HostPipeline>>> = const { RefCell::new(None) };
+}
+
+/// A pipeline for `cfg`. Its state (about 600 KB) is built by value; a
+/// thread of its own holds it and its temporaries whatever the caller's
+/// stack (rayon workers and test threads have 2 MiB). Running it takes a
+/// few tens of KB of stack.
+fn build(cfg: PipelineConfig) -> Result<Box<HostPipeline>, FixedEngineError> {
     std::thread::scope(|s| {
         std::thread::Builder::new()
             .name("quadmark-fixed".into())
             .stack_size(PIPELINE_STACK)
-            .spawn_scoped(
-                s,
-                || -> Result<(Vec<Estimate>, FrameStats), FixedEngineError> {
-                    let mut pipe: Box<HostPipeline> = Box::new(Pipeline::new(cfg)?);
-                    let mut out = Vec::new();
-                    for row in img.data.chunks_exact(img.width) {
-                        pipe.push_row(row, |m| out.push(to_estimate(m)))?;
-                    }
-                    Ok((out, pipe.stats()))
-                },
-            )
+            .spawn_scoped(s, || -> Result<Box<HostPipeline>, FixedEngineError> {
+                Ok(Box::new(Pipeline::new(cfg)?))
+            })
             .map_err(FixedEngineError::Thread)?
             .join()
             .unwrap_or(Err(FixedEngineError::Panicked))
     })
 }
 
-/// Stack of the thread that runs the pipeline: room for its state built by
+/// Stack of the thread that builds a pipeline: room for its state built by
 /// value (about 600 KB) several times over.
 const PIPELINE_STACK: usize = 16 << 20;

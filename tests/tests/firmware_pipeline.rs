@@ -325,3 +325,42 @@ fn ring_candidates_of_reported_markers_cost_nothing() {
         "{stats:?}"
     );
 }
+
+/// The host keeps one pipeline per thread and resets it for the next frame
+/// of the same geometry: a frame's results do not depend on the frames
+/// before it, nor on whether the pipeline was built for it or reused.
+#[test]
+fn a_reused_pipeline_gives_what_a_fresh_one_gives() {
+    let (a, b) = (scene(5, 0.05), scene(6, 0.2));
+    let fresh = |img: &quadmark_host::gray::Gray8| {
+        let img = img.clone();
+        // A new thread: its pipeline is built for this frame.
+        std::thread::spawn(move || estimate_frame_fixed(&img, 24.0, 48.0, 32).unwrap())
+            .join()
+            .unwrap()
+    };
+    let (fa, fb) = (fresh(&a.image), fresh(&b.image));
+    assert!(!fa.0.is_empty() && !fb.0.is_empty());
+    for img in [&a.image, &b.image, &a.image, &b.image] {
+        let got = estimate_frame_fixed(img, 24.0, 48.0, 32).unwrap();
+        let want = if std::ptr::eq(img, &a.image) {
+            &fa
+        } else {
+            &fb
+        };
+        assert_eq!(got.0.len(), want.0.len());
+        for (g, w) in got.0.iter().zip(&want.0) {
+            assert_eq!(g.params, w.params);
+            assert_eq!(g.l2, w.l2);
+        }
+        assert_eq!(format!("{:?}", got.1), format!("{:?}", want.1));
+    }
+    // Another geometry and another diameter range in between: rebuilt.
+    let small = quadmark_host::gray::Gray8::filled(64, 48, 128);
+    assert!(estimate_frame_fixed(&small, 16.0, 32.0, 8)
+        .unwrap()
+        .0
+        .is_empty());
+    let again = estimate_frame_fixed(&a.image, 24.0, 48.0, 32).unwrap();
+    assert_eq!(again.0.len(), fa.0.len());
+}

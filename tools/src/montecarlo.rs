@@ -531,10 +531,9 @@ pub fn run_trial(cfg: &McConfig, index: usize) -> Trial {
 
 /// Stack of the threads that run the fixed engine, bytes.
 ///
-/// `estimate_frame_fixed` builds its ~600 KB pipeline by value before boxing
-/// it, a few copies deep: in a release build it needs about 3 MiB of stack,
-/// more than the 2 MiB of a default spawned thread (rayon's workers, the test
-/// harness's threads). This leaves ample room for unoptimised builds too.
+/// `estimate_frame_fixed` builds its ~600 KB pipeline (once per thread and
+/// configuration) on a thread of its own and runs it on the caller's: this
+/// leaves ample room for unoptimised builds of the run.
 pub const FIXED_ENGINE_STACK: usize = 32 << 20;
 
 /// Run all trials of `cfg` in parallel (rayon), calling `progress` once per
