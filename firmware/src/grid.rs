@@ -318,6 +318,16 @@ fn mul_q30(a: i64, b: i64) -> i64 {
     a.wrapping_mul(b).wrapping_add(1 << 29) >> 30
 }
 
+/// [`mul_q30`] for `a`, `b` in the i32 range (every caller states it): the
+/// casts keep every bit and the product is one 32 x 32 -> 64 multiplication
+/// (`smull` on a Cortex-M4, where an i64 x i64 one takes three); below
+/// `2^62`, so the same value.
+#[inline(always)]
+fn mul_q30_32(a: i64, b: i64) -> i64 {
+    let p = i64::from(a as i32).wrapping_mul(i64::from(b as i32));
+    p.wrapping_add(1 << 29) >> 30
+}
+
 /// A Q.46 projection difference rounded half up to Q.30, for `|v| < 2^62`
 /// (the add cannot wrap).
 #[inline(always)]
@@ -441,13 +451,15 @@ impl Rotation {
     #[inline(always)]
     fn cover_piece(&self, t: i64) -> (i64, bool) {
         let (a, b) = (self.a, self.b);
+        // In i32: t, s < b <= 2^29.5 in the corners; 0 <= t - b/2 < 2^31
+        // and inv_a < 2^30.5 on the ramp.
         if t < b {
-            (mul_q30(mul_q30(t, t), self.inv_2ab), false)
+            (mul_q30(mul_q30_32(t, t), self.inv_2ab), false)
         } else if t <= a {
-            (mul_q30(t.wrapping_sub(b >> 1), self.inv_a), false)
+            (mul_q30_32(t.wrapping_sub(b >> 1), self.inv_a), false)
         } else {
             let s = self.ab.wrapping_sub(t);
-            (mul_q30(mul_q30(s, s), self.inv_2ab), true)
+            (mul_q30(mul_q30_32(s, s), self.inv_2ab), true)
         }
     }
 
@@ -459,7 +471,8 @@ impl Rotation {
         ONE_Q30
             .wrapping_sub(ca)
             .wrapping_sub(cb)
-            .wrapping_add(mul_q30(ca, cb).wrapping_mul(2))
+            // ca, cb in [0, 2^30]: in i32.
+            .wrapping_add(mul_q30_32(ca, cb).wrapping_mul(2))
     }
 
     /// [`model_sq`] of the pixel at Q.30 distances `du`, `dv` from the two

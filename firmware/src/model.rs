@@ -1462,6 +1462,14 @@ const COORD_FRAC: u32 = 16;
 /// Shift from `InvScale * Coord` (48 fraction bits) to [`Local`] (30).
 const LOCAL_SHIFT: u32 = 32 + COORD_FRAC - 30;
 
+/// `|q|^2` for `|q.0|, |q.1| < FAR` (below 1.91 2^30 < 2^31): each
+/// coordinate fits i32 (the casts keep every bit), each square is one 32 x
+/// 32 -> 64 multiplication, and the sum, below 7.3 2^60, cannot wrap.
+fn norm2_near(q: P2) -> i64 {
+    let (u, v) = (i64::from(q.0 as i32), i64::from(q.1 as i32));
+    u.wrapping_mul(u).wrapping_add(v.wrapping_mul(v))
+}
+
 fn sq_q60(x: i64) -> i64 {
     if x < 0 {
         -1
@@ -1665,7 +1673,7 @@ impl MarkerFrame {
         }
         // |q.0|, |q.1| < FAR (below 1.91 2^30): the sum of squares is below
         // 7.3 2^60 < 2^63, the wrapping operations cannot wrap.
-        Some((q, q.0.wrapping_mul(q.0).wrapping_add(q.1.wrapping_mul(q.1))))
+        Some((q, norm2_near(q)))
     }
 
     /// The local centres of the pixels `(i0 + k, j)`, `k = 0..=n`, stepping
@@ -1721,8 +1729,7 @@ impl MarkerFrame {
         if q.0.abs() >= FAR_Q30 || q.1.abs() >= FAR_Q30 {
             return Fast::Far;
         }
-        // As in `centre_r2`: below 7.3 2^60, cannot wrap.
-        let r2 = q.0.wrapping_mul(q.0).wrapping_add(q.1.wrapping_mul(q.1));
+        let r2 = norm2_near(q);
         match self.white_fast(q, r2) {
             Some(w) => Fast::Clear {
                 white: w == ONE_Q30,

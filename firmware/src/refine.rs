@@ -595,7 +595,11 @@ fn prod_acc(a: i64, b: i64) -> i64 {
 /// [`prod_acc`] for `|a|, |b| < 2^31`: the product and the bias below `2^62`
 /// cannot wrap, so this is the same value without the saturation checks.
 fn prod_acc_small(a: i64, b: i64) -> i64 {
-    a.wrapping_mul(b).wrapping_add(1 << 13) >> 14
+    // Both fit i32 (the precondition): the casts keep every bit and the
+    // product is one 32 x 32 -> 64 multiplication (`smull` on a Cortex-M4,
+    // where an i64 x i64 one takes three).
+    let p = i64::from(a as i32).wrapping_mul(i64::from(b as i32));
+    p.wrapping_add(1 << 13) >> 14
 }
 
 /// Bins of the histogram of edge-pixel coverages (for the noise estimate).
