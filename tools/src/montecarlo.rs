@@ -565,6 +565,14 @@ pub fn run(
         .num_threads(rayon::current_num_threads())
         .stack_size(FIXED_ENGINE_STACK)
         .build()?;
+    // Each worker builds its pipeline once, before the clock runs (as a
+    // camera does before its first frame): the timings are the pipeline's
+    // work on a window, not the set-up of its state.
+    let side = cfg.window_side();
+    let blank = Gray8::filled(side, side, 128);
+    pool.broadcast(|_| {
+        let _ = estimate_frame_fixed(&blank, cfg.d_min, cfg.d_max, cfg.max_estimates);
+    });
     Ok(pool.install(go))
 }
 
