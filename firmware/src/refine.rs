@@ -540,6 +540,72 @@ struct Span {
     c1: usize,
 }
 
+impl Span {
+    /// The smallest span holding this one and `old`'s (this one without).
+    fn with(self, old: Option<&PixelSet>) -> Span {
+        old.map_or(self, |o| Span {
+            r0: self.r0.min(o.span.r0),
+            r1: self.r1.max(o.span.r1),
+            c0: self.c0.min(o.span.c0),
+            c1: self.c1.max(o.span.c1),
+        })
+    }
+
+    /// Whether box row `r`, column `c` lies in the span.
+    fn holds(&self, r: usize, c: usize) -> bool {
+        self.r0 <= r && r < self.r1 && self.c0 <= c && c < self.c1
+    }
+}
+
+/// One box pixel of a [`scan`]: its bit index `k`, box row and column,
+/// frame column `i` and row `j`, and its centre in `f`'s local coordinates
+/// (stepped exactly, [`MarkerFrame::row_centres`]; `None` where the map's
+/// clamp would act, never for a fit box).
+#[derive(Debug, Clone, Copy)]
+struct Px {
+    k: usize,
+    r: usize,
+    c: usize,
+    i: i32,
+    j: i32,
+    q: Option<(i64, i64)>,
+}
+
+/// Calls `visit` for every box pixel of `span`, row by row, with the row's
+/// sample reader: the iteration the passes share.
+///
+/// # Work bound
+/// `span`'s pixels, at most `MAX_SIDE^2` (both ranges clamped to it).
+fn scan<'w, W: Window>(
+    win: &'w W,
+    f: &MarkerFrame,
+    bx: &PixelBox,
+    span: Span,
+    mut visit: impl FnMut(&Px, &RowReader<'w, W>),
+) {
+    let (c1, r1) = (span.c1.min(MAX_SIDE), span.r1.min(MAX_SIDE));
+    let n = c1.saturating_sub(span.c0);
+    for r in span.r0..r1 {
+        // r, c < MAX_SIDE = 160: the offsets and the index cannot wrap.
+        let j = bx.y0.wrapping_add(r as i32);
+        let i0 = bx.x0.wrapping_add(span.c0 as i32);
+        let mut row = f.row_centres(i0, j, n);
+        let samples = RowReader::new(win, j);
+        for k in 0..n {
+            let c = span.c0.wrapping_add(k);
+            let px = Px {
+                k: r.wrapping_mul(MAX_SIDE).wrapping_add(c),
+                r,
+                c,
+                i: i0.wrapping_add(k as i32),
+                j,
+                q: row.as_mut().map(RowCentres::next_centre),
+            };
+            visit(&px, &samples);
+        }
+    }
+}
+
 /// The fit pixels of the box, one bit each.
 #[derive(Debug, Clone)]
 struct PixelSet {
@@ -947,70 +1013,47 @@ fn jacobian_pass<W: Window>(
     let mut ss_old: i64 = 0;
     let mut small = SmallSums::new();
     let span = set.span;
-    // The loop covers both spans (no pixel outside `span` is a fit pixel at
+    // The scan covers both spans (no pixel outside `span` is a fit pixel at
     // `v`, none outside `old.span` is in `old`).
-    let all = old.map_or(span, |o| Span {
-        r0: span.r0.min(o.span.r0),
-        r1: span.r1.max(o.span.r1),
-        c0: span.c0.min(o.span.c0),
-        c1: span.c1.max(o.span.c1),
-    });
-    let (c1, r1) = (all.c1.min(MAX_SIDE), all.r1.min(MAX_SIDE));
-    let n = c1.saturating_sub(all.c0);
-    for r in all.r0..r1 {
-        // r, c < MAX_SIDE = 160: the offsets and the index cannot wrap.
-        let j = bx.y0.wrapping_add(r as i32);
-        let i0 = bx.x0.wrapping_add(all.c0 as i32);
-        let mut row = base.row_centres(i0, j, n);
-        let samples = RowReader::new(win, j);
-        let row_in = span.r0 <= r && r < span.r1;
-        for c in 0..n {
-            let i = i0.wrapping_add(c as i32);
-            let col = all.c0.wrapping_add(c);
-            let k = r.wrapping_mul(MAX_SIDE).wrapping_add(col);
-            let class = row.as_mut().map_or(Fast::Edge, |rc| {
-                let q = rc.next_centre();
-                base.fast_class(q, i, j)
-            });
-            let in_old = old.is_some_and(|o| o.has(k));
-            let in_span = row_in && span.c0 <= col && col < span.c1;
-            let (m0, inside, dm) = match class {
-                Fast::Far if !in_old => continue,
-                Fast::Far => (ONE_Q30, false, [0; N_POSE]),
-                Fast::Clear { white, inside } => {
-                    (if white { ONE_Q30 } else { 0 }, inside, [0; N_POSE])
-                }
-                Fast::Edge if in_span || in_old => base.white_grad_raw(i, j),
-                Fast::Edge => continue,
-            };
-            let inside = inside && in_span;
-            if !inside && !in_old {
-                continue;
-            }
-            if inside {
-                nrm.total = nrm.total.saturating_add(1);
-            }
-            let Some(o) = samples.get(i) else { continue };
-            let o = i64::from(o);
-            if in_old {
-                match class {
-                    Fast::Clear { white, .. } if lv_old.ok => lv_old.add(white, o),
-                    _ => {
-                        let r = curve.apply_raw(m0).saturating_sub(o << 22);
-                        ss_old = ss_old.saturating_add(sq_level(r));
-                    }
-                }
-            }
-            if !inside {
-                continue;
-            }
-            set.put(k, true);
+    scan(win, &base, bx, span.with(old), |px, samples| {
+        let (i, j) = (px.i, px.j);
+        let class = px.q.map_or(Fast::Edge, |q| base.fast_class(q, i, j));
+        let in_old = old.is_some_and(|o| o.has(px.k));
+        let in_span = span.holds(px.r, px.c);
+        let (m0, inside, dm) = match class {
+            Fast::Far if !in_old => return,
+            Fast::Far => (ONE_Q30, false, [0; N_POSE]),
+            Fast::Clear { white, inside } => (if white { ONE_Q30 } else { 0 }, inside, [0; N_POSE]),
+            Fast::Edge if in_span || in_old => base.white_grad_raw(i, j),
+            Fast::Edge => return,
+        };
+        let inside = inside && in_span;
+        if !inside && !in_old {
+            return;
+        }
+        if inside {
+            nrm.total = nrm.total.saturating_add(1);
+        }
+        let Some(o) = samples.get(i) else { return };
+        let o = i64::from(o);
+        if in_old {
             match class {
-                Fast::Clear { white, .. } if lv.ok => lv.add(white, o),
-                _ => accumulate(&mut nrm, &mut small, &curve, m0, dm, o),
+                Fast::Clear { white, .. } if lv_old.ok => lv_old.add(white, o),
+                _ => {
+                    let r = curve.apply_raw(m0).saturating_sub(o << 22);
+                    ss_old = ss_old.saturating_add(sq_level(r));
+                }
             }
         }
-    }
+        if !inside {
+            return;
+        }
+        set.put(px.k, true);
+        match class {
+            Fast::Clear { white, .. } if lv.ok => lv.add(white, o),
+            _ => accumulate(&mut nrm, &mut small, &curve, m0, dm, o),
+        }
+    });
     lv.fold_into(&mut nrm);
     small.fold_into(&mut nrm);
     // Mirror the upper triangle.
@@ -1055,46 +1098,30 @@ fn cost_pass<W: Window>(
     };
     let mut lv = Levels::new(curve.apply_raw(0), curve.apply_raw(ONE_Q30), true);
     let mut ss: i64 = 0;
-    let span = set.span;
-    let (c1, r1) = (span.c1.min(MAX_SIDE), span.r1.min(MAX_SIDE));
-    let n = c1.saturating_sub(span.c0);
-    for r in span.r0..r1 {
-        // r, c < MAX_SIDE = 160: the offsets and the index cannot wrap.
-        let j = bx.y0.wrapping_add(r as i32);
-        let i0 = bx.x0.wrapping_add(span.c0 as i32);
-        let mut row = f.row_centres(i0, j, n);
-        let samples = RowReader::new(win, j);
-        for c in 0..n {
-            let i = i0.wrapping_add(c as i32);
-            let k = r
-                .wrapping_mul(MAX_SIDE)
-                .wrapping_add(span.c0)
-                .wrapping_add(c);
-            let q = row.as_mut().map(RowCentres::next_centre);
-            if !set.has(k) {
-                continue;
-            }
-            let Some(o) = samples.get(i) else { continue };
-            let o = i64::from(o);
-            let m = match q.map(|q| f.fast_share(q)) {
-                Some(Fast::Far) => ONE_Q30,
-                Some(Fast::Clear { white, .. }) if lv.ok => {
-                    lv.add(white, o);
-                    continue;
-                }
-                Some(Fast::Clear { white, .. }) => {
-                    if white {
-                        ONE_Q30
-                    } else {
-                        0
-                    }
-                }
-                _ => f.white_raw(i, j),
-            };
-            let r = curve.apply_raw(m).saturating_sub(o << 22);
-            ss = ss.saturating_add(sq_level(r));
+    scan(win, &f, bx, set.span, |px, samples| {
+        if !set.has(px.k) {
+            return;
         }
-    }
+        let Some(o) = samples.get(px.i) else { return };
+        let o = i64::from(o);
+        let m = match px.q.map(|q| f.fast_share(q)) {
+            Some(Fast::Far) => ONE_Q30,
+            Some(Fast::Clear { white, .. }) if lv.ok => {
+                lv.add(white, o);
+                return;
+            }
+            Some(Fast::Clear { white, .. }) => {
+                if white {
+                    ONE_Q30
+                } else {
+                    0
+                }
+            }
+            _ => f.white_raw(px.i, px.j),
+        };
+        let r = curve.apply_raw(m).saturating_sub(o << 22);
+        ss = ss.saturating_add(sq_level(r));
+    });
     ss.saturating_add(lv.ss())
 }
 
@@ -1126,68 +1153,48 @@ fn set_pass<W: Window>(
     let (mut lv, mut lv_old) = (Levels::new(c0, c1, true), Levels::new(c0, c1, true));
     let (mut ss, mut ss_old) = (0i64, 0i64);
     let span = set.span;
-    let all = old.map_or(span, |o| Span {
-        r0: span.r0.min(o.span.r0),
-        r1: span.r1.max(o.span.r1),
-        c0: span.c0.min(o.span.c0),
-        c1: span.c1.max(o.span.c1),
-    });
-    let (cm, rm) = (all.c1.min(MAX_SIDE), all.r1.min(MAX_SIDE));
-    let n = cm.saturating_sub(all.c0);
-    for r in all.r0..rm {
-        // r, c < MAX_SIDE = 160: the offsets and the index cannot wrap.
-        let j = bx.y0.wrapping_add(r as i32);
-        let i0 = bx.x0.wrapping_add(all.c0 as i32);
-        let mut row = f.row_centres(i0, j, n);
-        let samples = RowReader::new(win, j);
-        let row_in = span.r0 <= r && r < span.r1;
-        for c in 0..n {
-            let i = i0.wrapping_add(c as i32);
-            let col = all.c0.wrapping_add(c);
-            let k = r.wrapping_mul(MAX_SIDE).wrapping_add(col);
-            let class = row
-                .as_mut()
-                .map_or(Fast::Edge, |rc| f.fast_class(rc.next_centre(), i, j));
-            let in_old = old.is_some_and(|o| o.has(k));
-            let in_span = row_in && span.c0 <= col && col < span.c1;
-            if !in_old && !in_span {
-                continue;
-            }
-            let (m, inside) = match class {
-                Fast::Far => (ONE_Q30, false),
-                Fast::Clear { white, inside } => (if white { ONE_Q30 } else { 0 }, inside),
-                Fast::Edge => f.white_inside_raw(i, j),
-            };
-            let inside = inside && in_span;
-            if !inside && !in_old {
-                continue;
-            }
-            let Some(o) = samples.get(i) else { continue };
-            let o = i64::from(o);
-            if inside {
-                set.put(k, true);
-            }
-            match class {
-                Fast::Clear { white, .. } if lv.ok => {
-                    if inside {
-                        lv.add(white, o);
-                    }
-                    if in_old {
-                        lv_old.add(white, o);
-                    }
+    scan(win, &f, bx, span.with(old), |px, samples| {
+        let (i, j) = (px.i, px.j);
+        let in_old = old.is_some_and(|o| o.has(px.k));
+        let in_span = span.holds(px.r, px.c);
+        if !in_old && !in_span {
+            return;
+        }
+        let class = px.q.map_or(Fast::Edge, |q| f.fast_class(q, i, j));
+        let (m, inside) = match class {
+            Fast::Far => (ONE_Q30, false),
+            Fast::Clear { white, inside } => (if white { ONE_Q30 } else { 0 }, inside),
+            Fast::Edge => f.white_inside_raw(i, j),
+        };
+        let inside = inside && in_span;
+        if !inside && !in_old {
+            return;
+        }
+        let Some(o) = samples.get(i) else { return };
+        let o = i64::from(o);
+        if inside {
+            set.put(px.k, true);
+        }
+        match class {
+            Fast::Clear { white, .. } if lv.ok => {
+                if inside {
+                    lv.add(white, o);
                 }
-                _ => {
-                    let q = sq_level(curve.apply_raw(m).saturating_sub(o << 22));
-                    if inside {
-                        ss = ss.saturating_add(q);
-                    }
-                    if in_old {
-                        ss_old = ss_old.saturating_add(q);
-                    }
+                if in_old {
+                    lv_old.add(white, o);
+                }
+            }
+            _ => {
+                let q = sq_level(curve.apply_raw(m).saturating_sub(o << 22));
+                if inside {
+                    ss = ss.saturating_add(q);
+                }
+                if in_old {
+                    ss_old = ss_old.saturating_add(q);
                 }
             }
         }
-    }
+    });
     let cost_old = if old.is_some() {
         ss_old.saturating_add(lv_old.ss())
     } else {
