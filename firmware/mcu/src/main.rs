@@ -99,6 +99,31 @@ fn stage_ticks() -> Option<[u64; 4]> {
     Some([t1 - t0, t2 - t1, t3 - t2, t4 - t3])
 }
 
+/// Ticks of the detector over a 640x480 frame generated row by row (a
+/// ramp with a checkerboard of 16 px squares: responses everywhere, a few
+/// candidates), the detector of the 640x480 pipeline (`d_min = 16`).
+fn vga_detector_ticks() -> Option<u64> {
+    const W: usize = 640;
+    let mut ring: RowRing<W, 16> = RowRing::new(640).ok()?;
+    let mut det: Detector<W, 9, 64> =
+        Detector::new(640, 480, DetectConfig::for_diameters(Length::lit("16"))).ok()?;
+    let mut row = [0u8; W];
+    let t0 = ticks();
+    for y in 0..480usize {
+        for (x, p) in row.iter_mut().enumerate() {
+            let dark = ((x / 16) + (y / 16)) % 2 == 0;
+            *p = if dark {
+                (x / 8) as u8
+            } else {
+                255 - (y / 4) as u8
+            };
+        }
+        ring.push(&row).ok()?;
+        det.push_row(&ring).ok()?;
+    }
+    Some(ticks() - t0)
+}
+
 /// Instructions of the calibration loop.
 const CAL_LOOPS: u32 = 4_000_000;
 
@@ -142,6 +167,17 @@ fn main() -> ! {
             );
         }
         None => hprintln!("stages: the vector's candidate did not run through"),
+    }
+    match vga_detector_ticks() {
+        Some(t) => {
+            let n = t * cal_insns / cal_ticks;
+            hprintln!(
+                "detector on a generated 640x480 frame: {} Cortex-M4 instructions ({} per pixel, row generation included)",
+                n,
+                n / (640 * 480)
+            );
+        }
+        None => hprintln!("detector on 640x480: refused"),
     }
     let pipeline = match pipeline {
         Ok((digest, markers)) => {
