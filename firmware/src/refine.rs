@@ -12,6 +12,15 @@
 //! the cost is rejected and the damping raised, and the next iteration does
 //! the same work. [`refine_work`] gives the count; [`Fit::work`] counts it.
 //!
+//! One evaluation serves two purposes where it can, without changing a bit:
+//! a trial's evaluation also forms the trial's own Jacobian (used when the
+//! step is accepted; a rejected step leaves the current point and its
+//! Jacobian as they were), and the last trial's also forms its own pixel
+//! set and cost, where the evolutionary step starts. A pass walks the box
+//! row by row with the pixel centres stepped exactly, and the pixels clear
+//! of every edge go into per-level sums instead of one row each (see
+//! `Levels`, `SmallSums`).
+//!
 //! # The fit
 //! The fit pixels are those whose square lies inside the mask (`rho < 1.3`)
 //! at the current pose and inside the frame ([`Window::sample`] is `Some`);
@@ -195,7 +204,8 @@ pub const MUTATION_PROB_03: u32 = 1_288_490_189;
 pub struct RefineConfig {
     /// Interleaved Gauss–Newton + evolution passes (the paper: 10).
     pub passes: u8,
-    /// Gauss–Newton iterations per pass, each one Jacobian and one trial.
+    /// Gauss–Newton iterations per pass, each one step from the current
+    /// Jacobian and one trial (whose evaluation brings its own Jacobian).
     pub gn_iters: u8,
     /// Generations of the (1+1) evolutionary step per pass (the paper: 1000).
     pub es_gens: u16,
