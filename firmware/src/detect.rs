@@ -45,8 +45,9 @@
 //! `BLOCK` columns straight from the stored box-sum rows, one pass over the
 //! 25 shifted box-sum lines (each masked to its 12 box-sum bits) accumulating
 //! `SR - DR` (as maxima, see `responses`), the ring sum and the local sum,
-//! exact in 16 bits, then one pass to `R9` in `i32`; the suppression as
-//! described below. Counters are added per row.
+//! exact in 16 bits, then one pass to `R9` in `i32`; the suppression by
+//! chunks, as described below (its one branch per chunk skips the chunks
+//! without a response above the threshold). Counters are added per row.
 //!
 //! # Line slots
 //! Slot `b % L` holds box row `b` (`boxes`, 12 bits of each `u16`) and
@@ -72,29 +73,37 @@
 //! maximum of: the threshold minus one, the responses of the `n` rows above
 //! and of the `n` columns before the pixel in its row, and those of the `n`
 //! rows below and of the pixel's row (itself included: `v > v - 1`), minus
-//! one, all within the window. It is separable and pixel-value independent;
-//! per centre row:
-//! 1. `D` = column maxima of the rows above, and of the rows below and the
-//!    centre row minus one (passes over up to five rows at a time);
-//! 2. the windowed maxima of `D` over `2n + 1` columns, by passes that widen
-//!    the window up to three times each (`ceil(log3(2n + 1))` passes; for
-//!    `n <= 4` the last one is left to step 4);
-//! 3. for `n > 4` only: the centre row's left half from its column-pair
-//!    maxima, `ceil(n / 2)` shifted taps, folded into the window maxima;
-//! 4. the test, `v` above each remaining term (for `n <= 4`: the taps of the
-//!    last widening, the `n` columns before the pixel and the threshold minus
-//!    one; no maximum is formed), as flags in the second scratch line; the
-//!    (rare) columns that pass become candidates one by one, in column order.
-//!    The last columns, whose taps run past the row's end, are tested one at
-//!    a time with the taps that remain.
+//! one, all within the window. It is separable and pixel-value independent. Per
+//! centre row, the row's responses are unbiased into the scratch line once;
+//! then by chunks of `CHUNK` (128) columns, on the stack:
+//! 1. a chunk with no response above the threshold minus one has no
+//!    candidate and is skipped (one pass over its centre responses): the
+//!    steps below, the bulk of the suppression, run only where a response
+//!    reaches the threshold, the work bound being the frame where every
+//!    chunk does;
+//! 2. `D` of the chunk's columns and `n` either side (recomputed, not
+//!    carried) = column maxima of the rows above, and of the rows below and
+//!    the centre row minus one (passes over up to five rows at a time); 0
+//!    in the columns outside `c0 ..= c1` (below the positive threshold, it
+//!    never decides a test, as the reference's absent neighbours do not);
+//! 3. the windowed maxima of `D` over `2n + 1` columns, by passes that widen
+//!    the window up to three times each (`ceil(log3(2n + 1))` widenings, the
+//!    last one left to step 4), the first from `D` into a second stack line,
+//!    the others in place;
+//! 4. the test, `v` above each remaining term: the taps of the last
+//!    widening, the `n` centre-row columns before the pixel (from the
+//!    scratch line) and the threshold minus one (for `n <= 4` no maximum is
+//!    formed; for `n > 4` it is, in the flag line), as flags on the stack;
+//!    the (rare) columns that pass become candidates one by one, in column
+//!    order.
 //!
 //! Columns whose window would reach left of column 0 (only when `n > r + 1`)
-//! are tested one at a time on `D` before step 2.
+//! are tested one at a time on the stored rows, before the chunks.
 //!
 //! # RAM (line buffers)
 //! `W * (4 L + 4)` bytes for `Detector<W, L, CAP>`: `L` slots of a box-sum
 //! row and a response row (two `u16` lines, see above) and one `i32`
-//! scratch line of the suppression (its window passes widen in place). `L =
+//! scratch line of the suppression (the centre row's unbiased responses). `L =
 //! 2 max(r, n) + 1` ([`DetectConfig::lines`]). Plus `CAP` candidates of 12
 //! bytes. See [`line_buffer_bytes`]. The raw rows are not copied:
 //! [`Detector::push_row`] reads the 3 it needs from a [`RowSource`] (the
@@ -105,10 +114,10 @@
 //! pixels), the larger of: the response passes' block (its responses, 512
 //! bytes, three `u16` accumulators, 768 bytes, and the per-row tables of
 //! ring positions, 400 bytes), the box pass's vertical sums (260 bytes), and
-//! the suppression's unbiased centre row (`4 W` bytes: 2,560 for `W =
-//! 640`), test flags (512 bytes), in-place passes' chunk (516 bytes) and `2
-//! L` row references: about 4 KiB for `Detector<640, 9, _>` on a 64-bit
-//! host, less on a 32-bit MCU.
+//! the suppression's chunk lines (`D` and its window maxima, 768 bytes each,
+//! the test flags, 512 bytes, the in-place passes' chunk for `n > 4`, 516
+//! bytes) and `4 L` row references: about 3.5 KiB for `Detector<640, 9, _>`
+//! on a 64-bit host, less on a 32-bit MCU.
 
 use heapless::Vec;
 
@@ -263,7 +272,9 @@ pub const fn line_buffer_bytes(w: usize, lines: usize) -> usize {
 /// adds and 4 multiplies each) and, `n` rows later, as many suppression tests
 /// (per column about `2n + 1` maxima for `D`, `2 ceil(log3(2n + 1))` for its
 /// window and, for `n <= 4`, 8 comparisons for the test); the last row adds
-/// the suppression of `n` rows. Each
+/// the suppression of `n` rows (the suppression's maxima and test are skipped
+/// in the chunks of `CHUNK` columns with no response above the threshold
+/// minus one: the bound is that of a frame where none is skipped). Each
 /// candidate found adds one quadratic peak (2 divisions) and one ordered
 /// insertion (at most `CAP` moves). [`DetectWork::bound`] gives the per-frame
 /// counts, which [`Detector::work`] reproduces whatever the pixels hold.
@@ -279,7 +290,7 @@ pub struct Detector<const W: usize, const L: usize, const CAP: usize> {
     boxes: [[BoxSum; W]; L],
     /// The low 16 bits of the biased response row `b - r`, slot `b % L`.
     lows: [[u16; W]; L],
-    /// Scratch line of the suppression (window maxima, widened in place).
+    /// Scratch line of the suppression (the centre row's unbiased responses).
     scratch: [Response; W],
     /// Rows pushed since the last reset.
     rows: u16,
@@ -712,13 +723,6 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             .work
             .nms_tests
             .saturating_add(u32::try_from(count).unwrap_or(u32::MAX));
-        // Every line below covers columns `lo ..= c1`, index `col - lo`. The
-        // response rows hold `-2^19` in the columns `lo .. c0`
-        // (`response_row`), which is the same as leaving those columns out: a
-        // candidate is at least the (positive) threshold, so a value below
-        // it never decides a test.
-        let lo = c0.saturating_sub(n);
-        let (tc0, tc1) = (c0.saturating_sub(lo), c1.saturating_sub(lo));
         let (boxes, lows) = (&self.boxes, &self.lows);
         let radius = usize::from(self.cfg.radius);
         // Response row `r` is in slot `(r + radius) % L` (biased, split).
@@ -730,53 +734,46 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
                 None
             }
         };
-        let part = |r: usize| -> Option<Pair<'_>> {
-            let (l, h) = row(r)?;
-            Some((l.get(lo..=c1)?, h.get(lo..=c1)?))
-        };
-        let Some((cl, ch)) = part(j) else {
+        let Some((cl, ch)) = row(j) else {
             return;
         };
-        // The centre row's responses, on the stack (4 W bytes).
-        let mut centre = [0 as Response; W];
-        let cdst = centre.get_mut(lo..=c1).unwrap_or(&mut []);
-        for (d, k) in cdst.iter_mut().zip(keys((cl, ch))) {
+        // The centre row's responses, unbiased, into the scratch line
+        // (columns `c0 ..= c1`; the others are never read).
+        let cdst = self.scratch.get_mut(c0..=c1).unwrap_or(&mut []);
+        let csrc = (
+            cl.get(c0..=c1).unwrap_or(&[]),
+            ch.get(c0..=c1).unwrap_or(&[]),
+        );
+        for (d, k) in cdst.iter_mut().zip(keys(csrc)) {
             *d = k.wrapping_sub(RESPONSE_BIAS);
         }
-        let centre = &centre;
-        let cen = centre.get(lo..=c1).unwrap_or(&[]);
+        let centre = &self.scratch;
         let up = j.checked_sub(1).and_then(row);
         let down = j.checked_add(1).and_then(row);
-        let Some(xa) = self.scratch.get_mut(lo..=c1) else {
-            return;
-        };
         // D = max(column maxima of the n rows above, column maxima of the n
-        // rows below - 1): `v > D` is `v > above` and `v >= below` at once.
+        // rows below and the centre row, minus one): `v > D` is `v > above`
+        // and `v >= below` (itself too) at once; the strict part of the
+        // centre row, its left half, are taps of the test.
         let mut above: [Pair<'_>; L] = [(&[], &[]); L];
         let mut below: [Pair<'_>; L] = [(&[], &[]); L];
         let (mut na, mut nb) = (0usize, 0usize);
         for r in j.saturating_sub(n)..j {
-            if let (Some(src), Some(dst)) = (part(r), above.get_mut(na)) {
-                *dst = src;
+            if let (Some(src), Some(dst)) = (row(r), above.get_mut(na)) {
+                *dst = (src.0.as_slice(), src.1.as_slice());
                 na = na.saturating_add(1);
             }
         }
-        // The centre row with the rows below, minus one: `v >= ` each of its
-        // window's responses (itself too); the strict part, its left half,
-        // comes in step 3.
-        let centre_part = part(j);
         for r in j.saturating_add(1)..=j.saturating_add(n) {
-            if let (Some(src), Some(dst)) = (part(r), below.get_mut(nb)) {
-                *dst = src;
+            if let (Some(src), Some(dst)) = (row(r), below.get_mut(nb)) {
+                *dst = (src.0.as_slice(), src.1.as_slice());
                 nb = nb.saturating_add(1);
             }
         }
-        if let (Some(src), Some(dst)) = (centre_part, below.get_mut(nb)) {
-            *dst = src;
+        if let Some(dst) = below.get_mut(nb) {
+            *dst = (cl, ch);
             nb = nb.saturating_add(1);
         }
-        column_max(
-            xa,
+        let (above, below) = (
             above.get(..na).unwrap_or(&[]),
             below.get(..nb).unwrap_or(&[]),
         );
@@ -790,63 +787,136 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             j,
         };
         let (cands, dropped) = (&mut self.candidates, &mut self.dropped);
-        // Columns `k < n` (only when `n > r + 1`): their window reaches left
-        // of column 0, so they are tested here on D, one at a time.
-        let first = tc0.max(n);
-        for t in tc0..first.min(tc1.saturating_add(1)) {
-            let from = t.saturating_sub(n);
-            let to = t.saturating_add(n).min(tc1);
-            let win = xa
-                .get(from..=to)
-                .unwrap_or(&[])
-                .iter()
-                .fold(0, |m: Response, &x| m.max(x));
-            if passes(cen, t, n, tc0, tc1, win.max(t1)) {
-                ctx.confirm(cands, dropped, t.saturating_add(lo));
+        // Columns `x < n` (only when `n > r + 1`): their window reaches left
+        // of column 0, so they are tested here one at a time, on the stored
+        // rows.
+        let first = c0.max(n);
+        for x in c0..first.min(c1.saturating_add(1)) {
+            let v = centre.get(x).copied().unwrap_or(0);
+            let mut m = t1;
+            for r in j.saturating_sub(n)..=j.saturating_add(n) {
+                let Some((l, h)) = row(r) else {
+                    continue;
+                };
+                let cols = x.saturating_sub(n)..=x.saturating_add(n).min(c1);
+                for (col, (&l, &h)) in cols.clone().zip(l.get(cols).unwrap_or(&[]).iter().zip(h)) {
+                    // Responses are >= -495720: minus one cannot wrap.
+                    let k = key(l, h).wrapping_sub(RESPONSE_BIAS);
+                    let strict = r < j || (r == j && col < x);
+                    m = m.max(if strict { k } else { k.wrapping_sub(1) });
+                }
+            }
+            if v > m {
+                ctx.confirm(cands, dropped, x);
             }
         }
-        // F[t] = max D[t ..= t + 2n] (clipped at c1): the window of column
-        // `lo + t + n`.
+        // The other columns by chunks of CHUNK: D of the chunk's columns and
+        // `n` either side on the stack (0 past the valid columns: below the
+        // threshold, it never decides a test), widened into window maxima,
+        // then the test.
         let w2 = n.saturating_mul(2).saturating_add(1);
-        if n <= 4 {
-            // The last widening of the window and the left half of the
-            // centre row go straight into the test: v > each of its taps.
-            let [f0, f1, f2] = window_max(xa, w2, true);
-            let fp: &[Response] = xa;
-            // Columns `first ..= last` have every tap in the line (the
-            // window's last tap `t - n + f2 <= tc1`); the others, past it,
-            // are tested one at a time with the taps that remain.
-            let last = tc1.saturating_add(n).saturating_sub(f2).min(tc1);
-            let s0 = first.saturating_sub(n);
-            let count = last.saturating_add(1).saturating_sub(first);
+        let (steps, k) = widenings(w2);
+        let last = steps
+            .get(k.saturating_sub(1))
+            .copied()
+            .unwrap_or(([0; 3], 1));
+        let left = {
+            let mut left = [0usize; MAX_RADIUS];
+            for (i, l) in left.iter_mut().enumerate() {
+                *l = i;
+            }
+            left
+        };
+        let mut d = [0 as Response; CHUNK + 2 * MAX_RADIUS];
+        let mut g = [0 as Response; CHUNK + 2 * MAX_RADIUS];
+        let mut mx = [0 as Response; CHUNK];
+        let mut rows_a: [Pair<'_>; L] = [(&[], &[]); L];
+        let mut rows_b: [Pair<'_>; L] = [(&[], &[]); L];
+        for a in (first..=c1).step_by(CHUNK) {
+            let len = c1.saturating_add(1).saturating_sub(a).min(CHUNK);
+            // A chunk with no response above the threshold minus one has no
+            // candidate: skipped.
+            let cen = centre.get(a..a.saturating_add(len)).unwrap_or(&[]);
+            if !cen.iter().fold(false, |h, &v| h | (v > t1)) {
+                continue;
+            }
+            // d[i] is D of column `a - n + i` (a >= n), `len + 2n` columns,
+            // those within `c0 ..= c1` from the rows.
+            let dlen = len.saturating_add(n.saturating_mul(2));
+            let x0 = a.saturating_sub(n).max(c0);
+            let x1 = a
+                .saturating_add(len)
+                .saturating_add(n)
+                .min(c1.saturating_add(1));
+            let (i0, i1) = (
+                x0.saturating_add(n).saturating_sub(a),
+                x1.saturating_add(n).saturating_sub(a),
+            );
+            let Some(dl) = d.get_mut(..dlen) else {
+                return;
+            };
+            if let Some(z) = dl.get_mut(..i0) {
+                z.fill(0);
+            }
+            if let Some(z) = dl.get_mut(i1..) {
+                z.fill(0);
+            }
+            fn cut<'a>(p: &Pair<'a>, x0: usize, x1: usize) -> Pair<'a> {
+                (
+                    p.0.get(x0..x1).unwrap_or(&[]),
+                    p.1.get(x0..x1).unwrap_or(&[]),
+                )
+            }
+            for (dst, src) in rows_a.iter_mut().zip(above) {
+                *dst = cut(src, x0, x1);
+            }
+            for (dst, src) in rows_b.iter_mut().zip(below) {
+                *dst = cut(src, x0, x1);
+            }
+            column_max(
+                dl.get_mut(i0..i1).unwrap_or(&mut []),
+                rows_a.get(..na).unwrap_or(&[]),
+                rows_b.get(..nb).unwrap_or(&[]),
+            );
+            let dl: &[Response] = dl;
+            // The window maxima but the last widening, whose taps go to the
+            // test.
+            let line: &[Response] = match steps.get(..k.saturating_sub(1)) {
+                Some([(s0, c), rest @ ..]) => {
+                    let Some(gl) = g.get_mut(..dlen) else {
+                        return;
+                    };
+                    fold_taps(gl, dl, s0.get(..*c).unwrap_or(&[]), |_, x| x);
+                    for (s, c) in rest {
+                        fold_in_place(gl, s.get(..*c).unwrap_or(&[]));
+                    }
+                    gl
+                }
+                _ => dl,
+            };
+            let [f0, f1, f2] = last.0;
             fn from(line: &[Response], at: usize) -> &[Response] {
                 line.get(at..).unwrap_or(&[])
             }
-            let at = |line, off: usize| from(line, s0.saturating_add(off));
-            let c = |o: usize| at(cen, o.min(n.saturating_sub(1)));
-            let taps = [at(fp, f0), at(fp, f1), at(fp, f2), c(0), c(1), c(2), c(3)];
-            let [x0, x1, x2, x3, x4, x5, x6] = taps;
-            let v = cen.get(first..).unwrap_or(&[]);
-            // By chunks of LANES columns: the flags on the stack, the (rare)
-            // columns that pass confirmed one by one.
-            for b in 0..count.div_ceil(LANES) {
-                let at0 = b.saturating_mul(LANES);
-                let here = count.saturating_sub(at0).min(LANES);
-                fn skip(x: &[Response], at: usize) -> &[Response] {
-                    x.get(at..).unwrap_or(&[])
-                }
-                let sub = |x| skip(x, at0);
-                let it = sub(x0)
+            let s0 = a.saturating_sub(n);
+            let v = from(centre, a);
+            let Some(flags) = mx.get_mut(..len) else {
+                return;
+            };
+            if n <= 4 {
+                // v > each tap: the last widening, the `n` columns before
+                // the pixel (repeated up to 4) and the threshold minus one.
+                let c = |o: usize| from(centre, s0.saturating_add(o.min(n.saturating_sub(1))));
+                let it = from(line, f0)
                     .iter()
-                    .zip(sub(x1))
-                    .zip(sub(x2))
-                    .zip(sub(x3))
-                    .zip(sub(x4))
-                    .zip(sub(x5))
-                    .zip(sub(x6));
-                let mut flags = [0 as Response; LANES];
+                    .zip(from(line, f1))
+                    .zip(from(line, f2))
+                    .zip(c(0))
+                    .zip(c(1))
+                    .zip(c(2))
+                    .zip(c(3));
                 for ((o, &v), ((((((&x0, &x1), &x2), &x3), &x4), &x5), &x6)) in
-                    flags.iter_mut().take(here).zip(sub(v)).zip(it)
+                    flags.iter_mut().zip(v).zip(it)
                 {
                     // v > x is x <= v - 1, i.e. not x > v - 1 (responses are
                     // >= -495720: v - 1 cannot wrap).
@@ -861,52 +931,21 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
                         | (x6 > m);
                     *o = Response::from(!fail);
                 }
-                if flags.iter().fold(0, |a, &x| a | x) != 0 {
-                    let at = first.saturating_add(at0).saturating_add(lo);
-                    for (k, _) in (at..).zip(&flags).filter(|(_, &x)| x != 0) {
-                        ctx.confirm(cands, dropped, k);
-                    }
-                }
-            }
-            let from = if count > 0 {
-                last.saturating_add(1)
             } else {
-                first
-            };
-            for t in from..=tc1 {
-                let s = t.saturating_sub(n);
-                let win = [f0, f1, f2]
-                    .iter()
-                    .filter_map(|&o| fp.get(s.saturating_add(o)))
-                    .fold(0, |m: Response, &x| m.max(x));
-                if passes(cen, t, n, tc0, tc1, win.max(t1)) {
-                    ctx.confirm(cands, dropped, t.saturating_add(lo));
+                // M = max(last widening, left taps, threshold - 1), then v > M.
+                let taps = last.0.get(..last.1).unwrap_or(&[]);
+                fold_taps(flags, line, taps, |_, x| x.max(t1));
+                for gr in left.get(..n).unwrap_or(&[]).chunks(4) {
+                    fold_taps(flags, from(centre, s0), gr, |d, x| d.max(x));
+                }
+                for (o, &v) in flags.iter_mut().zip(v) {
+                    *o = Response::from(v > *o);
                 }
             }
-            return;
-        }
-        window_max(xa, w2, false);
-        let m = xa;
-        // M[s] = max(F[s], left, threshold - 1) for the pixel `t = s + n`:
-        // the left taps are the centre row's columns t - n ..= t - 1.
-        let mut left = [0usize; MAX_RADIUS];
-        for (i, l) in left.iter_mut().enumerate() {
-            *l = i;
-        }
-        for g in left.get(..n).unwrap_or(&[]).chunks(4) {
-            fold_taps(m, cen, g, |d, x| d.max(x).max(t1));
-        }
-        // The pixels: v > M, LANES at a time; the rare hits one at a time.
-        let cs = cen.get(first..).unwrap_or(&[]);
-        let ms = m.get(first.saturating_sub(n)..).unwrap_or(&[]);
-        for (b, (cc, mm)) in cs.chunks(LANES).zip(ms.chunks(LANES)).enumerate() {
-            let pass = |(&v, &x): (&Response, &Response)| v > x;
-            if cc.iter().zip(mm).fold(false, |h, p| h | pass(p)) {
-                let at = first
-                    .saturating_add(b.saturating_mul(LANES))
-                    .saturating_add(lo);
-                for (k, _) in (at..).zip(cc.iter().zip(mm)).filter(|(_, p)| pass(*p)) {
-                    ctx.confirm(cands, dropped, k);
+            let flags: &[Response] = flags;
+            if flags.iter().fold(0, |a, &x| a | x) != 0 {
+                for (x, _) in (a..).zip(flags).filter(|(_, &f)| f != 0) {
+                    ctx.confirm(cands, dropped, x);
                 }
             }
         }
@@ -952,8 +991,8 @@ const LOCAL: [(isize, isize); 9] = [
     (1, 1),
 ];
 
-/// Columns computed together by the vectorised kernels.
-const LANES: usize = 128;
+/// Columns per chunk of the suppression (its test flags on the stack).
+const CHUNK: usize = 128;
 
 /// Columns per block of the box and response passes (three 16-bit
 /// accumulators of this many columns on the stack: 768 bytes).
@@ -1183,34 +1222,31 @@ fn fold_taps(
     }
 }
 
-/// Forward window maxima of width `w` over the line `a`, in place, clipped
-/// at its end: `F[t] = max a[t ..= min(t + w - 1, len - 1)]`, by passes that
-/// widen the window from `p` to `q <= 3p` with the taps `0`, `(q - p) / 2`
-/// and `q - p` (or `0`, `q - p`, `q - p` when `q <= 2p`): the windows
-/// overlap, the maximum does not mind. With `keep_last` the last widening is
-/// not applied but returned (its taps).
-fn window_max(a: &mut [Response], w: usize, keep_last: bool) -> [usize; 3] {
+/// The widenings that build forward window maxima of width `w` (`F[t] =
+/// max a[t ..= t + w - 1]`) from a line: each widens the window from `p` to
+/// `q <= 3p` with the taps `0`, `(q - p) / 2` and `q - p` (or `0`, `q - p`
+/// when `q <= 2p`; the windows overlap, the maximum does not mind), as (taps,
+/// their count), and how many (`ceil(log3 w)`, at least 1: a width of 1 is
+/// one widening with the single tap 0).
+fn widenings(w: usize) -> ([([usize; 3], usize); 5], usize) {
+    let mut out = [([0usize; 3], 1usize); 5];
     let mut p = 1usize;
-    while p < w {
+    let mut k = 0usize;
+    for o in out.iter_mut() {
+        if p >= w {
+            break;
+        }
         let q = w.min(p.saturating_mul(3));
         let hi = q.saturating_sub(p);
-        let taps = if hi <= p {
-            [0, hi, hi]
+        *o = if hi <= p {
+            ([0, hi, hi], 2)
         } else {
-            [0, hi >> 1, hi]
+            ([0, hi >> 1, hi], 3)
         };
-        if keep_last && q == w {
-            return taps;
-        }
-        let [_, mid, hi] = taps;
-        if mid == hi {
-            fold_in_place(a, &[0, hi]);
-        } else {
-            fold_in_place(a, &[0, mid, hi]);
-        }
+        k = k.saturating_add(1);
         p = q;
     }
-    [0; 3]
+    (out, k.max(1))
 }
 
 /// Columns per chunk of [`fold_in_place`].
@@ -1241,25 +1277,6 @@ fn fold_in_place(a: &mut [Response], offs: &[usize]) {
         };
         fold_taps(dst, t, offs, |_, x| x);
     }
-}
-
-/// The suppression test of column `t` of the centre line `cen` (index `t`,
-/// valid columns `tc0 ..= tc1`) against `m`, the maximum of the threshold
-/// minus one and the window of the rows above and below: `v > m`, `v` larger
-/// than its `n` left neighbours and not smaller than its `n` right ones.
-fn passes(cen: &[Response], t: usize, n: usize, tc0: usize, tc1: usize, m: Response) -> bool {
-    let v = cen.get(t).copied().unwrap_or(0);
-    let left = cen
-        .get(t.saturating_sub(n).max(tc0)..t)
-        .unwrap_or(&[])
-        .iter()
-        .fold(0, |a: Response, &x| a.max(x));
-    let right = cen
-        .get(t.saturating_add(1)..=t.saturating_add(n).min(tc1))
-        .unwrap_or(&[])
-        .iter()
-        .fold(0, |a: Response, &x| a.max(x));
-    v > m && v > left && v >= right
 }
 
 /// What the candidate of a confirmed pixel of row `j` is made from.
