@@ -45,7 +45,9 @@
 //! `BLOCK` columns straight from the stored box-sum rows, one pass over the
 //! 25 shifted box-sum lines (each masked to its 12 box-sum bits) accumulating
 //! `SR - DR` (as maxima, see `responses`), the ring sum and the local sum,
-//! exact in 16 bits, then one pass to `R9` in `i32`; the suppression by
+//! exact in 16 bits, then one pass to `R9` in `i32`, biased and stored
+//! straight into the `lows` line (its top 4 bits into a stack block, then
+//! or-ed into the box row, which the ring also reads); the suppression by
 //! chunks, as described below (its one branch per chunk skips the chunks
 //! without a response above the threshold). Counters are added per row.
 //!
@@ -111,8 +113,8 @@
 //!
 //! # Stack
 //! During [`Detector::push_row`] only, fixed by the build (`W`, `L`, not the
-//! pixels), the larger of: the response passes' block (its responses, 512
-//! bytes, three `u16` accumulators, 768 bytes, and the per-row tables of
+//! pixels), the larger of: the response passes' block (the top bits of its
+//! responses, 256 bytes, three `u16` accumulators, 768 bytes, and the per-row tables of
 //! ring positions, 400 bytes), the box pass's vertical sums (260 bytes), and
 //! the suppression's chunk lines (`D` and its window maxima, 768 bytes each,
 //! the test flags, 512 bytes, the in-place passes' chunk for `n > 4`, 516
@@ -649,7 +651,7 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         let Some(out_slot) = slot::<L>(c.saturating_add(r)) else {
             return;
         };
-        let mut out = [0 as Response; BLOCK];
+        let mut top = [0 as BoxSum; BLOCK];
         let mut t = 0usize;
         while t < m {
             let len = m.saturating_sub(t).min(BLOCK);
@@ -674,8 +676,6 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             for (l, &p) in local.iter_mut().zip(&local_at) {
                 *l = line(p);
             }
-            let out = out.get_mut(..len).unwrap_or(&mut []);
-            responses(&ring, &local, 0, out);
             let at = c0.saturating_add(t);
             let to = at.saturating_add(len);
             let lo = self
@@ -683,16 +683,15 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
                 .get_mut(out_slot)
                 .and_then(|row| row.get_mut(at..to))
                 .unwrap_or(&mut []);
+            let top = top.get_mut(..lo.len()).unwrap_or(&mut []);
+            responses(&ring, &local, 0, lo, top);
             let hi = self
                 .boxes
                 .get_mut(out_slot)
                 .and_then(|row| row.get_mut(at..to))
                 .unwrap_or(&mut []);
-            for ((l, h), &v) in lo.iter_mut().zip(hi.iter_mut()).zip(out.iter()) {
-                // v in [-495720, 165240]: u in [28568, 689528] < 2^20.
-                let u = v.wrapping_add(RESPONSE_BIAS);
-                *l = u as u16;
-                *h |= (u.wrapping_shr(16) as BoxSum).wrapping_shl(12);
+            for (h, &x) in hi.iter_mut().zip(top.iter()) {
+                *h |= x;
             }
             t = t.saturating_add(BLOCK);
         }
@@ -1001,8 +1000,10 @@ const BLOCK: usize = 128;
 /// Largest ring and suppression radius a [`Detector`] takes.
 pub const MAX_RADIUS: usize = 32;
 
-/// Responses of the columns `t .. t + out.len()` of the lines (`out` at most
-/// [`BLOCK`] long), as whole-block passes over per-column accumulators.
+/// Responses of the columns `t .. t + lo.len()` of the lines (`lo` at most
+/// [`BLOCK`] long, `top` as long), as whole-block passes over per-column
+/// accumulators, biased ([`RESPONSE_BIAS`]): the low 16 bits into `lo`, the
+/// top 4 into the top bits of `top` (its other bits zero).
 ///
 /// With `|u - v| = 2 max(u, v) - u - v`, `DR = 2 sum_k max(I_k, I_{k+8}) -
 /// ring` and `SR = 2 sum_n max(p_n, p_{n+4}) - ring` (`p_k = I_k + I_{k+8}`,
@@ -1014,14 +1015,16 @@ pub const MAX_RADIUS: usize = 32;
 /// `<= 16 * 2295 = 36720` and local sum `<= 9 * 2295 = 20655`, exact in `u16`
 /// (the saturating ops never saturate). Then in `i32`: `|18 H| <= 330480`,
 /// `9 ring <= 330480`, `16 local <= 330480`, `R9` in `[-495720, 165240]`, all
-/// within `2^19`: the wrapping ops below never wrap.
+/// within `2^19`: the wrapping ops below never wrap, and the biased `R9 +
+/// 2^19` lies in `[28568, 689528]`, below `2^20`.
 fn responses<'a>(
     ring: &[[&'a [BoxSum]; 4]; 4],
     local: &[&'a [BoxSum]; 9],
     t: usize,
-    out: &mut [Response],
+    lo: &mut [u16],
+    top: &mut [BoxSum],
 ) {
-    let len = out.len().min(BLOCK);
+    let len = lo.len().min(top.len()).min(BLOCK);
     // The lines are `m` long and `t + len <= m`: never empty.
     fn cut(s: &[BoxSum], t: usize, len: usize) -> &[BoxSum] {
         s.get(t..t.saturating_add(len)).unwrap_or(&[])
@@ -1069,12 +1072,18 @@ fn responses<'a>(
         (*half, *sum, *loc) = (h, u, l);
     }
     let acc = half.iter().zip(&sum).zip(&loc);
-    for (o, ((&half, &sum), &loc)) in out.iter_mut().zip(acc) {
+    for ((l, h), ((&half, &sum), &loc)) in lo.iter_mut().zip(top.iter_mut()).zip(acc) {
         let s9 = i32::from(half).wrapping_mul(18);
         let mr = i32::from(sum)
             .wrapping_mul(9)
             .wrapping_sub(i32::from(loc).wrapping_mul(16));
-        *o = s9.wrapping_sub(mr.wrapping_abs());
+        // R9 in [-495720, 165240]: u in [28568, 689528] < 2^20, stored as
+        // its low 16 bits and its top 4 (in the top bits of a box word).
+        let u = s9
+            .wrapping_sub(mr.wrapping_abs())
+            .wrapping_add(RESPONSE_BIAS);
+        *l = u as u16;
+        *h = (u.wrapping_shr(16) as BoxSum).wrapping_shl(12);
     }
 }
 
