@@ -2,36 +2,49 @@
 //! position and orientation around a candidate, in fixed point.
 //!
 //! The counterpart of `quadmark_host::reference::grid::search`. Around
-//! `(x0, y0)`, every position `x0 + ox_k, y0 + oy_k` of a square grid
-//! (default 21 x 21 over ±1 px: 0.1 px) and every orientation `ka * 180 /
-//! angles` degrees (default 9: 20 degrees) is scored against the pixels of a
-//! disk of radius `window` around `(x0, y0)` that lies inside the sector disk
-//! of the smallest marker, where the marker is two crossing lines. The model
-//! of a pixel is `lo + (hi - lo) w`, with `w = a b + (1 - a)(1 - b)` the white
-//! share of the pixel square and `a`, `b` the exact half-plane coverages of
-//! the two lines (the reference's `halfplane_coverage`, ported below); `lo`
-//! and `hi` are the means of the window pixels below and at-or-above their
-//! median. The lowest sum of squared residuals wins; ties go to the first in
-//! the loop order `ka`, `ky`, `kx`, as in the reference.
+//! `(x0, y0)`, every orientation `ka * 180 / angles` degrees (default 9: 20
+//! degrees) and every position of a square grid aligned with that
+//! orientation's marker axes, `(x0, y0) + ou_k (c, s) + ov_l (-s, c)` with
+//! `(c, s) = (cos, sin)` of the angle (default 21 x 21 over ±1 px: 0.1 px),
+//! is scored against the pixels of a disk of radius `window` around `(x0,
+//! y0)` that lies inside the sector disk of the smallest marker, where the
+//! marker is two crossing lines: the first through the trial centre with
+//! normal `(c, s)`, the second with normal `(-s, c)`. The model of a pixel
+//! is `lo + (hi - lo) w`, with `w = a b + (1 - a)(1 - b)` the white share of
+//! the pixel square and `a`, `b` the exact half-plane coverages of the two
+//! lines (the reference's `halfplane_coverage`, ported below); `lo` and `hi`
+//! are the means of the window pixels below and at-or-above their median.
+//! The lowest sum of squared residuals wins; ties go to the first in the
+//! loop order `ka`, `kv`, `ku`, as in the reference.
+//!
+//! Aligning the grid with the lines makes each line's position one grid
+//! index: the first line sits at `ou_k` along its normal, the second at
+//! `ov_l` along its own, whatever the other index. That is what lets the
+//! search reuse each line's cut pixels across a whole row of the grid (see
+//! *Summation*). The grid still covers every position within `half_range`
+//! of the candidate (a square turned with the marker).
 //!
 //! # Grid points
 //! 0.1 px is not exact in binary, so the grid steps an integer index: the
 //! offset of index `k` of `P` positions is `half_range * (2k - (P - 1)) / (P -
 //! 1)`, rounded once (half away from zero) to a [`Coord`] LSB: within `2^-17`
-//! px of the reference's `x0 - half_range + k step`, with no accumulated
+//! px of the reference's `-half_range + k step`, with no accumulated
 //! drift. Orientation `ka` is `Angle::from_fraction(ka, angles)`, rounded
 //! down to the binary angle: 20 deg becomes 19.99786 deg (at most one LSB,
-//! 0.00275 deg, low).
+//! 0.00275 deg, low). The reported centre is `(x0, y0) + ou (c, s) + ov (-s,
+//! c)` rounded to a [`Coord`] LSB; the score places the lines at exactly
+//! `ou`, `ov` along their normals.
 //!
 //! # Arithmetic
 //! The score of a grid point is defined pixel by pixel, and it is the
 //! formula below bit for bit whichever way it is summed. Pixel offsets
-//! from the trial centre are [`Coord`] (exact: integer pixel minus Q16.16
-//! centre minus Q16.16 grid offset). Their projections on the two line
-//! normals, `du = c dx + s dy`, `dv = -s dx + c dy`, take [`Trig`] (Q2.30)
-//! times Q16.16 into `i64` (Q.46, exact) and are rounded half up to Q.30.
-//! Coverages are [`Cover`](crate::format::Cover) (Q2.30), the per-angle reciprocals `1/a` and
-//! `1/(2ab)` are Q.30 (computed once per angle, so a pixel costs no
+//! from the candidate are [`Coord`] (exact: integer pixel minus Q16.16
+//! candidate). Their projections on the two line normals, `P = c dx + s dy`,
+//! `Q = c dy - s dx`, take [`Trig`] (Q2.30) times Q16.16 into `i64` (Q.46,
+//! exact); a line's signed distance is `du = P - ou 2^30` (`dv = Q - ov
+//! 2^30`) rounded half up to Q.30. Coverages are
+//! [`Cover`](crate::format::Cover) (Q2.30), the per-angle reciprocals `1/a`
+//! and `1/(2ab)` are Q.30 (computed once per angle, so a pixel costs no
 //! division), every product is rounded half up to Q.30. `lo`, `hi` are
 //! [`Level`] (Q10.22 grey levels, rounded to nearest); the model value is
 //! rounded half up to Q.22; each residual's exact square (Q.44) is rounded
@@ -42,43 +55,54 @@
 //! ones). See the operator table in [`crate::format`].
 //!
 //! # Summation
-//! The projections are linear: `du = round((P - U) / 2^16)` with `P = c px
-//! \+ s py` (the pixel's, Q.46, once per orientation) and `U = c ox + s oy`
-//! (the grid offset's, once per grid point), exactly as `c (px - ox) + s (py
-//! \- oy)`. A line cuts a pixel (`0 < a < 1`) only inside a band `0 < du +
+//! A line cuts a pixel (`0 < a < 1`) only inside a band `0 < du +
 //! floor((|c| + |s|) / 2) < |c| + |s|` (Q.30) about 1.4 px wide; elsewhere
 //! the coverage is exactly 0 or 1, the model value exactly `lo` or `hi`,
 //! and the pixel's rounded square is one of two per-pixel constants `q0`,
-//! `q1`. So per orientation the window is sorted twice, by `P` and by the
-//! second line's `Q = c py - s px` (`core`'s unstable sort, `O(N log N)`),
-//! and per grid point, with `V = c oy - s ox`:
+//! `q1`. Per orientation the window is sorted twice, by `P` and by `Q`
+//! (`core`'s unstable sort, `O(N log N)`). A pixel's side of a line is taken
+//! at the band's lower edge (`P >= cut_k`, the first `P` the line at `ou_k`
+//! cuts). Then, exactly, each pixel's term is
 //!
-//! - the *quadrant sum*: every pixel scored as uncut, `q1` where it lies on
-//!   the same side of both lines, `q0` elsewhere, the sides taken at the
-//!   bands' lower edges (`P >= U'` and `Q >= V'`, or both `<`, with `U' = U
-//!   \+ 2^15 - floor((|c| + |s|) / 2) 2^16` the first `P` a line cuts; for a
-//!   pixel no line cuts that is its side of the line). It is kept from one
-//!   grid point to the next: the pixels that change sides lie between the
-//!   old and the new partition point of the sorted lists, and each adds
-//!   `+-(q1 - q0)`;
-//! - plus, for every pixel a line cuts (a contiguous run of each sorted
-//!   list: from the partition point above, which is where the band starts,
-//!   to its upper end, walked), its exact rounded square minus its quadrant
-//!   term; a pixel both lines cut is taken from the first list only (the
-//!   second list's loop scores it too, branch-free, and masks it off).
+//! - `H`: `q1` where it lies on the same side of both lines, `q0` elsewhere
+//!   (the *quadrant sum*, every pixel scored as uncut), plus
+//! - `D`, where the first line cuts it: its exact square where only that line
+//!   cuts it, minus `H`. It depends on `ku` and on the pixel's side of the
+//!   second line only: two values per pixel and `ku`, plus
+//! - `E`, where the second line cuts it: the same with the lines' roles
+//!   swapped (two values per pixel and `kv`), plus
+//! - `X`, where both lines cut it (a few pixels near the centre): its exact
+//!   square minus `H + D + E`.
+//!
+//! The search sums each part on its own:
+//!
+//! 1. per `ku`, the pixels the first line cuts (a contiguous run of the
+//!    `P`-sorted list) are sorted by `Q` with their two `D` values; a sweep
+//!    over `kv` (the second line moving up) keeps `sum D` as pixels pass to
+//!    its positive side, and the pixels both lines cut are a contiguous part
+//!    of the run from where the sweep stands: `sum D + sum X` goes into a
+//!    table of `P^2` partial sums;
+//! 2. per `kv`, in the loop order, the same for the second line gives `sum
+//!    E` over a sweep of `ku`; the quadrant sum is kept from one grid point
+//!    to the next (the pixels that change sides lie between the old and the
+//!    new partition points of the sorted lists, each adds `+-(q1 - q0)`);
+//!    the score is the quadrant sum plus `sum E` plus the table's entry.
+//!
+//! So a pixel's exact square is computed once per line position that cuts
+//! it, not once per grid point: per orientation about `2 P` band runs of
+//! `2 (|c| + |s|) window` pixels plus the few pixels both lines cut at each
+//! of the `P^2` points, where a grid point used to cost both bands. Every
+//! term is an integer below `2^41` and at most `2^18` pixels exist
+//! ([`Grid::new`] refuses a window radius or `half_range` above 256 px), so
+//! the `i64` sums are exact and equal [`Grid::score_at`]'s direct per-pixel
+//! sum at every grid point (a unit test checks all of them against the
+//! formula without decomposition). The winner is then the same as the
+//! direct scan's, ties to the first in loop order included.
 //!
 //! In the hot loops the complement `1 - a` a side calls for is folded into
 //! the coverage's own (the upper corner is `1 - v`) and into the residual
 //! (`value - hi` and a ceiling in place of `lo - value` and a floor, exact:
-//! see `model_sq_flip`), so an uncut side costs no extra product; the
-//! pixels both lines cut (a few) take a branch.
-//!
-//! Every term is an integer below `2^41` and at most `2^18` pixels exist
-//! ([`Grid::new`] refuses a window radius or `half_range` above 256 px), so the `i64` sums are exact and equal
-//! [`Grid::score_at`]'s direct per-pixel sum at every grid point (a unit
-//! test checks all of them against the formula as it was before this
-//! summation). The winner is then the same as the direct scan's, ties to the
-//! first in loop order included.
+//! see `model_sq_flip`), so an uncut side costs no extra product.
 //!
 //! # Window storage
 //! The window is a `heapless::Vec` of `N` pixels. A disk of radius `R`
@@ -94,7 +118,9 @@
 //! Per pixel of `N`: the window (12 bytes: offsets and sample) and the two
 //! sorted band lists of the current orientation (40 bytes each: the two
 //! Q.46 projections, `q0`, `q1`, `lo - value` and `value - hi`), 92 bytes in all:
-//! 12.0 KiB for `N = 134`, 56 KiB for `N = 623`.
+//! 12.0 KiB for `N = 134`, 56 KiB for `N = 623`. A search also takes, on its
+//! stack, the table of [`MAX_POSITIONS`]`^2` partial sums (8 KiB) and one list
+//! of at most `N` cut pixels (40 bytes each).
 
 use heapless::Vec;
 
@@ -112,8 +138,9 @@ const ONE_Q30: i64 = 1 << 30;
 /// then stays below `2^54.01` in Q.46 and `2^28.01` in its Q.20 floor.
 const MAX_EXTENT_PX: i32 = 256;
 
-/// Grid offsets [`Grid`]'s scan keeps on its stack (the default grid has 21).
-const OFFSETS: usize = 64;
+/// Most positions per axis: the scan keeps a table of `MAX_POSITIONS^2`
+/// partial sums on its stack (the default grid has 21).
+pub const MAX_POSITIONS: usize = 32;
 
 /// Fraction bits of [`Level`].
 const LEVEL_FRAC: u32 = Level::FRAC_NBITS;
@@ -218,10 +245,12 @@ pub const fn window_capacity(window: Length) -> usize {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct GridPoint {
-    /// Column index, `0..positions`.
-    pub kx: u16,
-    /// Row index, `0..positions`.
-    pub ky: u16,
+    /// Index along the marker's `u` axis (the first line's normal),
+    /// `0..positions`.
+    pub ku: u16,
+    /// Index along the marker's `v` axis (the second line's normal),
+    /// `0..positions`.
+    pub kv: u16,
     /// Orientation index, `0..angles`.
     pub ka: u16,
 }
@@ -326,6 +355,11 @@ fn mul_q30(a: i64, b: i64) -> i64 {
 fn mul_q30_32(a: i64, b: i64) -> i64 {
     let p = i64::from(a as i32).wrapping_mul(i64::from(b as i32));
     p.wrapping_add(1 << 29) >> 30
+}
+
+/// A Q.46 offset rounded half up to a [`Coord`] LSB (Q.16).
+fn q46_to_q16(v: i64) -> i64 {
+    v.saturating_add(1 << 29) >> 30
 }
 
 /// A Q.46 projection difference rounded half up to Q.30, for `|v| < 2^62`
@@ -515,98 +549,160 @@ fn model_sq_flip(v: i64, flip: bool, p: &BandPixel, span: i64) -> i64 {
     sq_round(r.wrapping_add(l))
 }
 
-/// A line at one grid point, as thresholds on a pixel's Q.46 projection
-/// `P` on its normal: `(P - t) >> 16` is the coverage argument `du + hb`
-/// (Q.30), and the line cuts the pixel for `0 <= P - cut < width` (`cut =
-/// t + 2^16`, `width = (ab - 1) 2^16`, the same for both lines). The
-/// quadrant sum puts a pixel on the line's positive side for `P >= cut`.
-struct CutLine {
-    t: i64,
-    cut: i64,
-    width: u64,
-}
-
-impl CutLine {
-    /// Where `p` lies against the line: `(cut, positive)`, whether the line
-    /// cuts the pixel and whether `p >= cut`, from one difference (`p - cut`
-    /// stays below 2^56 in magnitude, the window and offsets within 256
-    /// px: no wrap; `p < cut` makes it negative, a huge unsigned value).
-    #[inline(always)]
-    fn place(&self, p: i64) -> (bool, bool) {
-        let d = p.wrapping_sub(self.cut);
-        ((d as u64) < self.width, d >= 0)
-    }
-}
-
 /// `xs[a..b]`, empty where that is out of range.
 #[inline(always)]
 fn run(xs: &[BandPixel], a: usize, b: usize) -> &[BandPixel] {
     xs.get(a..b).unwrap_or(&[])
 }
 
-/// Over the run of `band_u` the first line cuts: each pixel's exact squared
-/// residual minus its quadrant term. Every pixel of the run has `own >=
-/// first.cut`, so its quadrant term is white exactly where `other >=
-/// second.cut`. The differences `P - t` stay below 2^55 (window and
-/// offsets within 256 px): no wrap; each term is below 2^41 in magnitude,
-/// at most 2^18 of them.
-#[inline(always)]
-fn cut_first(
-    rot: &Rotation,
-    run: &[BandPixel],
-    first: &CutLine,
-    second: &CutLine,
-    span: i64,
-) -> i64 {
-    let mut acc = 0i64;
-    for p in run {
-        let (va, upper) = rot.cover_piece(p.own.wrapping_sub(first.t) >> 16);
-        let (cut2, side2) = second.place(p.other);
-        // Where the second line does not cut the pixel, its coverage is 0
-        // (w = 1 - a, the negative side, `other < cut`) or 1 (w = a, `other
-        // >= cut + width`): `white_share` with cb = 0, 1, exactly. With a =
-        // v or 1 - v (`upper`), w is 1 - v where `side2 == upper`, else v.
-        // The pixels both lines cut are few: a branch.
-        // Scored as if only the first line cut it; where the second cuts it
-        // too (`cut2`), the difference to the exact square is added after.
-        let sq = model_sq_flip(va, side2 == upper, p, span);
-        acc = acc.wrapping_add(sq.wrapping_sub(p.side_sq(side2)));
-        if cut2 {
-            let cb = rot.cover_cut(p.other.wrapping_sub(second.t) >> 16);
-            let w = rot.white_share(flip_if(upper, va), cb);
-            let [l, _] = p.ls;
-            acc = acc.wrapping_add(model_sq(w, i64::from(l), span).wrapping_sub(sq));
-        }
-    }
-    acc
+/// A window pixel that one line cuts at one of its positions, as the sweep
+/// over the other line's positions sees it.
+#[derive(Debug, Clone, Copy, Default)]
+struct Cut {
+    /// Its projection on the other line's normal, Q.46 (the sort key).
+    key: i64,
+    /// Its exact squared residual where only this line cuts it, minus its
+    /// quadrant term, on the other line's negative (`d[0]`) and positive
+    /// (`d[1]`) side: [`SumSq`] bits, below `2^41` in magnitude.
+    d: [i64; 2],
+    /// The cutting line's coverage piece ([`Rotation::cover_piece`]).
+    v: i64,
+    upper: bool,
+    /// Its index in the band list it came from.
+    at: u32,
 }
 
-/// Over the run of `band_v` the second line cuts: the same for those the
-/// first line does not cut (the others are [`cut_first`]'s), which lie on
-/// its positive side, and are white in the quadrant sum, exactly where
-/// `other >= first.cut` (every pixel of the run has `own >= second.cut`).
-/// The pixels both lines cut are scored too, branch-free, and masked off.
-/// Ranges as there.
-#[inline(always)]
-fn cut_second(
+/// The pixels of `band[lo..hi]` (sorted by `own`), which the line at `cut`
+/// cuts (`cut <= own < cut + width`), as [`Cut`]s sorted by the other
+/// projection.
+///
+/// # Errors
+/// [`Error::BadConfig`] if they outgrow `N` (they are window pixels: ruled
+/// out by [`Grid::new`]).
+///
+/// # Work bound
+/// Per pixel one coverage and two squared residuals, then a sort of at most
+/// `N` cuts (`O(n log n)` comparisons).
+fn load_cuts<const N: usize>(
+    cuts: &mut Vec<Cut, N>,
     rot: &Rotation,
-    run: &[BandPixel],
-    first: &CutLine,
-    second: &CutLine,
+    band: &[BandPixel],
+    (lo, hi): (usize, usize),
+    cut: i64,
     span: i64,
-) -> i64 {
-    let mut acc = 0i64;
-    for p in run {
-        let (cut1, side1) = first.place(p.other);
-        // w = b or 1 - b (side1), b = v or 1 - v (upper), as there.
-        let (vb, upper) = rot.cover_piece(p.own.wrapping_sub(second.t) >> 16);
-        let sq = model_sq_flip(vb, side1 == upper, p, span);
-        let term = sq.wrapping_sub(p.side_sq(side1));
-        // The mask: 0 or -1, so `and` keeps or drops the term.
-        let keep = i64::from(!cut1).wrapping_neg();
-        acc = acc.wrapping_add(term & keep);
+) -> Result<(), Error> {
+    cuts.clear();
+    // `(own - t) >> 16` is the coverage argument `du + hb`, strictly inside
+    // `(0, ab)` for a pixel the line cuts (see `scan`); `own - t` stays
+    // below 2^55 (window and offsets within 256 px): no wrap.
+    let t = cut.wrapping_sub(1 << 16);
+    for (k, p) in (lo..).zip(run(band, lo, hi)) {
+        let (v, upper) = rot.cover_piece(p.own.wrapping_sub(t) >> 16);
+        // The other line does not cut the pixel: its coverage is 0 on its
+        // negative side (w = 1 - a) and 1 on its positive (w = a), exactly
+        // (`white_share` with cb = 0, 1); with a = v or 1 - v (`upper`), w
+        // is 1 - v where `side == upper`, else v. The pixel lies on this
+        // line's positive side (`own >= cut`), so its quadrant term is white
+        // exactly on the other's positive side.
+        let d = [
+            model_sq_flip(v, !upper, p, span).wrapping_sub(p.side_sq(false)),
+            model_sq_flip(v, upper, p, span).wrapping_sub(p.side_sq(true)),
+        ];
+        let at = u32::try_from(k).map_err(|_| Error::BadConfig)?;
+        cuts.push(Cut {
+            key: p.other,
+            d,
+            v,
+            upper,
+            at,
+        })
+        .map_err(|_| Error::BadConfig)?;
     }
-    acc
+    cuts.sort_unstable_by_key(|e| e.key);
+    Ok(())
+}
+
+/// A sweep of the other line up through sorted [`Cut`]s: the sum of each
+/// cut's term on the side of the other line where it lies.
+struct Sweep<'a> {
+    cuts: &'a [Cut],
+    /// `cuts[..below]` lie on the other line's negative side (`key <` its
+    /// position).
+    below: usize,
+    /// `cuts[below..end]`: those the other line cuts too, as of the last
+    /// [`Sweep::band`].
+    end: usize,
+    /// `sum(d[0])` over `cuts[..below]` plus `sum(d[1])` over the rest: at
+    /// most `2^18` terms below `2^41`, so below `2^59`.
+    sum: i64,
+}
+
+impl<'a> Sweep<'a> {
+    /// The other line below every cut.
+    ///
+    /// # Work bound
+    /// One pass over `cuts`.
+    fn new(cuts: &'a [Cut]) -> Self {
+        let mut sum = 0i64;
+        for e in cuts {
+            sum = sum.wrapping_add(e.d[1]);
+        }
+        Sweep {
+            cuts,
+            below: 0,
+            end: 0,
+            sum,
+        }
+    }
+
+    /// The other line moves up to `at` (not below its last position): the
+    /// cuts it passes change sides.
+    ///
+    /// # Work bound
+    /// One step per cut passed: over a sweep, at most `cuts.len()` in all.
+    fn advance(&mut self, at: i64) {
+        while let Some(e) = self.cuts.get(self.below) {
+            if e.key >= at {
+                break;
+            }
+            self.sum = self.sum.wrapping_add(e.d[0]).wrapping_sub(e.d[1]);
+            self.below = self.below.saturating_add(1);
+        }
+    }
+
+    /// The cuts on the other line's positive side below `top` (its band's
+    /// upper end; not below the last `top`).
+    ///
+    /// # Work bound
+    /// One step per cut passed: over a sweep, at most `cuts.len()` in all.
+    fn band(&mut self, top: i64) -> &'a [Cut] {
+        let cuts = self.cuts;
+        self.end = walk(cuts, self.end.max(self.below), |e| e.key < top);
+        cuts.get(self.below..self.end).unwrap_or(&[])
+    }
+
+    /// The current sum.
+    fn sum(&self) -> i64 {
+        self.sum
+    }
+}
+
+/// For a pixel both lines cut (`e` from the first line's cuts, the second
+/// line's `t2 = cut - 2^16`): its exact squared residual minus what the
+/// sweeps give it (its first-line term `d[1]`, its second-line term with
+/// the first line's positive side, and the quadrant term, which the latter
+/// cancels). Terms below `2^41`: no wrap.
+#[inline(always)]
+fn both_lines(rot: &Rotation, p: &BandPixel, e: &Cut, t2: i64, span: i64) -> i64 {
+    let (vb, upper_b) = rot.cover_piece(e.key.wrapping_sub(t2) >> 16);
+    let w = rot.white_share(flip_if(e.upper, e.v), flip_if(upper_b, vb));
+    let [l, _] = p.ls;
+    // The second line's term: w = b on the first line's positive side, b =
+    // v or 1 - v: flipped where `upper_b`; minus q1, which the quadrant
+    // term q1 cancels.
+    model_sq(w, i64::from(l), span)
+        .wrapping_sub(e.d[1])
+        .wrapping_sub(model_sq_flip(vb, upper_b, p, span))
 }
 
 /// Moves a line: `neg` is the partition point of `own < at` in `xs` (sorted
@@ -668,16 +764,19 @@ fn round_coord(x: Coord) -> Option<i32> {
 /// window evaluations ([`Grid::evaluations`] counts them), summed as the
 /// module docs describe. Per orientation: 2 divisions, 4 multiplies per
 /// window pixel for its projections, two sorts of the `n` window pixels
-/// (`O(n log n)` comparisons) and one pass over them. Per grid point: 4
-/// multiplies for the offset's projections, 4 partition walks over the
-/// sorted lists (at most `n` steps each; a few where consecutive grid points
-/// are 0.1 px apart), 1 add per pixel that changes sides, and the exact
-/// squared residual (at most 2 coverages of 2 comparisons and 2 multiplies,
-/// 4 multiplies for the model and its square) of each pixel a line cuts: at
-/// most `n`, in practice about `2 (|c| + |s|) 2 window` (27 of the 106
-/// pixels of `d_min = 24`). These counts depend on where the lines fall
-/// among the pixel centres (the candidate's sub-pixel position and the
-/// orientation), never on the sample values.
+/// (`O(n log n)` comparisons) and one pass over them. Per line position
+/// (`2 positions` of them): a partition walk, and for each pixel the line
+/// cuts (at most `n`, in practice about `2 (|c| + |s|) window`: 14 of the
+/// 106 pixels of `d_min = 24`) one coverage (2 comparisons, 2 multiplies)
+/// and two squared residuals (2 multiplies each), then a sort of those
+/// pixels and a sweep over the other line's positions (at most `n` steps
+/// in all). Per grid point: 2 partition walks over the sorted lists and 1
+/// add per pixel that changes sides (a few where consecutive grid points are
+/// 0.1 px apart; at most `n`), and for each pixel both lines cut (at most
+/// `n`, in practice one to four) one coverage and two squared residuals.
+/// These counts depend on where the lines fall among the pixel centres (the
+/// candidate's sub-pixel position and the orientation), never on the sample
+/// values.
 #[derive(Debug, Clone)]
 pub struct Grid<const N: usize> {
     cfg: GridConfig,
@@ -696,10 +795,11 @@ impl<const N: usize> Grid<N> {
     /// A searcher for `cfg`.
     ///
     /// # Errors
-    /// [`Error::BadConfig`] when `positions` or `angles` is 0, `half_range` is
-    /// negative (or not 0 with one position), `window` is not positive,
-    /// `window` or `half_range` exceeds 256 px (the summation's ranges), its
-    /// [`window_capacity`] exceeds `N`, or the evaluations overflow `u32`.
+    /// [`Error::BadConfig`] when `positions` or `angles` is 0, `positions`
+    /// exceeds [`MAX_POSITIONS`], `half_range` is negative (or not 0 with one
+    /// position), `window` is not positive, `window` or `half_range` exceeds
+    /// 256 px (the summation's ranges), its [`window_capacity`] exceeds `N`,
+    /// or the evaluations overflow `u32`.
     pub fn new(cfg: GridConfig) -> Result<Self, Error> {
         let evals = u32::from(cfg.positions)
             .checked_mul(u32::from(cfg.positions))
@@ -711,6 +811,7 @@ impl<const N: usize> Grid<N> {
             || cfg.window <= Length::ZERO
             || cfg.window > Length::from_bits(MAX_EXTENT_PX << 16)
             || cfg.half_range > Coord::from_bits(MAX_EXTENT_PX << 16)
+            || usize::from(cfg.positions) > MAX_POSITIONS
             || window_capacity(cfg.window) > N
             || evals.is_none()
         {
@@ -858,15 +959,30 @@ impl<const N: usize> Grid<N> {
             .checked_div(den)
             .unwrap_or(0);
         let r2 = ONE_Q30.saturating_sub(i64::try_from(q).unwrap_or(i64::MAX));
-        let at = |base: Coord, k: u16| {
-            base.saturating_add(Coord::from_bits(
-                i32::try_from(self.cfg.offset(k)).unwrap_or(0),
-            ))
+        // The grid point's offset from the candidate in the frame: `ou (c,
+        // s) + ov (-s, c)`, Q.46 (each product below 2^54), rounded half up
+        // to a Coord LSB.
+        let rot = Rotation::new(self.angle(point.ka));
+        let (ou, ov) = (self.cfg.offset(point.ku), self.cfg.offset(point.kv));
+        let (ox, oy) = (
+            q46_to_q16(
+                rot.c
+                    .saturating_mul(ou)
+                    .saturating_sub(rot.s.saturating_mul(ov)),
+            ),
+            q46_to_q16(
+                rot.s
+                    .saturating_mul(ou)
+                    .saturating_add(rot.c.saturating_mul(ov)),
+            ),
+        );
+        let at = |base: Coord, o: i64| {
+            base.saturating_add(Coord::from_bits(i32::try_from(o).unwrap_or(0)))
         };
         let level = |v: i64| Level::from_bits(i32::try_from(v).unwrap_or(0));
         Ok(Some(GridResult {
-            x: at(x0, point.kx),
-            y: at(y0, point.ky),
+            x: at(x0, ox),
+            y: at(y0, oy),
             theta: self.angle(point.ka),
             point,
             lo: level(lo),
@@ -886,11 +1002,11 @@ impl<const N: usize> Grid<N> {
     /// One window evaluation (not counted in [`Grid::evaluations`]).
     pub fn score_at(&self, p: GridPoint) -> Option<SumSq> {
         let (lo, hi) = self.levels?;
-        if p.kx >= self.cfg.positions || p.ky >= self.cfg.positions || p.ka >= self.cfg.angles {
+        if p.ku >= self.cfg.positions || p.kv >= self.cfg.positions || p.ka >= self.cfg.angles {
             return None;
         }
         let rot = Rotation::new(self.angle(p.ka));
-        Some(self.score(&rot, self.cfg.offset(p.kx), self.cfg.offset(p.ky), lo, hi))
+        Some(self.score(&rot, self.cfg.offset(p.ku), self.cfg.offset(p.kv), lo, hi))
     }
 
     /// Orientation `ka` of the grid.
@@ -898,13 +1014,14 @@ impl<const N: usize> Grid<N> {
         Angle::from_fraction(u32::from(ka), u32::from(self.cfg.angles)).unwrap_or(Angle::ZERO)
     }
 
-    /// Sum of squared residuals of the model centred at the candidate plus
-    /// `(ox, oy)` ([`Coord`] bits) with rotation `rot`, levels `lo`, `hi`
-    /// ([`Level`] bits): the definition the search's decomposition
-    /// reproduces exactly.
-    fn score(&self, rot: &Rotation, ox: i64, oy: i64, lo: i64, hi: i64) -> SumSq {
+    /// Sum of squared residuals of the model with rotation `rot` whose
+    /// lines lie `ou`, `ov` ([`Coord`] bits) from the candidate along their
+    /// normals, levels `lo`, `hi` ([`Level`] bits): the definition the
+    /// search's decomposition reproduces exactly.
+    fn score(&self, rot: &Rotation, ou: i64, ov: i64, lo: i64, hi: i64) -> SumSq {
         let span = hi.saturating_sub(lo);
-        let (u, v) = rot.project(ox, oy);
+        // Q.46 line positions (|ou|, |ov| <= 2^24).
+        let (u, v) = (ou.saturating_mul(1 << 30), ov.saturating_mul(1 << 30));
         let mut acc = 0i64;
         for p in &self.window {
             let (pu, pv) = rot.project(i64::from(p.dx.to_bits()), i64::from(p.dy.to_bits()));
@@ -922,7 +1039,7 @@ impl<const N: usize> Grid<N> {
 
     /// Every grid point scored on the loaded window (levels `lo`, `hi`,
     /// [`Level`] bits); the lowest score and its point, the first in the
-    /// loop order `ka`, `ky`, `kx` on ties. `None` when the grid is empty.
+    /// loop order `ka`, `kv`, `ku` on ties. `None` when the grid is empty.
     /// `visit` sees every grid point's score, in loop order.
     ///
     /// # Errors
@@ -936,109 +1053,114 @@ impl<const N: usize> Grid<N> {
     ) -> Result<Option<(SumSq, GridPoint)>, Error> {
         let span = hi.saturating_sub(lo);
         let mut best: Option<(SumSq, GridPoint)> = None;
-        // The grid offsets, one division each, once per search (the first
-        // OFFSETS of them; a larger grid computes the rest where used).
-        let mut offsets = [0i64; OFFSETS];
-        for (k, o) in (0..self.cfg.positions).zip(offsets.iter_mut()) {
-            *o = self.cfg.offset(k);
+        // Positions per axis, at most MAX_POSITIONS (Grid::new).
+        let np = usize::from(self.cfg.positions).min(MAX_POSITIONS);
+        // The grid offsets as Q.46 line positions, once per search: |offset|
+        // <= 2^24 (256 px), so below 2^54.
+        let mut lines = [0i64; MAX_POSITIONS];
+        for (k, o) in (0..self.cfg.positions).zip(lines.iter_mut()) {
+            *o = self.cfg.offset(k).wrapping_shl(30);
         }
+        // B(ku, kv) + X(ku, kv) of the module docs, row kv, column ku.
+        let mut table = [0i64; MAX_POSITIONS * MAX_POSITIONS];
+        // The pixels one line cuts at one position, sorted by the other
+        // projection.
+        let mut cuts: Vec<Cut, N> = Vec::new();
         for ka in 0..self.cfg.angles {
             let rot = Rotation::new(self.angle(ka));
             self.load_orientation(&rot, lo, span)?;
-            let (hb, ab) = (rot.hb, rot.ab);
             // `t = round((own - u) / 2^16) + hb = (own - ut) >> 16` with `ut
             // = u - 2^15 - hb 2^16` (adding a multiple of 2^16 commutes with
             // the floor), `t > 0` from `own >= cut = ut + 2^16` on, `t >=
             // ab` from `own >= ut + ab 2^16 = cut + width` on: `cut = u +
-            // shift` (hb < 2^30, ab < 2^31: below 2^47).
-            let shift = (1i64 << 15).wrapping_sub(hb << 16);
-            let width = u64::try_from(ab.saturating_sub(1) << 16).unwrap_or(0);
-            // The quadrant sum: every pixel scored as if no line cut it,
-            // white where it lies on the same side of both lines (`own >=
-            // u_cut`, `other >= v_cut`), at the last grid point scored.
-            // Outside a line's band, `own >= cut` is its positive side.
-            let (u0, v0) = rot.project(self.cfg.offset(0), self.cfg.offset(0));
-            let (u0, v0) = (u0.saturating_add(shift), v0.saturating_add(shift));
-            let mut v_ref = v0;
+            // shift` (hb < 2^30, ab < 2^31: below 2^47). Both lines take
+            // the same positions: one list of cuts.
+            let shift = (1i64 << 15).wrapping_sub(rot.hb << 16);
+            let width = rot.ab.saturating_sub(1) << 16;
+            let mut at = [0i64; MAX_POSITIONS];
+            for (a, l) in at.iter_mut().zip(lines) {
+                // Below 2^54 + 2^47: no wrap.
+                *a = l.wrapping_add(shift);
+            }
+            let at = at.get(..np).unwrap_or(&[]);
+
+            // Phase 1, per first-line position ku: the pixels it cuts, their
+            // terms on either side of the second line, swept over kv.
+            let (mut c_lo, mut c_hi) = (0usize, 0usize);
+            for (ku, &c1) in at.iter().enumerate() {
+                c_lo = walk(&self.band_u, c_lo, |p| p.own < c1);
+                c_hi = walk(&self.band_u, c_hi.max(c_lo), |p| {
+                    p.own < c1.wrapping_add(width)
+                });
+                load_cuts(&mut cuts, &rot, &self.band_u, (c_lo, c_hi), c1, span)?;
+                let mut sweep = Sweep::new(&cuts);
+                for (kv, &c2) in at.iter().enumerate() {
+                    sweep.advance(c2);
+                    // The pixels both lines cut: those of the run whose other
+                    // projection lies in the second line's band, a
+                    // contiguous part of the sorted cuts from where the
+                    // sweep stands.
+                    let both = sweep.band(c2.wrapping_add(width));
+                    let mut acc = sweep.sum();
+                    let t2 = c2.wrapping_sub(1 << 16);
+                    for e in both {
+                        let Some(p) = self.band_u.get(e.at as usize) else {
+                            continue;
+                        };
+                        acc = acc.wrapping_add(both_lines(&rot, p, e, t2, span));
+                    }
+                    if let Some(x) = table.get_mut(kv.wrapping_mul(np).wrapping_add(ku)) {
+                        *x = acc;
+                    }
+                }
+            }
+
+            // Phase 2, per second-line position kv (the loop order): the
+            // pixels the second line cuts, swept over ku, plus the quadrant
+            // sum and phase 1's table.
+            let c0 = at.first().copied().unwrap_or(shift);
+            let mut v_ref = c0;
             let mut quad = 0i64;
             for p in &self.band_u {
                 // At most 2^18 pixels of q < 2^40: below 2^58.
-                quad = quad.wrapping_add(p.side_sq((p.own >= u0) == (p.other >= v0)));
+                quad = quad.wrapping_add(p.side_sq((p.own >= c0) == (p.other >= c0)));
             }
-            // Partition points: the pixels below each line's band, which
-            // starts there (its cut pixels `u_lo..u_hi`, `v_lo..v_hi`).
-            let mut u_lo = walk(&self.band_u, 0, |p| p.own < u0);
-            let mut v_lo = walk(&self.band_v, 0, |p| p.own < v0);
-            let (mut u_hi, mut v_hi) = (0usize, 0usize);
-            for ky in 0..self.cfg.positions {
-                let oy = offsets
-                    .get(usize::from(ky))
-                    .copied()
-                    .unwrap_or_else(|| self.cfg.offset(ky));
-                let (s_oy, c_oy) = (rot.s.saturating_mul(oy), rot.c.saturating_mul(oy));
-                for kx in 0..self.cfg.positions {
-                    // The offset's projections (as `project`): |c|, |s| <=
-                    // 2^30 and |offsets| <= 2^24 (256 px): each product
-                    // below 2^54, no wrap; nor with `shift` (below 2^47).
-                    let ox = offsets
-                        .get(usize::from(kx))
-                        .copied()
-                        .unwrap_or_else(|| self.cfg.offset(kx));
-                    let u = rot.c.wrapping_mul(ox).wrapping_add(s_oy);
-                    let v = c_oy.wrapping_sub(rot.s.wrapping_mul(ox));
-                    let (u_cut, v_cut) = (u.wrapping_add(shift), v.wrapping_add(shift));
-                    // Move the first line from the last point's cut to u_cut
-                    // (the second at v_ref), then the second from v_ref to
-                    // v_cut: the pixels that change sides flip between black
-                    // and white. The change of a flip: q(new) - q(old), each
-                    // below 2^40.
-                    let moved = move_line(&self.band_u, &mut u_lo, u_cut, v_ref)
-                        .wrapping_add(move_line(&self.band_v, &mut v_lo, v_cut, u_cut));
+            let mut u_lo = walk(&self.band_u, 0, |p| p.own < c0);
+            let mut v_lo = walk(&self.band_v, 0, |p| p.own < c0);
+            let (mut c_lo, mut c_hi) = (0usize, 0usize);
+            for (kv, &c2) in at.iter().enumerate() {
+                c_lo = walk(&self.band_v, c_lo, |p| p.own < c2);
+                c_hi = walk(&self.band_v, c_hi.max(c_lo), |p| {
+                    p.own < c2.wrapping_add(width)
+                });
+                load_cuts(&mut cuts, &rot, &self.band_v, (c_lo, c_hi), c2, span)?;
+                let mut sweep = Sweep::new(&cuts);
+                for (ku, &c1) in at.iter().enumerate() {
+                    sweep.advance(c1);
+                    // Move the first line from the last point's position to
+                    // c1 (the second at v_ref), then the second from v_ref
+                    // to c2: the pixels that change sides flip between
+                    // black and white (each change below 2^40).
+                    let moved = move_line(&self.band_u, &mut u_lo, c1, v_ref)
+                        .wrapping_add(move_line(&self.band_v, &mut v_lo, c2, c1));
                     // Below 2^58 (every pixel's q), as the sums below.
                     quad = quad.wrapping_add(moved);
-                    v_ref = v_cut;
-                    // The pixels a line cuts, `cut <= own < cut + width`:
-                    // their exact square replaces the quadrant's. Those cut
-                    // by the first line (whatever the second does) from
-                    // `band_u`, the rest from `band_v`. |cut| < 2^55, width <
-                    // 2^47: no wrap.
-                    let (cut_u, cut_v) = (
-                        CutLine {
-                            t: u_cut.wrapping_sub(1 << 16),
-                            cut: u_cut,
-                            width,
-                        },
-                        CutLine {
-                            t: v_cut.wrapping_sub(1 << 16),
-                            cut: v_cut,
-                            width,
-                        },
-                    );
-                    let full = i64::try_from(width).unwrap_or(0);
-                    let (u_full, v_full) = (u_cut.wrapping_add(full), v_cut.wrapping_add(full));
-                    u_hi = walk(&self.band_u, u_hi, |p| p.own < u_full);
-                    v_hi = walk(&self.band_v, v_hi, |p| p.own < v_full);
-                    // Each run's sum: terms below 2^41, at most 2^18 of them.
-                    let acc = quad
-                        .wrapping_add(cut_first(
-                            &rot,
-                            run(&self.band_u, u_lo, u_hi),
-                            &cut_u,
-                            &cut_v,
-                            span,
-                        ))
-                        .wrapping_add(cut_second(
-                            &rot,
-                            run(&self.band_v, v_lo, v_hi),
-                            &cut_u,
-                            &cut_v,
-                            span,
-                        ));
-                    let score = SumSq::from_bits(acc);
-                    visit(GridPoint { kx, ky, ka }, score);
+                    v_ref = c2;
+                    let part = table
+                        .get(kv.wrapping_mul(np).wrapping_add(ku))
+                        .copied()
+                        .unwrap_or(0);
+                    let score = SumSq::from_bits(quad.wrapping_add(part).wrapping_add(sweep.sum()));
+                    // ku, kv < np <= MAX_POSITIONS: fit u16.
+                    let point = GridPoint {
+                        ku: ku as u16,
+                        kv: kv as u16,
+                        ka,
+                    };
+                    visit(point, score);
                     self.evaluations = self.evaluations.saturating_add(1);
                     if best.is_none_or(|(b, _)| score < b) {
-                        best = Some((score, GridPoint { kx, ky, ka }));
+                        best = Some((score, point));
                     }
                 }
             }
@@ -1145,8 +1267,8 @@ mod tests {
         Frame { w, h, pix }
     }
 
-    /// The per-pixel formula as it stood before the decomposition
-    /// (saturating `i64` throughout), the bit-exact reference of `score`.
+    /// The per-pixel formula without any decomposition (saturating `i64`
+    /// throughout), the bit-exact reference of `score`.
     fn old_score<const N: usize>(g: &Grid<N>, p: GridPoint) -> i64 {
         fn shr_round(v: i64, k: u32) -> i64 {
             let half = 1i64.checked_shl(k.saturating_sub(1)).unwrap_or(0);
@@ -1177,22 +1299,25 @@ mod tests {
         }
         let (lo, hi) = g.levels.unwrap();
         let rot = Rotation::new(g.angle(p.ka));
-        let (ox, oy) = (g.cfg.offset(p.kx), g.cfg.offset(p.ky));
+        // The lines' offsets along their normals, Q.46.
+        let (ou, ov) = (g.cfg.offset(p.ku) << 30, g.cfg.offset(p.kv) << 30);
         let span = hi.saturating_sub(lo);
         let mut acc = 0i64;
         for p in &g.window {
-            let dx = i64::from(p.dx.to_bits()).saturating_sub(ox);
-            let dy = i64::from(p.dy.to_bits()).saturating_sub(oy);
+            let dx = i64::from(p.dx.to_bits());
+            let dy = i64::from(p.dy.to_bits());
             let du = shr_round(
                 rot.c
                     .saturating_mul(dx)
-                    .saturating_add(rot.s.saturating_mul(dy)),
+                    .saturating_add(rot.s.saturating_mul(dy))
+                    .saturating_sub(ou),
                 16,
             );
             let dv = shr_round(
                 rot.c
                     .saturating_mul(dy)
-                    .saturating_sub(rot.s.saturating_mul(dx)),
+                    .saturating_sub(rot.s.saturating_mul(dx))
+                    .saturating_sub(ov),
                 16,
             );
             let ca = coverage(&rot, du);
@@ -1241,6 +1366,33 @@ mod tests {
             }
         }
         assert_eq!(checked, 6 * 3969);
+        // Other grids: one position, two, the most the table holds, a wider
+        // range, a finer angle step.
+        for (positions, half_range, angles) in [
+            (1, 0.0, 3),
+            (2, 0.5, 9),
+            (32, 1.0, 2),
+            (7, 2.5, 5),
+            (21, 1.0, 18),
+        ] {
+            let cfg = GridConfig {
+                positions,
+                half_range: q(half_range),
+                angles,
+                ..GridConfig::for_diameters(Length::from_num(30))
+            };
+            let mut g = Grid::<400>::new(cfg).unwrap();
+            let frame = model_frame(15.4, 16.2, 61.0, 20.0, 230.0);
+            let r = g.search(&frame, q(15.7), q(16.1)).unwrap().unwrap();
+            let (l, h) = g.levels.unwrap();
+            let mut all = StdVec::new();
+            let best = g.scan(l, h, |p, s| all.push((p, s))).unwrap().unwrap();
+            assert_eq!(best, (r.score, r.point));
+            assert_eq!(all.len(), grid_work(&cfg) as usize);
+            for (p, s) in all {
+                assert_eq!(old_score(&g, p), s.to_bits(), "{cfg:?} {p:?}");
+            }
+        }
     }
 
     /// The RAM the module docs state: 92 bytes per pixel of `N`.
@@ -1335,36 +1487,42 @@ mod tests {
     fn finds_the_grid_point_of_a_model_frame() {
         let cfg = GridConfig::for_diameters(Length::from_num(24));
         let mut g = Grid::<134>::new(cfg).unwrap();
-        // Candidate at (15.25, 16.5); truth at grid point (13, 8, 2):
-        // x = 15.25 + 0.3, y = 16.5 - 0.2, 40 degrees (ka = 2).
-        let frame = model_frame(15.55, 16.3, 40.0, 30.0, 220.0);
+        // Candidate at (15.25, 16.5); truth at grid point (13, 8, 2): 0.3 px
+        // along the marker's u axis (cos, sin of 40 degrees, ka = 2) and
+        // -0.2 px along its v axis (-sin, cos).
+        let (sn, cs) = 40f64.to_radians().sin_cos();
+        let (tx, ty) = (15.25 + 0.3 * cs + 0.2 * sn, 16.5 + 0.3 * sn - 0.2 * cs);
+        let frame = model_frame(tx, ty, 40.0, 30.0, 220.0);
         let r = g.search(&frame, q(15.25), q(16.5)).unwrap().unwrap();
         assert_eq!(
             r.point,
             GridPoint {
-                kx: 13,
-                ky: 8,
+                ku: 13,
+                kv: 8,
                 ka: 2
             }
         );
         assert_eq!(r.theta, Angle::from_fraction(2, 9).unwrap());
-        assert!((r.x.to_num::<f64>() - 15.55).abs() < 1e-4);
-        assert!((r.y.to_num::<f64>() - 16.3).abs() < 1e-4);
-        assert!(r.r2.to_num::<f64>() > 0.99, "{}", r.r2);
+        // The reported centre: the grid point's offset rotated into the
+        // frame (the binary angle is at most 0.003 degrees off).
+        assert!((r.x.to_num::<f64>() - tx).abs() < 1e-4, "{}", r.x);
+        assert!((r.y.to_num::<f64>() - ty).abs() < 1e-4, "{}", r.y);
+        // The frame holds the model rounded to whole grey levels.
+        assert!(r.r2.to_num::<f64>() > 0.98, "{}", r.r2);
         assert!(r.lo < r.hi);
         assert_eq!(g.evaluations(), grid_work(&cfg));
         assert_eq!(g.score_at(r.point), Some(r.score));
         for ka in 0..9 {
-            for ky in 0..21 {
-                for kx in 0..21 {
-                    assert!(g.score_at(GridPoint { kx, ky, ka }).unwrap() >= r.score);
+            for kv in 0..21 {
+                for ku in 0..21 {
+                    assert!(g.score_at(GridPoint { ku, kv, ka }).unwrap() >= r.score);
                 }
             }
         }
         assert_eq!(
             g.score_at(GridPoint {
-                kx: 21,
-                ky: 0,
+                ku: 21,
+                kv: 0,
                 ka: 0
             }),
             None
@@ -1430,6 +1588,17 @@ mod tests {
             ..cfg
         })
         .is_err());
+        // The scan's table holds MAX_POSITIONS^2 partial sums.
+        assert!(Grid::<134>::new(GridConfig {
+            positions: MAX_POSITIONS as u16 + 1,
+            ..cfg
+        })
+        .is_err());
+        assert!(Grid::<134>::new(GridConfig {
+            positions: MAX_POSITIONS as u16,
+            ..cfg
+        })
+        .is_ok());
         let one = GridConfig {
             positions: 1,
             half_range: Coord::ZERO,

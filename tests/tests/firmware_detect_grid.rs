@@ -231,7 +231,7 @@ impl Window for View<'_> {
 
 /// The reference grid's score at every grid point, a transcription of
 /// `reference::grid::search` (same window, levels and model), indexed
-/// `(ka * n + ky) * n + kx`.
+/// `(ka * n + kv) * n + ku`.
 fn reference_scores(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Option<Vec<f64>> {
     let r = cfg.window;
     let (ci, cj) = (x0.round() as i64, y0.round() as i64);
@@ -257,10 +257,11 @@ fn reference_scores(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Opti
     let mut out = Vec::with_capacity(n * n * na);
     for ka in 0..na {
         let (s, c) = (ka as f64 * cfg.angle_step_deg).to_radians().sin_cos();
-        for ky in 0..n {
-            let y = y0 - cfg.half_range + ky as f64 * cfg.step;
-            for kx in 0..n {
-                let x = x0 - cfg.half_range + kx as f64 * cfg.step;
+        for kv in 0..n {
+            let ov = -cfg.half_range + kv as f64 * cfg.step;
+            for ku in 0..n {
+                let ou = -cfg.half_range + ku as f64 * cfg.step;
+                let (x, y) = (x0 + c * ou - s * ov, y0 + s * ou + c * ov);
                 let mut score = 0.0;
                 for &(px, py, o) in &win {
                     let (dx, dy) = (px - x, py - y);
@@ -281,9 +282,10 @@ fn reference_scores(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Opti
 ///
 /// - the line through the trial centre is rotated by `dtheta` (the binary
 ///   angle rounded down from `ka * 20` deg, plus the `sin_cos` table's
-///   `3e-7` on each of `c`, `s`, counted twice as angle and as norm) and
-///   shifted by the trial centre's rounding (`2^-17` px per axis): inside a
-///   pixel at distance `rho` from the centre the line moves by at most
+///   `3e-7` on each of `c`, `s`, counted twice as angle and as norm) about
+///   the candidate (the firmware places the lines at exact offsets along
+///   their own normals), plus `2^-16.5` px: inside a pixel at distance
+///   `rho` from the candidate the line moves by at most
 ///   `(rho + 0.71) dtheta + 2^-16.5`, so a coverage changes by at most
 ///   `sqrt(2)` times that (the longest chord of the unit square), plus the
 ///   arithmetic's 4 LSB of 2^-30; pixels whose square the line does not come
@@ -304,8 +306,9 @@ fn score_bound(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig, k: GridPoint
     let dtheta = (theta - fw_theta).abs() + 2.0 * 3e-7 * std::f64::consts::SQRT_2;
     let shift = 2f64.powf(-16.5);
     let (s, c) = theta.sin_cos();
-    let x = x0 - cfg.half_range + f64::from(k.kx) * cfg.step;
-    let y = y0 - cfg.half_range + f64::from(k.ky) * cfg.step;
+    let ou = -cfg.half_range + f64::from(k.ku) * cfg.step;
+    let ov = -cfg.half_range + f64::from(k.kv) * cfg.step;
+    let (x, y) = (x0 + c * ou - s * ov, y0 + s * ou + c * ov);
     // Levels from the window, as the reference.
     let mut win = Vec::new();
     for dj in -ri..=ri {
@@ -327,7 +330,9 @@ fn score_bound(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig, k: GridPoint
     let mut bound = 0.0;
     for &(px, py, o) in &win {
         let (dx, dy) = (px - x, py - y);
-        let rho = dx.hypot(dy);
+        // The firmware's lines sit at exact offsets along their own
+        // normals: the rotation error acts about the candidate.
+        let rho = (px - x0).hypot(py - y0);
         let moved = (rho + 0.71) * dtheta + shift;
         let dcov = |d: f64| {
             if d.abs() > 0.71 + moved {
@@ -425,10 +430,14 @@ fn grid_agrees_with_the_reference() {
             let scores = reference_scores(&view, x0, y0, &ref_cfg).expect("window");
             // The transcription reproduces the reference's minimum.
             let idx =
-                |p: GridPoint| (usize::from(p.ka) * n + usize::from(p.ky)) * n + usize::from(p.kx);
+                |p: GridPoint| (usize::from(p.ka) * n + usize::from(p.kv)) * n + usize::from(p.ku);
+            // The reference's winner back on the grid: its offset along the
+            // marker axes of its angle.
+            let (sw, cw) = want.theta.sin_cos();
+            let (wx, wy) = (want.x - x0, want.y - y0);
             let ref_point = GridPoint {
-                kx: ((want.x - x0 + 1.0) / 0.1).round() as u16,
-                ky: ((want.y - y0 + 1.0) / 0.1).round() as u16,
+                ku: ((cw * wx + sw * wy + 1.0) / 0.1).round() as u16,
+                kv: ((cw * wy - sw * wx + 1.0) / 0.1).round() as u16,
                 ka: (want.theta.to_degrees() / 20.0).round() as u16,
             };
             assert!((scores[idx(ref_point)] - want.score).abs() <= 1e-12 * want.score.max(1e-9));
@@ -438,9 +447,9 @@ fn grid_agrees_with_the_reference() {
             // Firmware scores at every grid point against the reference's.
             let mut diff: f64 = 0.0;
             for ka in 0..fw_cfg.angles {
-                for ky in 0..fw_cfg.positions {
-                    for kx in 0..fw_cfg.positions {
-                        let p = GridPoint { kx, ky, ka };
+                for kv in 0..fw_cfg.positions {
+                    for ku in 0..fw_cfg.positions {
+                        let p = GridPoint { ku, kv, ka };
                         let fw = grid.score_at(p).expect("loaded").to_num::<f64>() / scale;
                         diff = diff.max((fw - scores[idx(p)]).abs());
                     }

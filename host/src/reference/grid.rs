@@ -1,9 +1,10 @@
 //! Phase 1, grid: the seed paper's bounded exhaustive search, then a bounded
 //! exhaustive scale search.
 //!
-//! Around a candidate, every position on a sub-pixel grid (default 0.1 px over
-//! ±1 px: 21 x 21) and every orientation on a 20 degree grid over `[0, 180)`
-//! (9 angles) is scored against the pixels of a small disk that lies inside the
+//! Around a candidate, every orientation on a 20 degree grid over `[0, 180)`
+//! (9 angles) and every position on a sub-pixel grid aligned with that
+//! orientation's marker axes (default 0.1 px over ±1 px along `u = (cos,
+//! sin)` and along `v = (-sin, cos)`: 21 x 21) is scored against the pixels of a small disk that lies inside the
 //! sector disk of the smallest marker. There the marker is two crossing lines
 //! and looks the same at every scale, so scale need not be searched (paper §6).
 //! Contrast is fixed from the window: black and white levels are the means of
@@ -176,10 +177,12 @@ pub fn search(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Option<Gri
     for ka in 0..na {
         let theta = (ka as f64 * cfg.angle_step_deg).to_radians();
         let (s, c) = theta.sin_cos();
-        for ky in 0..n {
-            let y = y0 - cfg.half_range + ky as f64 * cfg.step;
-            for kx in 0..n {
-                let x = x0 - cfg.half_range + kx as f64 * cfg.step;
+        for kv in 0..n {
+            let ov = -cfg.half_range + kv as f64 * cfg.step;
+            for ku in 0..n {
+                // The grid is aligned with the marker axes at this angle.
+                let ou = -cfg.half_range + ku as f64 * cfg.step;
+                let (x, y) = (x0 + c * ou - s * ov, y0 + s * ou + c * ov);
                 let mut score = 0.0;
                 for &(px, py, o) in &win {
                     let m = lo + (hi - lo) * sector_white(px, py, x, y, c, s);
