@@ -256,6 +256,12 @@ struct RungFit {
     gain: i64,
 }
 
+/// The box columns a [`Wedge`] keeps, per box row: three disjoint spans
+/// `lo..hi` of columns counted from the box's first (`lo >= hi`: empty).
+struct WedgeRows {
+    rows: [[(u8, u8); 3]; MAX_SIDE],
+}
+
 /// Scores a rung: the box, the seed's rotation, and the pixel source.
 struct Scorer<'a, W: Window> {
     win: &'a W,
@@ -425,7 +431,8 @@ impl<W: Window> Scorer<'_, W> {
     /// [`Scorer::each_kept_run`] pixel by pixel (for the tests).
     #[cfg(test)]
     fn each_kept(&self, s: i64, wedge: Wedge, mut visit: impl FnMut(i32, i32)) {
-        self.each_kept_run(s, wedge, |i, j, len| {
+        let rows = self.wedge_rows(wedge);
+        self.each_kept_run(s, &rows, |i, j, len| {
             for k in 0..len.min(MAX_SIDE) {
                 // k < MAX_SIDE: cannot wrap.
                 visit(i.wrapping_add(k as i32), j);
@@ -433,26 +440,17 @@ impl<W: Window> Scorer<'_, W> {
         });
     }
 
-    /// Calls `visit(i, j, len)` for runs `i..i + len` of row `j` (`len <=
-    /// MAX_SIDE`) that together hold, once each, the box pixels of the rung
-    /// of largest semi-axis `s` (raw [`Length`]) that `wedge` keeps and a
-    /// square inside the rung's mask can occupy, row by row (in no fixed
-    /// order within a row).
+    /// The box columns `wedge` keeps, row by row ([`Cone::spans`] over
+    /// whole box rows): the same for every rung, as the wedge depends on the
+    /// seed's position and angle only.
     ///
     /// # Work bound
-    /// At most `MAX_SIDE^2` pixels, [`Cone::spans`] per row.
-    fn each_kept_run(&self, s: i64, wedge: Wedge, mut visit: impl FnMut(i32, i32, usize)) {
+    /// [`Cone::spans`] per box row (at most `MAX_SIDE`).
+    fn wedge_rows(&self, wedge: Wedge) -> WedgeRows {
         let (sn, cs) = self.sc;
         let (cx, cy) = (
             i64::from(self.seed.x.to_bits()),
             i64::from(self.seed.y.to_bits()),
-        );
-        // Only the box pixels a square inside the rung's mask can occupy:
-        // centres within ceil(1.3 s) + 1 px of the seed (every other pixel
-        // is no fit pixel, so skipping it changes no sum).
-        let ((c0, c1), (r0, r1)) = (
-            mask_range(cx, self.x0, s, self.side),
-            mask_range(cy, self.y0, s, self.side),
         );
         // Ranges: |dx|, |dy| < 2^8 px (the box is at most MAX_SIDE = 160
         // wide) = 2^24 raw, |sin|, |cos| <= 2^30 raw, so |du|, |dv| < 2^55.
@@ -463,23 +461,58 @@ impl<W: Window> Scorer<'_, W> {
             sn.wrapping_neg().wrapping_mul(1 << 16),
         );
         let mut cone = Cone::new(wedge, step_u, step_v);
-        // Columns 0..n from c0, n <= MAX_SIDE (c0 <= c1 <= side).
-        let n = c1.min(MAX_SIDE).saturating_sub(c0);
-        let i0 = self.x0.saturating_add(c0 as i32);
-        let dx0 = (i64::from(i0) << 16).saturating_sub(cx);
-        // Rows and columns r0..r1, c0..c1, both at most MAX_SIDE (constant
-        // bounds: the ranges are clamped to it).
-        for r in r0..r1.min(MAX_SIDE) {
+        let n = self.side.min(MAX_SIDE);
+        let dx0 = (i64::from(self.x0) << 16).saturating_sub(cx);
+        let mut out = WedgeRows {
+            rows: [[(0, 0); 3]; MAX_SIDE],
+        };
+        // Box rows 0..n, n <= MAX_SIDE (a constant bound).
+        for (r, row) in out.rows.iter_mut().enumerate().take(n) {
+            // r < MAX_SIDE: cannot wrap.
             let j = self.y0.saturating_add(r as i32);
             let dy = (i64::from(j) << 16).saturating_sub(cy);
             // Rotated offsets of the row's first column, 46 fraction bits.
             let du = cs.wrapping_mul(dx0).wrapping_add(sn.wrapping_mul(dy));
             let dv = cs.wrapping_mul(dy).wrapping_sub(sn.wrapping_mul(dx0));
-            for (lo, hi) in cone.spans(du, dv, n) {
-                // lo < n <= MAX_SIDE: i0 + lo cannot wrap.
-                let hi = hi.min(MAX_SIDE);
+            for (cell, (lo, hi)) in row.iter_mut().zip(cone.spans(du, dv, n)) {
+                // Both at most n <= MAX_SIDE = 160: fit u8.
+                let hi = hi.min(n);
+                *cell = (lo.min(hi) as u8, hi as u8);
+            }
+        }
+        out
+    }
+
+    /// Calls `visit(i, j, len)` for runs `i..i + len` of row `j` (`len <=
+    /// MAX_SIDE`) that together hold, once each, the box pixels of the rung
+    /// of largest semi-axis `s` (raw [`Length`]) that the wedge of `rows`
+    /// keeps and a square inside the rung's mask can occupy, row by row (in
+    /// no fixed order within a row).
+    ///
+    /// # Work bound
+    /// At most `MAX_SIDE^2` pixels, three clips per row.
+    fn each_kept_run(&self, s: i64, rows: &WedgeRows, mut visit: impl FnMut(i32, i32, usize)) {
+        let (cx, cy) = (
+            i64::from(self.seed.x.to_bits()),
+            i64::from(self.seed.y.to_bits()),
+        );
+        // Only the box pixels a square inside the rung's mask can occupy:
+        // centres within ceil(1.3 s) + 1 px of the seed (every other pixel
+        // is no fit pixel, so skipping it changes no sum): the wedge's
+        // columns of each row clipped to c0..c1.
+        let ((c0, c1), (r0, r1)) = (
+            mask_range(cx, self.x0, s, self.side),
+            mask_range(cy, self.y0, s, self.side),
+        );
+        // Rows r0..r1, at most MAX_SIDE (a constant bound).
+        for (r, row) in rows.rows.iter().enumerate().take(r1).skip(r0) {
+            // r < MAX_SIDE: cannot wrap.
+            let j = self.y0.saturating_add(r as i32);
+            for &(lo, hi) in row {
+                let (lo, hi) = (usize::from(lo).max(c0), usize::from(hi).min(c1));
                 if lo < hi {
-                    visit(i0.wrapping_add(lo as i32), j, hi.wrapping_sub(lo));
+                    // lo < hi <= MAX_SIDE: x0 + lo cannot wrap.
+                    visit(self.x0.wrapping_add(lo as i32), j, hi.wrapping_sub(lo));
                 }
             }
         }
@@ -535,7 +568,7 @@ impl<W: Window> Scorer<'_, W> {
     ///
     /// # Work bound
     /// One model evaluation over the box.
-    fn score(&mut self, sx: i64, sy: i64, wedge: Wedge) -> Option<RungFit> {
+    fn score(&mut self, sx: i64, sy: i64, rows: &WedgeRows) -> Option<RungFit> {
         let side = u32::try_from(self.side).unwrap_or(0);
         self.work.model_evals = self.work.model_evals.saturating_add(1);
         self.work.pixel_visits = self
@@ -553,11 +586,16 @@ impl<W: Window> Scorer<'_, W> {
         // Ranges (the sums below cannot wrap): per pixel w <= 2^30, o <= 255,
         // and at most 2^15 pixels: sw < 2^45, sww < 2^75, swo < 2^53,
         // so < 2^23, soo < 2^31. Wrapping integer sums: the order in which
-        // `each_kept` visits the pixels changes none of them.
+        // `each_kept` visits the pixels changes none of them. The fit pixels
+        // clear of every edge (w = 0 or 1) go into counts and sample sums
+        // (`n_c`, `so_c` of all of them, `n_w`, `so_w` of the white ones);
+        // their terms follow exactly below (w = 2^30: w^2 = 2^60, w o = 2^30
+        // o).
         let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) =
             (0i64, 0i64, 0i64, 0i128, 0i64, 0i64);
+        let (mut n_c, mut so_c, mut n_w, mut so_w) = (0i64, 0i64, 0i64, 0i64);
         let win = self.win;
-        self.each_kept_run(sx.max(sy), wedge, |i0, j, len| {
+        self.each_kept_run(sx.max(sy), rows, |i0, j, len| {
             // Along the run the pixel centres step exactly and the fast
             // paths classify them, as `white_inside_raw` does first; the
             // other pixels take it.
@@ -569,27 +607,48 @@ impl<W: Window> Scorer<'_, W> {
                 let class = row
                     .as_mut()
                     .map_or(Fast::Edge, |rc| f.fast_class(rc.next_centre(), i, j));
-                let (w, inside) = match class {
-                    Fast::Far => continue,
-                    Fast::Clear { white, inside } => (if white { ONE_Q30 } else { 0 }, inside),
-                    Fast::Edge => f.white_inside_raw(i, j),
-                };
-                if !inside {
-                    continue;
+                match class {
+                    Fast::Far => {}
+                    Fast::Clear { white, inside } => {
+                        if !inside {
+                            continue;
+                        }
+                        let Some(o) = samples.get(i) else {
+                            continue;
+                        };
+                        let (o, white) = (i64::from(o), i64::from(white));
+                        n_c = n_c.wrapping_add(1);
+                        so_c = so_c.wrapping_add(o);
+                        n_w = n_w.wrapping_add(white);
+                        so_w = so_w.wrapping_add(o.wrapping_mul(white));
+                        soo = soo.wrapping_add(o.wrapping_mul(o));
+                    }
+                    Fast::Edge => {
+                        let (w, inside) = f.white_inside_raw(i, j);
+                        if !inside {
+                            continue;
+                        }
+                        let Some(o) = samples.get(i) else {
+                            continue;
+                        };
+                        let o = i64::from(o);
+                        n = n.wrapping_add(1);
+                        sw = sw.wrapping_add(w);
+                        so = so.wrapping_add(o);
+                        // w <= 2^30: w^2 <= 2^60 in i64, summed in i128.
+                        sww = sww.wrapping_add(i128::from(w.wrapping_mul(w)));
+                        swo = swo.wrapping_add(w.wrapping_mul(o));
+                        soo = soo.wrapping_add(o.wrapping_mul(o));
+                    }
                 }
-                let Some(o) = samples.get(i) else {
-                    continue;
-                };
-                let o = i64::from(o);
-                n = n.wrapping_add(1);
-                sw = sw.wrapping_add(w);
-                so = so.wrapping_add(o);
-                // w <= 2^30: w^2 <= 2^60 in i64, summed in i128.
-                sww = sww.wrapping_add(i128::from(w.wrapping_mul(w)));
-                swo = swo.wrapping_add(w.wrapping_mul(o));
-                soo = soo.wrapping_add(o.wrapping_mul(o));
             }
         });
+        // The clear pixels' terms (n_w < 2^15: below 2^45, 2^75, 2^53).
+        let n = n.wrapping_add(n_c);
+        let sw = sw.wrapping_add(n_w.wrapping_shl(30));
+        let so = so.wrapping_add(so_c);
+        let sww = sww.wrapping_add(i128::from(n_w).wrapping_shl(60));
+        let swo = swo.wrapping_add(so_w.wrapping_shl(30));
         let (n, sw, so, swo, soo) = (
             i128::from(n),
             i128::from(sw),
@@ -647,8 +706,9 @@ impl<W: Window> Scorer<'_, W> {
     /// rung fitted.
     fn axis(&mut self, l: &Ladder, wedge: Wedge) -> Option<i64> {
         let mut best: Option<(i64, i64)> = None;
+        let rows = self.wedge_rows(wedge);
         let better = |s: &mut Self, best: &mut Option<(i64, i64)>, d: i64| {
-            if let Some(fit) = s.score(d >> 1, d >> 1, wedge) {
+            if let Some(fit) = s.score(d >> 1, d >> 1, &rows) {
                 if best.is_none_or(|(b, _)| fit.mse < b) {
                     *best = Some((fit.mse, d));
                 }
@@ -701,7 +761,8 @@ pub fn search_scale<W: Window>(
     };
     let sx = s.axis(&l, Wedge::U);
     let sy = s.axis(&l, Wedge::V);
-    let fit = s.score(sx.unwrap_or(l.d0 >> 1), sy.unwrap_or(l.d0 >> 1), Wedge::All);
+    let all = s.wedge_rows(Wedge::All);
+    let fit = s.score(sx.unwrap_or(l.d0 >> 1), sy.unwrap_or(l.d0 >> 1), &all);
     let (Some(sx), Some(sy), Some(fit)) = (sx, sy, fit) else {
         return Err(Error::NoFit);
     };
