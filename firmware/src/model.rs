@@ -339,6 +339,16 @@ pub struct Params {
 pub const MIN_CURVE_WIDTH_Q30: i64 = 1 << 20;
 
 /// A contrast curve prepared for evaluation: raw values and `1 / (xw - xb)`.
+///
+/// Ranges (the wrapping operations of the methods rest on them): `xb`, `xw`
+/// (raw [`Cover`]) and `yb` (raw [`Level`]) come from `i32` bits, so the
+/// width `w = xw - xb` lies in `[2^20, 2^32)` ([`MIN_CURVE_WIDTH_Q30`]) and
+/// `|dy| < 2^32`; `inv_w = round(2^60 / w) <= 2^40`. An offset `0 < x < w`
+/// on the linear part has `x inv_w <= (w - 1) (2^60 / w + 1/2) < 2^60 +
+/// 2^31`, so its position `s = (x inv_w + 2^29) >> 30` lies in `[0, 2^30 +
+/// 2]`, and `|dy s| + 2^29 < 2^32 (2^30 + 3) < 2^63`: every product and
+/// bias below fits `i64`, where [`mul_shr`] takes its `i64` branch with the
+/// same bits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Curve {
     xb: i64,
@@ -347,6 +357,9 @@ pub struct Curve {
     dy: i64,
     /// `1 / (xw - xb)`, 30 fraction bits.
     inv_w: i64,
+    /// The linear part's slope `dy / (xw - xb)`, raw [`Level`] per unit of
+    /// coverage: `mul_shr(dy, inv_w, 30)`.
+    dyw: i64,
 }
 
 /// Shift from a [`Cover`] ratio (30 fraction bits) to [`Level`] (22).
@@ -367,13 +380,34 @@ impl Curve {
             return Err(Error::BadConfig);
         }
         let (yb, yw) = (i64::from(c.yb.to_bits()), i64::from(c.yw.to_bits()));
+        let dy = yw.saturating_sub(yb);
+        let inv_w = sat64(div_round(1i128 << 60, i128::from(w)));
         Ok(Curve {
             xb,
             xw,
             yb,
-            dy: yw.saturating_sub(yb),
-            inv_w: sat64(div_round(1i128 << 60, i128::from(w))),
+            dy,
+            inv_w,
+            dyw: mul_shr(dy, inv_w, 30),
         })
+    }
+
+    /// `x inv_w` for an offset `0 < x < w` from `xb` on the linear part,
+    /// 60 fraction bits (below `2^60 + 2^31`, see [`Curve`]).
+    fn offset_q60(&self, x: i64) -> i64 {
+        x.wrapping_mul(self.inv_w)
+    }
+
+    /// The position `s` of a linear-part offset from its [`Curve::offset_q60`]
+    /// `p` (`0 <= p < 2^61`): `(p + 2^29) >> 30`, in `[0, 2^30 + 2]`.
+    fn pos_of(p: i64) -> i64 {
+        p.wrapping_add(1 << 29) >> 30
+    }
+
+    /// `C(s) - yb = mul_shr(dy, s, 30)` for a position `s` in `[0, 2^30 + 2]`
+    /// (below `2^33` in magnitude; see [`Curve`]).
+    fn rise(&self, s: i64) -> i64 {
+        self.dy.wrapping_mul(s).wrapping_add(1 << 29) >> 30
     }
 
     /// `(s, state)`: the position `s = (m - xb) / (xw - xb)` of coverage `m`
@@ -385,7 +419,9 @@ impl Curve {
         } else if m >= self.xw {
             (ONE_Q30, 1)
         } else {
-            (mul_shr(m.saturating_sub(self.xb), self.inv_w, 30), 0)
+            // xb < m < xw (both from i32 bits): 0 < m - xb < w, no wrap; the
+            // i64 form of `mul_shr(m - xb, inv_w, 30)` (see [`Curve`]).
+            (Self::pos_of(self.offset_q60(m.wrapping_sub(self.xb))), 0)
         }
     }
 
@@ -395,7 +431,63 @@ impl Curve {
     /// Two compares, two multiplications.
     pub fn apply_raw(&self, m: i64) -> i64 {
         let (s, _) = self.locate(m);
-        self.yb.saturating_add(mul_shr(self.dy, s, 30))
+        // |yb| < 2^31 and |rise| < 2^33: the sum cannot wrap (the same bits
+        // as the saturating one).
+        self.yb.wrapping_add(self.rise(s))
+    }
+
+    /// The secants `C(m + h_k) - C(m - h_k)`, `h_k = dm_k >> 1`, each `0`
+    /// where `h_k = 0`, raw [`Level`]: bit for bit the differences of
+    /// [`Curve::apply_raw`] at the two ends (`m +- h_k` saturating).
+    ///
+    /// With `m` on the linear part and `|h| < min(m - xb, xw - m)`, both
+    /// ends lie on it: their offsets share the product `(m - xb) inv_w`
+    /// (exact integer arithmetic: `(m +- h - xb) inv_w = (m - xb) inv_w +-
+    /// h inv_w`, every term below `2^61`), and `yb` cancels (`|C - yb| <
+    /// 2^33`: no sum saturates). With `m` on a saturated side and `|h|` at
+    /// most its distance from the kink, both ends lie on that side: `0`.
+    /// Any other secant takes the two [`Curve::apply_raw`].
+    ///
+    /// # Work bound
+    /// One multiplication, then per `k` (at most `N_POSE`) two compares and
+    /// three multiplications, or two [`Curve::apply_raw`].
+    pub fn secants(&self, m: i64, dm: &[i64; N_POSE]) -> [i64; N_POSE] {
+        let mut out = [0i64; N_POSE];
+        // `room`: how far m lies from the nearest kink, on its own side.
+        let (linear, room) = if m <= self.xb {
+            (false, self.xb.saturating_sub(m))
+        } else if m >= self.xw {
+            (false, m.saturating_sub(self.xw))
+        } else {
+            // xb < m < xw (i32 bits): no difference below can wrap.
+            (true, m.wrapping_sub(self.xb).min(self.xw.wrapping_sub(m)))
+        };
+        let room = room.unsigned_abs();
+        // The centre's offset (used only where m lies on the linear part:
+        // then 0 < m - xb < w).
+        let pm = self.offset_q60(m.wrapping_sub(self.xb));
+        for (cell, d) in out.iter_mut().zip(dm) {
+            let h = *d >> 1;
+            if h == 0 {
+                continue;
+            }
+            let ah = h.unsigned_abs();
+            *cell = if linear && ah < room {
+                // xb < m - |h| and m + |h| < xw: |h| < w / 2 (no wrap
+                // below), and both offsets lie in (0, w).
+                let ph = self.offset_q60(h);
+                let t_hi = self.rise(Self::pos_of(pm.wrapping_add(ph)));
+                let t_lo = self.rise(Self::pos_of(pm.wrapping_sub(ph)));
+                t_hi.wrapping_sub(t_lo)
+            } else if !linear && ah <= room {
+                // Both ends on m's saturated side: C(m + h) = C(m - h).
+                0
+            } else {
+                self.apply_raw(m.saturating_add(h))
+                    .saturating_sub(self.apply_raw(m.saturating_sub(h)))
+            };
+        }
+        out
     }
 
     /// `C'(m)`: grey levels per unit of coverage (raw [`Level`], 22 fraction
@@ -405,7 +497,7 @@ impl Curve {
     /// Constant: two compares and a multiplication.
     pub fn slope_at(&self, m: i64) -> i64 {
         match self.locate(m).1 {
-            0 => mul_shr(self.dy, self.inv_w, 30),
+            0 => self.dyw,
             _ => 0,
         }
     }
@@ -446,14 +538,15 @@ impl Curve {
     /// At most six multiplications.
     pub fn value_and_gradient(&self, m: i64) -> (i64, [i64; 4]) {
         let (s, state) = self.locate(m);
-        let value = self.yb.saturating_add(mul_shr(self.dy, s, 30));
+        // As in `apply_raw`: cannot wrap.
+        let value = self.yb.wrapping_add(self.rise(s));
         let level = 1i64 << 22;
         let g = match state {
             -1 => [0, level, 0, 0],
             1 => [0, 0, 0, level],
             _ => {
                 // dC/dxb = dy (s - 1) / w, dC/dxw = -dy s / w; times 2^-8.
-                let dyw = mul_shr(self.dy, self.inv_w, 30);
+                let dyw = self.dyw;
                 [
                     mul_shr(dyw, s.saturating_sub(ONE_Q30), 30 + COVER_TO_LEVEL),
                     ONE_Q30.saturating_sub(s) >> COVER_TO_LEVEL,
@@ -2084,6 +2177,82 @@ mod tests {
             );
         }
         assert!(Curve::new(&Contrast { xw: c.xb, ..c }).is_err());
+    }
+
+    #[test]
+    fn secants_are_the_differences_of_the_curve() {
+        // Curves from the narrowest to the widest, levels of both signs;
+        // coverages around and beyond both kinks, steps of every size.
+        let curves = [
+            (0.1, 12.75, 0.9, 242.25),
+            (0.0, 0.0, 1.0, 255.0),
+            (0.45, -300.0, 0.45 + 1.0 / 1024.0, 400.0),
+            (-1.5, 500.0, 1.9, -500.0),
+        ];
+        let mut n = 0;
+        for &(xb, yb, xw, yw) in &curves {
+            let k = Curve::new(&Contrast {
+                xb: Cover::from_num(xb),
+                yb: Level::from_num(yb),
+                xw: Cover::from_num(xw),
+                yw: Level::from_num(yw),
+            })
+            .unwrap();
+            // The curve's formula with saturating operations throughout.
+            let apply = |m: i64| {
+                let s = if m <= k.xb {
+                    0
+                } else if m >= k.xw {
+                    ONE_Q30
+                } else {
+                    mul_shr(m.saturating_sub(k.xb), k.inv_w, 30)
+                };
+                k.yb.saturating_add(mul_shr(k.dy, s, 30))
+            };
+            assert_eq!(k.dyw, mul_shr(k.dy, k.inv_w, 30));
+            let mut seed: u64 = 0x2545_f491_4f6c_dd1d;
+            let mut next = || {
+                seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+                seed >> 11
+            };
+            for _ in 0..4000 {
+                let m = match next() % 4 {
+                    0 => k.xb + (next() % 64) as i64 - 32,
+                    1 => k.xw + (next() % 64) as i64 - 32,
+                    _ => (next() % (3 << 30)) as i64 - (1 << 30),
+                };
+                let dm: [i64; N_POSE] = core::array::from_fn(|_| {
+                    let mag = (next() >> (next() % 52)) as i64;
+                    match next() % 6 {
+                        0 => 0,
+                        1 => i64::MAX - (mag & 3),
+                        2 => i64::MIN + (mag & 3),
+                        3 => -mag,
+                        _ => mag,
+                    }
+                });
+                let got = k.secants(m, &dm);
+                for (g, d) in got.iter().zip(dm) {
+                    let h = d >> 1;
+                    let want = if h == 0 {
+                        0
+                    } else {
+                        apply(m.saturating_add(h)).saturating_sub(apply(m.saturating_sub(h)))
+                    };
+                    assert_eq!(*g, want, "{m} {h} {k:?}");
+                    n += 1;
+                }
+            }
+            for _ in 0..4000 {
+                let m = (next() % (3 << 30)) as i64 - (1 << 30);
+                assert_eq!(k.apply_raw(m), apply(m));
+                assert_eq!(k.value_and_gradient(m).0, apply(m));
+            }
+            for m in [k.xb, k.xb + 1, k.xw - 1, k.xw, i64::MIN, i64::MAX] {
+                assert_eq!(k.apply_raw(m), apply(m));
+            }
+        }
+        assert!(n > 50_000);
     }
 
     #[test]

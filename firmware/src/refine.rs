@@ -912,7 +912,9 @@ fn accumulate(
     dm: [i64; N_POSE],
     o: i64,
 ) {
-    if dm == [0; N_POSE] {
+    // All zero (an OR of the entries: no call to a byte comparison).
+    let zero = |v: &[i64; N_POSE]| v.iter().fold(0, |acc, x| acc | x) == 0;
+    if zero(&dm) {
         if let Some((c0, k)) = curve.saturated(m0) {
             // A pixel clear of every edge where the curve saturates: its
             // row is one grey level at yb or yw, so it adds
@@ -933,22 +935,34 @@ fn accumulate(
     }
     let (c0, gc) = curve.value_and_gradient(m0);
     let r = c0.saturating_sub(o << 22);
-    let mut row = [0i64; N];
     // The contrast curve's secant over the coverage change of one unit
     // of the parameter: C(m + dm/2) - C(m - dm/2). It equals C'(m) dm on
     // the linear part and smooths the kinks where the curve saturates.
-    for (cell, d) in row.iter_mut().take(N_POSE).zip(dm) {
-        let h = d >> 1;
-        if h == 0 {
-            // C(m) - C(m) = 0: the pixel lies clear of every edge.
-            continue;
+    let sec = curve.secants(m0, &dm);
+    if zero(&sec) && r.unsigned_abs() < 1 << 31 {
+        if let Some((_, k)) = curve.saturated(m0) {
+            // Where the curve saturates and no secant reaches its linear
+            // part, the row is one grey level at yb or yw (`gc`) and zero
+            // elsewhere: of the products `small.add` forms, only that
+            // cell's square (2^30) and its product with the residual are
+            // not (0 + 2^13) >> 14 = 0, so these two sums are the same bits.
+            let level = 1i64 << 22;
+            let sq = prod_acc_small(level, level);
+            let gr = prod_acc_small(level, r);
+            if k == 1 {
+                small.a[N_POSE + 1][N_POSE + 1] = small.a[N_POSE + 1][N_POSE + 1].wrapping_add(sq);
+                small.g[N_POSE + 1] = small.g[N_POSE + 1].wrapping_add(gr);
+            } else {
+                small.a[N_POSE + 3][N_POSE + 3] = small.a[N_POSE + 3][N_POSE + 3].wrapping_add(sq);
+                small.g[N_POSE + 3] = small.g[N_POSE + 3].wrapping_add(gr);
+            }
+            nrm.tally(m0, o, r);
+            return;
         }
-        *cell = curve
-            .apply_raw(m0.saturating_add(h))
-            .saturating_sub(curve.apply_raw(m0.saturating_sub(h)));
     }
-    for (cell, g) in row.iter_mut().skip(N_POSE).zip(gc) {
-        *cell = g;
+    let mut row = [0i64; N];
+    for (cell, g) in row.iter_mut().zip(sec.iter().chain(gc.iter())) {
+        *cell = *g;
     }
     // With every entry and the residual below 2^31 in magnitude (always,
     // for a contrast within the box constraints: levels below 2^30, curve
