@@ -1178,6 +1178,7 @@ fn quot(n: i64, d: i64) -> i64 {
 /// # Work bound
 /// At most two `i64` divisions (one unless the line cuts a corner) and 25
 /// multiplications, no loop.
+#[inline(always)]
 fn edge_share(ab: P2, ab_t: P2, delta: i64, kappa: i64) -> EdgeShare {
     let (mut a, mut b) = ab;
     let (mut at, mut bt) = ab_t;
@@ -1325,6 +1326,7 @@ impl MarkerFrame {
     ///
     /// # Work bound
     /// For a circle two Taylor series (15 multiply-adds); one [`edge_share`].
+    #[inline(always)]
     fn single_edge(&self, q: P2, r2: i64) -> Option<SingleEdge> {
         if !self.edge_ok {
             return None;
