@@ -2000,7 +2000,8 @@ const CLIP_H: [i64; 257] = [
 ];
 
 /// A table of [`CLIP_G`]'s layout at `a` (30 fraction bits), interpolated;
-/// 0 beyond `a = 8`.
+/// 0 beyond `a = 8`. The entries lie in `[0, 2^29]` (both tables; checked
+/// by the tests), so the result does too.
 fn table(t: &[i64; 257], a: i64) -> i64 {
     if a <= 0 {
         return t.first().copied().unwrap_or(0);
@@ -2010,7 +2011,11 @@ fn table(t: &[i64; 257], a: i64) -> i64 {
     let (Some(lo), Some(hi)) = (t.get(k), t.get(k.saturating_add(1))) else {
         return 0;
     };
-    lo.saturating_add(mul_shr(hi.saturating_sub(*lo), f, 25))
+    // |hi - lo| <= 2^29 and 0 <= f < 2^25: the product and its bias stay
+    // below 2^55 (`mul_shr`'s i64 branch, the same bits), and the rounded
+    // step, at most |hi - lo|, keeps the sum between lo and hi: no wrap.
+    let d = hi.wrapping_sub(*lo);
+    lo.wrapping_add(d.wrapping_mul(f).wrapping_add(1 << 24) >> 25)
 }
 
 /// Steps of the bisection for the noise `sigma`, over `(0, 2]` in input
@@ -2049,11 +2054,17 @@ fn noise_var(nrm: &Normal, c: &Contrast) -> Option<i64> {
         // 1 / sigma with 30 fraction bits; a = distance * inv >> 30.
         let inv = sat64(div_round(1i128 << 60, i128::from(sigma)));
         let a = |dist: i64| mul_shr(dist, inv, 30);
-        let g = |dist: i64| i128::from(table(&CLIP_G, a(dist)));
-        let h = |dist: i64| i128::from(table(&CLIP_H, a(dist)));
-        let mut bracket = i128::from(nrm.n_black)
-            .saturating_mul(g(xb))
-            .saturating_add(i128::from(nrm.n_white).saturating_mul(g(ONE_Q30.saturating_sub(xw))));
+        let g = |dist: i64| table(&CLIP_G, a(dist));
+        let h = |dist: i64| table(&CLIP_H, a(dist));
+        // Ranges (the sum is exact in i64, the same value as a saturating
+        // i128 sum): both tables hold values in [0, 2^29], and `table`
+        // interpolates between two of them, so each g, h lies in [0, 2^29]
+        // and each bin's term e in [0, 2^30]; the counts are below 2^32
+        // (n_black, n_white) and 2^16 (bins): the sum stays below 2 2^61 +
+        // EDGE_BINS 2^46 < 2^63, and no wrapping operation below can wrap.
+        let mut bracket = i64::from(nrm.n_black)
+            .wrapping_mul(g(xb))
+            .wrapping_add(i64::from(nrm.n_white).wrapping_mul(g(ONE_Q30.saturating_sub(xw))));
         for (k, cnt) in nrm.hist.iter().enumerate() {
             if *cnt == 0 {
                 continue;
@@ -2064,15 +2075,15 @@ fn noise_var(nrm: &Normal, c: &Contrast) -> Option<i64> {
             } else if m >= xw {
                 g(m.saturating_sub(xw))
             } else {
-                i128::from(ONE_Q30)
-                    .saturating_sub(h(m.saturating_sub(xb)))
-                    .saturating_sub(h(xw.saturating_sub(m)))
+                ONE_Q30
+                    .wrapping_sub(h(m.saturating_sub(xb)))
+                    .wrapping_sub(h(xw.saturating_sub(m)))
             };
-            bracket = bracket.saturating_add(i128::from(*cnt).saturating_mul(e));
+            bracket = bracket.wrapping_add(i64::from(*cnt).wrapping_mul(e));
         }
         let so = i128::from(mul_shr(slope, sigma, 30));
         shr_round(
-            shr_round(so.saturating_mul(so), 22).saturating_mul(bracket),
+            shr_round(so.saturating_mul(so), 22).saturating_mul(i128::from(bracket)),
             30,
         )
     };
@@ -2510,6 +2521,9 @@ mod tests {
 
     #[test]
     fn clip_tables_start_at_one_half() {
+        for t in [&CLIP_G, &CLIP_H] {
+            assert!(t.iter().all(|v| (0..=1 << 29).contains(v)));
+        }
         assert_eq!(table(&CLIP_G, 0), 1 << 29);
         assert_eq!(table(&CLIP_H, 0), 1 << 29);
         assert_eq!(table(&CLIP_G, 9 << 30), 0);
