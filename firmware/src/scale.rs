@@ -8,10 +8,13 @@
 //! the pixels of a wedge of half-angle 25 degrees around the marker `u` axis
 //! (where the ring edge lies at `sx`) and around the `v` axis (`sy`), so
 //! that a foreshortened marker starts near its shape. Each search is coarse
-//! to fine: rungs `ratio^3` apart over the whole range, then the rungs
-//! `ratio^-2, ratio^-1, ratio, ratio^2` around the best coarse rung; the rung
-//! with the least mean squared residual wins (the first of equals). A last
-//! evaluation on the whole mask gives the start's contrast, `l2` and `r2`.
+//! to fine: rungs `ratio^3` apart over the whole range, scored on the
+//! checkerboard half of the wedge's pixels (`i + j` even: the same
+//! discrimination between rungs 6 % apart for half the work), then the best
+//! coarse rung again and the rungs `ratio^-2, ratio^-1, ratio, ratio^2`
+//! around it on every pixel; the rung with the least mean squared residual
+//! wins (the first of equals). A last evaluation on the whole mask gives the
+//! start's contrast, `l2` and `r2`.
 //!
 //! # Arithmetic
 //! Rung diameters are [`Length`]s, each the previous times the ratio
@@ -25,10 +28,10 @@
 //! # Work bound
 //! Every rung visits the same box of pixels, fixed by the configuration
 //! (centred on the seed, half side `ceil(1.3 s_top) + 1`, `s_top` half the
-//! largest diameter the ladder can reach): exactly [`scale_work`] model
-//! evaluations, whatever the pixels hold; a visit computes the white share
-//! (fast or exact path, [`crate::model`]) unless the rung's wedge leaves the
-//! pixel out.
+//! largest diameter the ladder can reach), the coarse rungs its checkerboard
+//! half: exactly [`scale_work`] model evaluations, whatever the pixels hold;
+//! a visit computes the white share (fast or exact path, [`crate::model`])
+//! unless the rung's wedge leaves the pixel out.
 
 use crate::capture::{RowReader, Window};
 use crate::error::Error;
@@ -167,23 +170,42 @@ impl Ladder {
         u32::try_from(self.half.saturating_mul(2).saturating_add(1)).unwrap_or(0)
     }
 
-    /// Model evaluations of one search: `2 (rungs + 4) + 1`.
+    /// Model evaluations of one search: `2 (rungs + 5) + 1` (per wedge the
+    /// coarse rungs, the best of them again and 4 fine ones; then the whole
+    /// mask).
     ///
     /// # Work bound
     /// Constant.
     pub fn evaluations(&self) -> u32 {
         u32::try_from(
             self.rungs
-                .saturating_add(4)
+                .saturating_add(5)
                 .saturating_mul(2)
                 .saturating_add(1),
         )
         .unwrap_or(u32::MAX)
     }
+
+    /// Pixel visits of one search: the box (`side^2`) for each full
+    /// evaluation, its checkerboard half (`ceil(side^2 / 2)`, the most a box
+    /// can hold of either parity) for each of the `2 rungs` coarse ones.
+    ///
+    /// # Work bound
+    /// Constant.
+    pub fn pixel_visits(&self) -> u32 {
+        let side = self.box_side();
+        let full = side.saturating_mul(side);
+        let half = full.div_ceil(2);
+        let coarse = u32::try_from(self.rungs.saturating_mul(2)).unwrap_or(u32::MAX);
+        let rest = self.evaluations().saturating_sub(coarse);
+        coarse
+            .saturating_mul(half)
+            .saturating_add(rest.saturating_mul(full))
+    }
 }
 
 /// The exact work of [`search_scale`]: [`Ladder::evaluations`] model
-/// evaluations over `box_side^2` pixels each.
+/// evaluations, [`Ladder::pixel_visits`] pixel visits.
 ///
 /// # Errors
 /// As [`Ladder::new`].
@@ -192,11 +214,9 @@ impl Ladder {
 /// As [`Ladder::new`].
 pub fn scale_work(cfg: &ScaleConfig) -> Result<WorkCount, Error> {
     let l = Ladder::new(cfg)?;
-    let side = l.box_side();
-    let evals = l.evaluations();
     Ok(WorkCount {
-        model_evals: evals,
-        pixel_visits: evals.saturating_mul(side.saturating_mul(side)),
+        model_evals: l.evaluations(),
+        pixel_visits: l.pixel_visits(),
     })
 }
 
@@ -562,19 +582,22 @@ impl<W: Window> Scorer<'_, W> {
         }
     }
 
-    /// Fit rung `(sx, sy)` (raw [`Length`]) over `wedge`; `None` when fewer
-    /// than [`MIN_RUNG_PIXELS`] pixels, no variance of the model or no
-    /// positive gain.
+    /// Fit rung `(sx, sy)` (raw [`Length`]) over the wedge of `rows`, on
+    /// its pixels with `i + j` even where `half`; `None` when fewer than
+    /// [`MIN_RUNG_PIXELS`] pixels, no variance of the model or no positive
+    /// gain.
     ///
     /// # Work bound
-    /// One model evaluation over the box.
-    fn score(&mut self, sx: i64, sy: i64, rows: &WedgeRows) -> Option<RungFit> {
+    /// One model evaluation over the box (its checkerboard half where
+    /// `half`).
+    fn score(&mut self, sx: i64, sy: i64, rows: &WedgeRows, half: bool) -> Option<RungFit> {
         let side = u32::try_from(self.side).unwrap_or(0);
+        let full = side.saturating_mul(side);
         self.work.model_evals = self.work.model_evals.saturating_add(1);
-        self.work.pixel_visits = self
-            .work
-            .pixel_visits
-            .saturating_add(side.saturating_mul(side));
+        self.work.pixel_visits =
+            self.work
+                .pixel_visits
+                .saturating_add(if half { full.div_ceil(2) } else { full });
         let pose = Pose {
             x: self.seed.x,
             y: self.seed.y,
@@ -604,9 +627,12 @@ impl<W: Window> Scorer<'_, W> {
             for k in 0..len.min(MAX_SIDE) {
                 // k < MAX_SIDE: cannot wrap.
                 let i = i0.wrapping_add(k as i32);
-                let class = row
-                    .as_mut()
-                    .map_or(Fast::Edge, |rc| f.fast_class(rc.next_centre(), i, j));
+                // Every centre is stepped; the other parity is skipped.
+                let q = row.as_mut().map(|rc| rc.next_centre());
+                if half && (i ^ j) & 1 != 0 {
+                    continue;
+                }
+                let class = q.map_or(Fast::Edge, |q| f.fast_class(q, i, j));
                 match class {
                     Fast::Far => {}
                     Fast::Clear { white, inside } => {
@@ -700,15 +726,16 @@ impl<W: Window> Scorer<'_, W> {
         })
     }
 
-    /// The best semi-axis on one wedge: coarse ladder, then fine around the
-    /// best coarse rung (the smallest rung when none fits, so that the work
-    /// is the same). Raw [`Length`] of the half diameter, `None` when no
-    /// rung fitted.
+    /// The best semi-axis on one wedge: the coarse ladder on half the
+    /// pixels, then its best rung again (the smallest rung when none fits,
+    /// so that the work is the same) and the fine rungs around it on all of
+    /// them. Raw [`Length`] of the half diameter, `None` when no rung of the
+    /// second stage fitted.
     fn axis(&mut self, l: &Ladder, wedge: Wedge) -> Option<i64> {
         let mut best: Option<(i64, i64)> = None;
         let rows = self.wedge_rows(wedge);
-        let better = |s: &mut Self, best: &mut Option<(i64, i64)>, d: i64| {
-            if let Some(fit) = s.score(d >> 1, d >> 1, &rows) {
+        let better = |s: &mut Self, best: &mut Option<(i64, i64)>, d: i64, half: bool| {
+            if let Some(fit) = s.score(d >> 1, d >> 1, &rows, half) {
                 if best.is_none_or(|(b, _)| fit.mse < b) {
                     *best = Some((fit.mse, d));
                 }
@@ -716,12 +743,15 @@ impl<W: Window> Scorer<'_, W> {
         };
         let mut d = l.d0;
         for _ in (0..MAX_RUNGS).take(l.rungs) {
-            better(self, &mut best, d);
+            better(self, &mut best, d, true);
             d = times(d, l.coarse);
         }
         let dc = best.map_or(l.d0, |(_, d)| d);
+        // Half-pixel and full-pixel scores do not compare: start again.
+        let mut best = None;
+        better(self, &mut best, dc, false);
         for r in l.fine {
-            better(self, &mut best, times(dc, r));
+            better(self, &mut best, times(dc, r), false);
         }
         best.map(|(_, d)| d >> 1)
     }
@@ -762,7 +792,12 @@ pub fn search_scale<W: Window>(
     let sx = s.axis(&l, Wedge::U);
     let sy = s.axis(&l, Wedge::V);
     let all = s.wedge_rows(Wedge::All);
-    let fit = s.score(sx.unwrap_or(l.d0 >> 1), sy.unwrap_or(l.d0 >> 1), &all);
+    let fit = s.score(
+        sx.unwrap_or(l.d0 >> 1),
+        sy.unwrap_or(l.d0 >> 1),
+        &all,
+        false,
+    );
     let (Some(sx), Some(sy), Some(fit)) = (sx, sy, fit) else {
         return Err(Error::NoFit);
     };
@@ -809,10 +844,15 @@ mod tests {
         let l = Ladder::new(&cfg).unwrap();
         // The reference: ceil(ln(52.8 / 21.6) / (3 ln 1.02)) + 1 = 17.
         assert_eq!(l.rungs(), 17);
-        assert_eq!(l.evaluations(), 43);
+        assert_eq!(l.evaluations(), 45);
         let w = scale_work(&cfg).unwrap();
-        assert_eq!(w.model_evals, 43);
-        assert_eq!(w.pixel_visits, 43 * l.box_side() * l.box_side());
+        assert_eq!(w.model_evals, 45);
+        // 34 coarse rungs on half the box, 11 evaluations on all of it.
+        let side = l.box_side();
+        assert_eq!(
+            w.pixel_visits,
+            34 * (side * side).div_ceil(2) + 11 * side * side
+        );
         assert!(Ladder::new(&ScaleConfig {
             ratio: LengthRatio::ONE,
             ..cfg

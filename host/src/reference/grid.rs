@@ -13,7 +13,8 @@
 //!
 //! The scale search then scores the full model (ring and quiet zone included)
 //! on a geometric ladder of diameters with the grid's position and angle, with
-//! the contrast fitted by linear least squares per rung. The seed paper left
+//! the contrast fitted by linear least squares per rung (the coarse rungs on
+//! half the pixels). The seed paper left
 //! scale to the gradient step and lost a third of its trials to 20 % scale
 //! errors; an exhaustive ladder at 2 % spacing puts the start inside the
 //! gradient method's basin.
@@ -224,6 +225,15 @@ enum Wedge {
     All,
 }
 
+/// Which pixels of a wedge a scale rung is scored on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Density {
+    /// Those with `i + j` even (a checkerboard half): the coarse ladder.
+    Half,
+    /// All of them.
+    Full,
+}
+
 /// Half-angle of the scoring wedges, degrees. At 25 degrees the ring edge in a
 /// wedge of a marker foreshortened to `sy = 0.6 sx` stays within 12 % of `sx`.
 const WEDGE_DEG: f64 = 25.0;
@@ -232,13 +242,16 @@ const WEDGE_DEG: f64 = 25.0;
 /// angle, searched twice: on the pixels of a wedge around the marker `u` axis
 /// (which fixes `sx`) and around the `v` axis (which fixes `sy`), so that a
 /// foreshortened marker (`sx != sy`) starts near its true shape. Each search is
-/// coarse to fine: rungs `scale_ratio^3` apart over the whole range, then rungs
-/// `scale_ratio` apart around the best coarse rung; the rung with the least
-/// mean squared residual, contrast fitted by least squares, wins.
+/// coarse to fine: rungs `scale_ratio^3` apart over the whole range, scored on
+/// the checkerboard half of the wedge's pixels (`i + j` even), then the best
+/// coarse rung again and the rungs `scale_ratio^-2, ^-1, ^1, ^2` around it on
+/// every pixel; the rung with the least mean squared residual, contrast fitted
+/// by least squares, wins.
 ///
 /// # Work bound
-/// `2 (ceil(ln(1.1 d_max / 0.9 d_min) / (3 ln(scale_ratio))) + 1 + 4) + 1`
-/// model evaluations, each over at most the mask's pixels.
+/// `2 (R + 5) + 1` model evaluations, `R = ceil(ln(1.1 d_max / 0.9 d_min) /
+/// (3 ln(scale_ratio))) + 1` of them per wedge over half the pixels, the rest
+/// over at most the mask's pixels.
 pub fn search_scale(
     img: &ImageView,
     g: &GridResult,
@@ -251,24 +264,32 @@ pub fn search_scale(
     let rungs = ((d1 / d0).ln() / coarse.ln()).ceil() as i32 + 1;
     let axis = |wedge: Wedge| -> Option<f64> {
         // (mean squared residual, diameter) of the best rung so far.
-        let better =
-            |best: Option<(f64, f64)>, d: f64| match score_rung(img, g, 0.5 * d, 0.5 * d, wedge) {
-                Some((mse, _)) if best.is_none_or(|(b, _)| mse < b) => Some((mse, d)),
-                _ => best,
-            };
+        let better = |best: Option<(f64, f64)>, d: f64, density: Density| match score_rung(
+            img,
+            g,
+            0.5 * d,
+            0.5 * d,
+            wedge,
+            density,
+        ) {
+            Some((mse, _)) if best.is_none_or(|(b, _)| mse < b) => Some((mse, d)),
+            _ => best,
+        };
         let mut best = None;
         for k in 0..rungs {
-            best = better(best, d0 * coarse.powi(k));
+            best = better(best, d0 * coarse.powi(k), Density::Half);
         }
         let (_, dc) = best?;
+        // The coarse winner again on every pixel, then the fine rungs.
+        best = better(None, dc, Density::Full);
         for k in [-2, -1, 1, 2] {
-            best = better(best, dc * cfg.scale_ratio.powi(k));
+            best = better(best, dc * cfg.scale_ratio.powi(k), Density::Full);
         }
         best.map(|(_, d)| 0.5 * d)
     };
     let sx = axis(Wedge::U)?;
     let sy = axis(Wedge::V)?;
-    let (_, mut s) = score_rung(img, g, sx, sy, Wedge::All)?;
+    let (_, mut s) = score_rung(img, g, sx, sy, Wedge::All, Density::Full)?;
     if s.params.contrast.yw - s.params.contrast.yb < 1e-3 {
         return None;
     }
@@ -285,6 +306,7 @@ fn score_rung(
     sx: f64,
     sy: f64,
     wedge: Wedge,
+    density: Density,
 ) -> Option<(f64, Start)> {
     let pose = Pose {
         x: g.x,
@@ -307,7 +329,7 @@ fn score_rung(
                 Wedge::V => du <= tan_w * dv,
                 Wedge::All => true,
             };
-            if !keep {
+            if !keep || (density == Density::Half && (i + j) % 2 != 0) {
                 continue;
             }
             let c = f.coverage(i as f64, j as f64);
