@@ -8,13 +8,13 @@
 //! the pixels of a wedge of half-angle 25 degrees around the marker `u` axis
 //! (where the ring edge lies at `sx`) and around the `v` axis (`sy`), so
 //! that a foreshortened marker starts near its shape. Each search is coarse
-//! to fine: rungs `ratio^3` apart over the whole range, scored on the
-//! checkerboard half of the wedge's pixels (`i + j` even: the same
-//! discrimination between rungs 6 % apart for half the work), then the best
-//! coarse rung again and the rungs `ratio^-2, ratio^-1, ratio, ratio^2`
-//! around it on every pixel; the rung with the least mean squared residual
-//! wins (the first of equals). A last evaluation on the whole mask gives the
-//! start's contrast, `l2` and `r2`.
+//! to fine: rungs `ratio^3` apart over the whole range, then the rungs
+//! `ratio^-2, ratio^-1, ratio, ratio^2` around the best coarse rung; the rung
+//! with the least mean squared residual wins (the first of equals). Every
+//! rung is scored on the checkerboard half of the wedge's pixels (`i + j`
+//! even): the Monte Carlo and the robustness scenes give the same errors as
+//! with every pixel, for half the work. A last evaluation on the whole mask,
+//! every pixel, gives the start's contrast, `l2` and `r2`.
 //!
 //! # Arithmetic
 //! Rung diameters are [`Length`]s, each the previous times the ratio
@@ -28,8 +28,8 @@
 //! # Work bound
 //! Every rung visits the same box of pixels, fixed by the configuration
 //! (centred on the seed, half side `ceil(1.3 s_top) + 1`, `s_top` half the
-//! largest diameter the ladder can reach), the coarse rungs its checkerboard
-//! half: exactly [`scale_work`] model evaluations, whatever the pixels hold;
+//! largest diameter the ladder can reach), the rungs its checkerboard half:
+//! exactly [`scale_work`] model evaluations, whatever the pixels hold;
 //! a visit computes the white share (fast or exact path, [`crate::model`])
 //! unless the rung's wedge leaves the pixel out.
 
@@ -170,37 +170,32 @@ impl Ladder {
         u32::try_from(self.half.saturating_mul(2).saturating_add(1)).unwrap_or(0)
     }
 
-    /// Model evaluations of one search: `2 (rungs + 5) + 1` (per wedge the
-    /// coarse rungs, the best of them again and 4 fine ones; then the whole
-    /// mask).
+    /// Model evaluations of one search: `2 (rungs + 4) + 1` (per wedge the
+    /// coarse rungs and 4 fine ones; then the whole mask).
     ///
     /// # Work bound
     /// Constant.
     pub fn evaluations(&self) -> u32 {
         u32::try_from(
             self.rungs
-                .saturating_add(5)
+                .saturating_add(4)
                 .saturating_mul(2)
                 .saturating_add(1),
         )
         .unwrap_or(u32::MAX)
     }
 
-    /// Pixel visits of one search: the box (`side^2`) for each full
-    /// evaluation, its checkerboard half (`ceil(side^2 / 2)`, the most a box
-    /// can hold of either parity) for each of the `2 rungs` coarse ones.
+    /// Pixel visits of one search: the box's checkerboard half
+    /// (`ceil(side^2 / 2)`, the most a box can hold of either parity) for
+    /// each rung, the box (`side^2`) for the last evaluation.
     ///
     /// # Work bound
     /// Constant.
     pub fn pixel_visits(&self) -> u32 {
         let side = self.box_side();
         let full = side.saturating_mul(side);
-        let half = full.div_ceil(2);
-        let coarse = u32::try_from(self.rungs.saturating_mul(2)).unwrap_or(u32::MAX);
-        let rest = self.evaluations().saturating_sub(coarse);
-        coarse
-            .saturating_mul(half)
-            .saturating_add(rest.saturating_mul(full))
+        let rungs = self.evaluations().saturating_sub(1);
+        rungs.saturating_mul(full.div_ceil(2)).saturating_add(full)
     }
 }
 
@@ -726,11 +721,10 @@ impl<W: Window> Scorer<'_, W> {
         })
     }
 
-    /// The best semi-axis on one wedge: the coarse ladder on half the
-    /// pixels, then its best rung again (the smallest rung when none fits,
-    /// so that the work is the same) and the fine rungs around it on all of
-    /// them. Raw [`Length`] of the half diameter, `None` when no rung of the
-    /// second stage fitted.
+    /// The best semi-axis on one wedge, on its checkerboard half of the
+    /// pixels: coarse ladder, then fine around the best coarse rung (the
+    /// smallest rung when none fits, so that the work is the same). Raw
+    /// [`Length`] of the half diameter, `None` when no rung fitted.
     fn axis(&mut self, l: &Ladder, wedge: Wedge) -> Option<i64> {
         let mut best: Option<(i64, i64)> = None;
         let rows = self.wedge_rows(wedge);
@@ -747,11 +741,8 @@ impl<W: Window> Scorer<'_, W> {
             d = times(d, l.coarse);
         }
         let dc = best.map_or(l.d0, |(_, d)| d);
-        // Half-pixel and full-pixel scores do not compare: start again.
-        let mut best = None;
-        better(self, &mut best, dc, false);
         for r in l.fine {
-            better(self, &mut best, times(dc, r), false);
+            better(self, &mut best, times(dc, r), true);
         }
         best.map(|(_, d)| d >> 1)
     }
@@ -844,15 +835,12 @@ mod tests {
         let l = Ladder::new(&cfg).unwrap();
         // The reference: ceil(ln(52.8 / 21.6) / (3 ln 1.02)) + 1 = 17.
         assert_eq!(l.rungs(), 17);
-        assert_eq!(l.evaluations(), 45);
+        assert_eq!(l.evaluations(), 43);
         let w = scale_work(&cfg).unwrap();
-        assert_eq!(w.model_evals, 45);
-        // 34 coarse rungs on half the box, 11 evaluations on all of it.
+        assert_eq!(w.model_evals, 43);
+        // 42 rungs on half the box, the start's fit on all of it.
         let side = l.box_side();
-        assert_eq!(
-            w.pixel_visits,
-            34 * (side * side).div_ceil(2) + 11 * side * side
-        );
+        assert_eq!(w.pixel_visits, 42 * (side * side).div_ceil(2) + side * side);
         assert!(Ladder::new(&ScaleConfig {
             ratio: LengthRatio::ONE,
             ..cfg

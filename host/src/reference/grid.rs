@@ -13,8 +13,8 @@
 //!
 //! The scale search then scores the full model (ring and quiet zone included)
 //! on a geometric ladder of diameters with the grid's position and angle, with
-//! the contrast fitted by linear least squares per rung (the coarse rungs on
-//! half the pixels). The seed paper left
+//! the contrast fitted by linear least squares per rung (on half the
+//! pixels). The seed paper left
 //! scale to the gradient step and lost a third of its trials to 20 % scale
 //! errors; an exhaustive ladder at 2 % spacing puts the start inside the
 //! gradient method's basin.
@@ -228,7 +228,7 @@ enum Wedge {
 /// Which pixels of a wedge a scale rung is scored on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Density {
-    /// Those with `i + j` even (a checkerboard half): the coarse ladder.
+    /// Those with `i + j` even (a checkerboard half): the ladder's rungs.
     Half,
     /// All of them.
     Full,
@@ -242,16 +242,16 @@ const WEDGE_DEG: f64 = 25.0;
 /// angle, searched twice: on the pixels of a wedge around the marker `u` axis
 /// (which fixes `sx`) and around the `v` axis (which fixes `sy`), so that a
 /// foreshortened marker (`sx != sy`) starts near its true shape. Each search is
-/// coarse to fine: rungs `scale_ratio^3` apart over the whole range, scored on
-/// the checkerboard half of the wedge's pixels (`i + j` even), then the best
-/// coarse rung again and the rungs `scale_ratio^-2, ^-1, ^1, ^2` around it on
-/// every pixel; the rung with the least mean squared residual, contrast fitted
-/// by least squares, wins.
+/// coarse to fine: rungs `scale_ratio^3` apart over the whole range, then rungs
+/// `scale_ratio` apart around the best coarse rung; the rung with the least
+/// mean squared residual, contrast fitted by least squares, wins. The rungs are
+/// scored on the checkerboard half of the wedge's pixels (`i + j` even), the
+/// start's last fit on every pixel of the mask.
 ///
 /// # Work bound
-/// `2 (R + 5) + 1` model evaluations, `R = ceil(ln(1.1 d_max / 0.9 d_min) /
-/// (3 ln(scale_ratio))) + 1` of them per wedge over half the pixels, the rest
-/// over at most the mask's pixels.
+/// `2 (ceil(ln(1.1 d_max / 0.9 d_min) / (3 ln(scale_ratio))) + 1 + 4) + 1`
+/// model evaluations, each over at most the mask's pixels (the rungs over
+/// half of them).
 pub fn search_scale(
     img: &ImageView,
     g: &GridResult,
@@ -280,10 +280,8 @@ pub fn search_scale(
             best = better(best, d0 * coarse.powi(k), Density::Half);
         }
         let (_, dc) = best?;
-        // The coarse winner again on every pixel, then the fine rungs.
-        best = better(None, dc, Density::Full);
         for k in [-2, -1, 1, 2] {
-            best = better(best, dc * cfg.scale_ratio.powi(k), Density::Full);
+            best = better(best, dc * cfg.scale_ratio.powi(k), Density::Half);
         }
         best.map(|(_, d)| 0.5 * d)
     };
