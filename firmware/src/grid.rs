@@ -152,7 +152,8 @@ pub struct GridConfig {
     /// Positions are searched over `±half_range` pixels around the candidate
     /// (0 when `positions` is 1).
     pub half_range: Coord,
-    /// Positions per axis, at least 1 (the paper's 0.1 px over ±1 px: 21).
+    /// Positions per axis, 1 to [`MAX_POSITIONS`] (the paper's 0.1 px over
+    /// ±1 px: 21).
     pub positions: u16,
     /// Orientations over 180 degrees, at least 1 (the paper's 20 deg: 9).
     pub angles: u16,

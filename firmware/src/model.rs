@@ -347,7 +347,7 @@ pub const MIN_CURVE_WIDTH_Q30: i64 = 1 << 20;
 /// on the linear part has `x inv_w <= (w - 1) (2^60 / w + 1/2) < 2^60 +
 /// 2^31`, so its position `s = (x inv_w + 2^29) >> 30` lies in `[0, 2^30 +
 /// 2]`, and `|dy s| + 2^29 < 2^32 (2^30 + 3) < 2^63`: every product and
-/// bias below fits `i64`, where [`mul_shr`] takes its `i64` branch with the
+/// bias below fits `i64`, where `mul_shr` takes its `i64` branch with the
 /// same bits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Curve {
