@@ -1044,10 +1044,42 @@ fn jacobian_pass<W: Window>(
         let class = px.q.map_or(Fast::Edge, |q| base.fast_class(q, i, j));
         let in_old = old.is_some_and(|o| o.has(px.k));
         let in_span = span.holds(px.r, px.c);
+        if let Fast::Clear { white, inside } = class {
+            // A pixel clear of every edge (most of them): the general arm
+            // below, step for step, without its zero derivatives.
+            let inside = inside && in_span;
+            if !inside && !in_old {
+                return;
+            }
+            if inside {
+                nrm.total = nrm.total.saturating_add(1);
+            }
+            let Some(o) = samples.get(i) else { return };
+            let o = i64::from(o);
+            let m0 = if white { ONE_Q30 } else { 0 };
+            if in_old {
+                if lv_old.ok {
+                    lv_old.add(white, o);
+                } else {
+                    let r = curve.apply_raw(m0).saturating_sub(o << 22);
+                    ss_old = ss_old.saturating_add(sq_level(r));
+                }
+            }
+            if !inside {
+                return;
+            }
+            set.put(px.k, true);
+            if lv.ok {
+                lv.add(white, o);
+            } else {
+                accumulate(&mut nrm, &mut small, &curve, m0, [0; N_POSE], o);
+            }
+            return;
+        }
+        // The other pixels: outside the mask, or on an edge.
         let (m0, inside, dm) = match class {
-            Fast::Far if !in_old => return,
-            Fast::Far => (ONE_Q30, false, [0; N_POSE]),
-            Fast::Clear { white, inside } => (if white { ONE_Q30 } else { 0 }, inside, [0; N_POSE]),
+            Fast::Far | Fast::Clear { .. } if !in_old => return,
+            Fast::Far | Fast::Clear { .. } => (ONE_Q30, false, [0; N_POSE]),
             Fast::Edge if in_span || in_old => base.white_grad_raw(i, j),
             Fast::Edge => return,
         };
@@ -1061,22 +1093,14 @@ fn jacobian_pass<W: Window>(
         let Some(o) = samples.get(i) else { return };
         let o = i64::from(o);
         if in_old {
-            match class {
-                Fast::Clear { white, .. } if lv_old.ok => lv_old.add(white, o),
-                _ => {
-                    let r = curve.apply_raw(m0).saturating_sub(o << 22);
-                    ss_old = ss_old.saturating_add(sq_level(r));
-                }
-            }
+            let r = curve.apply_raw(m0).saturating_sub(o << 22);
+            ss_old = ss_old.saturating_add(sq_level(r));
         }
         if !inside {
             return;
         }
         set.put(px.k, true);
-        match class {
-            Fast::Clear { white, .. } if lv.ok => lv.add(white, o),
-            _ => accumulate(&mut nrm, &mut small, &curve, m0, dm, o),
-        }
+        accumulate(&mut nrm, &mut small, &curve, m0, dm, o);
     });
     lv.fold_into(&mut nrm);
     small.fold_into(&mut nrm);
