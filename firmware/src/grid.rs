@@ -550,6 +550,19 @@ fn model_sq_flip(v: i64, flip: bool, p: &BandPixel, span: i64) -> i64 {
     sq_round(r.wrapping_add(l))
 }
 
+/// The run `lo..hi` of `band` (sorted by `own`) that the line at `cut` cuts,
+/// `cut <= own < cut + width`, walked from the run of the line's last
+/// position (`cut` does not decrease between calls: a few steps each).
+///
+/// # Work bound
+/// Two partition walks, at most `band.len()` steps each.
+fn cut_run(band: &[BandPixel], (lo, hi): (usize, usize), cut: i64, width: i64) -> (usize, usize) {
+    let lo = walk(band, lo, |p| p.own < cut);
+    // |cut| < 2^55, width < 2^47: no wrap.
+    let hi = walk(band, hi.max(lo), |p| p.own < cut.wrapping_add(width));
+    (lo, hi)
+}
+
 /// `xs[a..b]`, empty where that is out of range.
 #[inline(always)]
 fn run(xs: &[BandPixel], a: usize, b: usize) -> &[BandPixel] {
@@ -1087,13 +1100,10 @@ impl<const N: usize> Grid<N> {
 
             // Phase 1, per first-line position ku: the pixels it cuts, their
             // terms on either side of the second line, swept over kv.
-            let (mut c_lo, mut c_hi) = (0usize, 0usize);
+            let mut cut = (0usize, 0usize);
             for (ku, &c1) in at.iter().enumerate() {
-                c_lo = walk(&self.band_u, c_lo, |p| p.own < c1);
-                c_hi = walk(&self.band_u, c_hi.max(c_lo), |p| {
-                    p.own < c1.wrapping_add(width)
-                });
-                load_cuts(&mut cuts, &rot, &self.band_u, (c_lo, c_hi), c1, span)?;
+                cut = cut_run(&self.band_u, cut, c1, width);
+                load_cuts(&mut cuts, &rot, &self.band_u, cut, c1, span)?;
                 let mut sweep = Sweep::new(&cuts);
                 for (kv, &c2) in at.iter().enumerate() {
                     sweep.advance(c2);
@@ -1128,13 +1138,10 @@ impl<const N: usize> Grid<N> {
             }
             let mut u_lo = walk(&self.band_u, 0, |p| p.own < c0);
             let mut v_lo = walk(&self.band_v, 0, |p| p.own < c0);
-            let (mut c_lo, mut c_hi) = (0usize, 0usize);
+            let mut cut = (0usize, 0usize);
             for (kv, &c2) in at.iter().enumerate() {
-                c_lo = walk(&self.band_v, c_lo, |p| p.own < c2);
-                c_hi = walk(&self.band_v, c_hi.max(c_lo), |p| {
-                    p.own < c2.wrapping_add(width)
-                });
-                load_cuts(&mut cuts, &rot, &self.band_v, (c_lo, c_hi), c2, span)?;
+                cut = cut_run(&self.band_v, cut, c2, width);
+                load_cuts(&mut cuts, &rot, &self.band_v, cut, c2, span)?;
                 let mut sweep = Sweep::new(&cuts);
                 for (ku, &c1) in at.iter().enumerate() {
                     sweep.advance(c1);

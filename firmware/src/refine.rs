@@ -993,6 +993,29 @@ fn accumulate(
     nrm.tally(m0, o, r);
 }
 
+/// A Jacobian pass pixel's sample, counting it in `nrm.total` where it is a
+/// fit pixel (`inside`); `None` where it is neither a fit pixel nor in the
+/// old set, or has no sample.
+///
+/// # Work bound
+/// Constant.
+#[inline(always)]
+fn fit_sample<W: Window>(
+    nrm: &mut Normal,
+    inside: bool,
+    in_old: bool,
+    samples: &RowReader<'_, W>,
+    i: i32,
+) -> Option<i64> {
+    if !inside && !in_old {
+        return None;
+    }
+    if inside {
+        nrm.total = nrm.total.saturating_add(1);
+    }
+    samples.get(i).map(i64::from)
+}
+
 /// The Jacobian pass at `v`: the fit set (written to `set`), the normal
 /// equations, the cost and the pixel statistics; with `old`, in the same
 /// pixel loop, the cost at `v` over the pixels of `old` (what
@@ -1048,14 +1071,9 @@ fn jacobian_pass<W: Window>(
             // A pixel clear of every edge (most of them): the general arm
             // below, step for step, without its zero derivatives.
             let inside = inside && in_span;
-            if !inside && !in_old {
+            let Some(o) = fit_sample(&mut nrm, inside, in_old, samples, i) else {
                 return;
-            }
-            if inside {
-                nrm.total = nrm.total.saturating_add(1);
-            }
-            let Some(o) = samples.get(i) else { return };
-            let o = i64::from(o);
+            };
             let m0 = if white { ONE_Q30 } else { 0 };
             if in_old {
                 if lv_old.ok {
@@ -1084,14 +1102,9 @@ fn jacobian_pass<W: Window>(
             Fast::Edge => return,
         };
         let inside = inside && in_span;
-        if !inside && !in_old {
+        let Some(o) = fit_sample(&mut nrm, inside, in_old, samples, i) else {
             return;
-        }
-        if inside {
-            nrm.total = nrm.total.saturating_add(1);
-        }
-        let Some(o) = samples.get(i) else { return };
-        let o = i64::from(o);
+        };
         if in_old {
             let r = curve.apply_raw(m0).saturating_sub(o << 22);
             ss_old = ss_old.saturating_add(sq_level(r));
