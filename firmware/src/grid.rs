@@ -1075,7 +1075,8 @@ impl<const N: usize> Grid<N> {
         for (k, o) in (0..self.cfg.positions).zip(lines.iter_mut()) {
             *o = self.cfg.offset(k).wrapping_shl(30);
         }
-        // B(ku, kv) + X(ku, kv) of the module docs, row kv, column ku.
+        // The first line's terms per grid point (`sum D + sum X` of the
+        // module docs), row kv, column ku.
         let mut table = [0i64; MAX_POSITIONS * MAX_POSITIONS];
         // The pixels one line cuts at one position, sorted by the other
         // projection.
