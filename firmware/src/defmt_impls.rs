@@ -103,12 +103,13 @@ impl Format for Fit {
     fn format(&self, f: Formatter) {
         write!(
             f,
-            "Fit {{ params: {}, l2: {=u32} (U16.16), n_pixels: {=u32}, r2: {=i32} (Q2.30), visible: {=i32} (Q2.30), std: {} }}",
+            "Fit {{ params: {}, l2: {=u32} (U16.16), n_pixels: {=u32}, r2: {=i32} (Q2.30), visible: {=i32} (Q2.30), ring: {=i32} (Q2.30), std: {} }}",
             self.params,
             self.l2.to_bits(),
             self.n_pixels,
             self.r2.to_bits(),
             self.visible.to_bits(),
+            self.ring.to_bits(),
             self.std
         )
     }

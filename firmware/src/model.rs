@@ -1506,8 +1506,13 @@ pub(crate) enum Fast {
     /// So far out that the pixel is plain quiet zone, outside the mask.
     Far,
     /// Clear of every edge: white share exactly 0 or 1, zero derivatives;
-    /// `inside` when its square lies wholly inside the mask.
-    Clear { white: bool, inside: bool },
+    /// `inside` when its square lies wholly inside the mask; `ring` when
+    /// it lies outside the sector disk (in the black ring or the quiet zone).
+    Clear {
+        white: bool,
+        inside: bool,
+        ring: bool,
+    },
     /// An edge may cross it: the single-edge or exact path decides.
     Edge,
 }
@@ -1829,6 +1834,10 @@ impl MarkerFrame {
             Some(w) => Fast::Clear {
                 white: w == ONE_Q30,
                 inside: at.is_some_and(|(i, j)| self.inside_at(i, j, r2)),
+                // Of `white_fast`'s three cases, only the sectors' lies at
+                // `r2 <= t_sec_in` (the ring's and the quiet zone's at
+                // `r2 >= t_sec_out > t_sec_in`).
+                ring: r2 > self.t_sec_in,
             },
             None => Fast::Edge,
         }
@@ -2301,7 +2310,13 @@ mod tests {
                             far += 1;
                             assert_eq!((m, inside, dm), (ONE_Q30, false, [0; N_POSE]));
                         }
-                        Fast::Clear { white, inside: a } => {
+                        Fast::Clear {
+                            white,
+                            inside: a,
+                            ring,
+                        } => {
+                            let rho2 = norm2(q);
+                            assert_eq!(ring, rho2 > R2_SECTOR_Q30 << 30, "{i} {j}");
                             clear += 1;
                             let w = if white { ONE_Q30 } else { 0 };
                             assert_eq!((m, inside, dm), (w, a, [0; N_POSE]));
@@ -2310,7 +2325,8 @@ mod tests {
                                 f.fast_share(q),
                                 Fast::Clear {
                                     white,
-                                    inside: false
+                                    inside: false,
+                                    ring
                                 }
                             );
                         }

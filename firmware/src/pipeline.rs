@@ -82,6 +82,10 @@ pub struct AcceptConfig {
     pub min_screen_r2: Ratio,
     /// Smallest share of the mask inside the frame.
     pub min_visible: Ratio,
+    /// Smallest ring contrast on the sectors' scale ([`Fit::ring`]): a
+    /// marker shows about 1 (0.7 under a blur of 2 px on a 24 px marker), a
+    /// ring-less look-alike about 0.5 or less.
+    pub min_ring: Ratio,
     /// Largest distance (per axis) of the fitted centre from its candidate, px.
     pub max_shift: Length,
 }
@@ -95,6 +99,7 @@ impl Default for AcceptConfig {
             min_r2: Ratio::lit("0.5"),
             min_screen_r2: Ratio::lit("0.25"),
             min_visible: Ratio::lit("0.6"),
+            min_ring: Ratio::lit("0.6"),
             max_shift: Length::lit("3"),
         }
     }
@@ -438,6 +443,7 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         (contrast >= a.min_contrast
             && fit.r2 >= a.min_r2
             && fit.visible >= a.min_visible
+            && fit.ring >= a.min_ring
             && shift_ok)
             .then_some(fit)
     }

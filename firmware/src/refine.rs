@@ -370,6 +370,12 @@ pub struct Fit {
     pub r2: Ratio,
     /// Share of the mask pixels (at the fitted pose) that lie in the frame.
     pub visible: Ratio,
+    /// The ring's contrast on the sectors' scale: `(mean(quiet zone) -
+    /// mean(ring)) / (mean(white sectors) - mean(black sectors))` over the
+    /// fit pixels clear of every edge; about 1 on a marker, 0.5 or less on
+    /// a ring-less look-alike (a checkerboard or a sector disk); 0 when a
+    /// region has no such pixel.
+    pub ring: Ratio,
     /// One-sigma errors from the final normal matrix, when it is regular.
     pub std: Option<PoseStd>,
     /// Work done (equals [`refine_work`]).
@@ -702,6 +708,57 @@ struct Normal {
     sum_oo: i64,
     /// Fit pixels with `0 < m < 1` by `floor(m * EDGE_BINS)`.
     hist: [u16; EDGE_BINS],
+    /// The fit pixels clear of every edge, by region.
+    regions: Regions,
+}
+
+/// Counts and sample sums of the fit pixels clear of every edge in each of
+/// the marker's four flat regions: black and white sectors, black ring,
+/// white quiet zone (index `2 ring + white`). At most `MAX_SIDE^2 < 2^15`
+/// pixels of samples `<= 255`: the sums stay below `2^23`.
+#[derive(Debug, Clone, Copy, Default)]
+struct Regions {
+    n: [u32; 4],
+    so: [i64; 4],
+}
+
+impl Regions {
+    fn add(&mut self, ring: bool, white: bool, o: i64) {
+        let k = usize::from(ring) << 1 | usize::from(white);
+        if let (Some(n), Some(so)) = (self.n.get_mut(k), self.so.get_mut(k)) {
+            *n = n.saturating_add(1);
+            *so = so.saturating_add(o);
+        }
+    }
+
+    /// `(mean(quiet zone) - mean(ring)) / (mean(white sectors) - mean(black
+    /// sectors))`, raw [`Ratio`] (clamped to its range): how dark the ring
+    /// and how light the quiet zone are on the sectors' scale, about 1 on a
+    /// marker, about 0.5 or less on a ring-less look-alike. 0 when a region
+    /// has no pixel or the sectors show no positive contrast.
+    ///
+    /// # Work bound
+    /// Constant: one `i128` division.
+    fn ring_contrast(&self) -> i64 {
+        let [n_b, n_w, n_r, n_q] = self.n.map(i128::from);
+        let [so_b, so_w, so_r, so_q] = self.so.map(i128::from);
+        // Means as so / n: the ratio is (so_q n_r - so_r n_q) n_w n_b /
+        // ((so_w n_b - so_b n_w) n_q n_r); each product below 2^23 2^15 = 2^38,
+        // the numerator and denominator below 2^69, shifted by 30 below 2^99.
+        let num = so_q
+            .saturating_mul(n_r)
+            .saturating_sub(so_r.saturating_mul(n_q))
+            .saturating_mul(n_w.saturating_mul(n_b));
+        let den = so_w
+            .saturating_mul(n_b)
+            .saturating_sub(so_b.saturating_mul(n_w))
+            .saturating_mul(n_q.saturating_mul(n_r));
+        if den <= 0 || n_b == 0 || n_w == 0 || n_r == 0 || n_q == 0 {
+            return 0;
+        }
+        sat64(div_round(num.saturating_mul(1 << 30), den))
+            .clamp(i64::from(i32::MIN), i64::from(i32::MAX))
+    }
 }
 
 impl Normal {
@@ -735,6 +792,10 @@ impl Normal {
             sum_o: 0,
             sum_oo: 0,
             hist: [0; EDGE_BINS],
+            regions: Regions {
+                n: [0; 4],
+                so: [0; 4],
+            },
         }
     }
 }
@@ -1067,7 +1128,12 @@ fn jacobian_pass<W: Window>(
         let class = px.q.map_or(Fast::Edge, |q| base.fast_class(q, i, j));
         let in_old = old.is_some_and(|o| o.has(px.k));
         let in_span = span.holds(px.r, px.c);
-        if let Fast::Clear { white, inside } = class {
+        if let Fast::Clear {
+            white,
+            inside,
+            ring,
+        } = class
+        {
             // A pixel clear of every edge (most of them): the general arm
             // below, step for step, without its zero derivatives.
             let inside = inside && in_span;
@@ -1087,6 +1153,7 @@ fn jacobian_pass<W: Window>(
                 return;
             }
             set.put(px.k, true);
+            nrm.regions.add(ring, white, o);
             if lv.ok {
                 lv.add(white, o);
             } else {
@@ -1224,7 +1291,7 @@ fn set_pass<W: Window>(
         let class = px.q.map_or(Fast::Edge, |q| f.fast_class(q, i, j));
         let (m, inside) = match class {
             Fast::Far => (ONE_Q30, false),
-            Fast::Clear { white, inside } => (if white { ONE_Q30 } else { 0 }, inside),
+            Fast::Clear { white, inside, .. } => (if white { ONE_Q30 } else { 0 }, inside),
             Fast::Edge => f.white_inside_raw(i, j),
         };
         let inside = inside && in_span;
@@ -2307,6 +2374,7 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
         n_pixels: nrm.n,
         r2: Ratio::from_bits(bits32(sat64(r2))),
         visible: Ratio::from_bits(bits32(sat64(visible))),
+        ring: Ratio::from_bits(bits32(nrm.regions.ring_contrast())),
         std,
         work,
     })

@@ -10,7 +10,14 @@
 //! that a foreshortened marker starts near its shape. Each search is coarse
 //! to fine: rungs `ratio^3` apart over the whole range, then the rungs
 //! `ratio^-2, ratio^-1, ratio, ratio^2` around the best coarse rung; the rung
-//! with the least mean squared residual wins (the first of equals). Every
+//! whose model explains the largest share of its pixels' variance wins (the
+//! highest `r2 = 1 - SS / SST`, the first of equals). The share, not the
+//! mean squared residual: the grid's angle is up to 10 degrees off, and on
+//! a foreshortened marker the residual of the sector edges at the right
+//! rung can exceed that of a rung so large that its wedge holds mostly flat
+//! background (small residual, nothing explained), which the mean squared
+//! residual preferred (4 of 80 markers lost at `sy / sx` down to 0.5 in the
+//! robustness scenes, 0 with `r2`). Every
 //! rung is scored on the checkerboard half of the wedge's pixels (`i + j`
 //! even): the Monte Carlo and the robustness scenes give the same errors as
 //! with every pixel, for half the work. A last evaluation on the whole mask,
@@ -21,9 +28,9 @@
 //! ([`LengthRatio`], Q2.30), rounded to nearest. Per rung, over the fit
 //! pixels of its wedge (square inside the mask, sample present), `i128`
 //! sums of `w` ([`Cover`]), `w^2`, `o` (the sample), `w o`, `o^2`; the gain
-//! `S_wo / S_ww` is a [`Level`] per unit coverage, the mean squared residual
-//! `(S_oo - gain S_wo) / n^2` a [`crate::format::SumSq`] (`S_ab = n sum(ab) -
-//! sum(a) sum(b)`); no rounding before those two divisions.
+//! `S_wo / S_ww` is a [`Level`] per unit coverage, `n SS = (S_oo - gain
+//! S_wo) / n` and `r2 = 1 - n SS / S_oo` a [`Ratio`] (`S_ab = n sum(ab) -
+//! sum(a) sum(b)`); no rounding before those divisions.
 //!
 //! # Work bound
 //! Every rung visits the same box of pixels, fixed by the configuration
@@ -260,8 +267,6 @@ enum Wedge {
 /// One rung's least-squares fit.
 #[derive(Debug, Clone, Copy)]
 struct RungFit {
-    /// Mean squared residual, raw [`crate::format::SumSq`].
-    mse: i64,
     /// Sum of squared residuals, raw [`crate::format::SumSq`].
     ss: i64,
     /// `1 - SS / SST`, raw [`Ratio`].
@@ -630,7 +635,7 @@ impl<W: Window> Scorer<'_, W> {
                 let class = q.map_or(Fast::Edge, |q| f.fast_class(q, i, j));
                 match class {
                     Fast::Far => {}
-                    Fast::Clear { white, inside } => {
+                    Fast::Clear { white, inside, .. } => {
                         if !inside {
                             continue;
                         }
@@ -698,8 +703,6 @@ impl<W: Window> Scorer<'_, W> {
             .saturating_mul(1i128 << 52)
             .saturating_sub(gain.saturating_mul(s_wo))
             .max(0);
-        let n2 = n.saturating_mul(n);
-        let mse = div_round(nss, n2.saturating_mul(1i128 << 30));
         let ss = div_round(nss, n.saturating_mul(1i128 << 30));
         let r2 = if s_oo > 0 {
             i128::from(ONE_Q30).saturating_sub(div_round(nss, s_oo.saturating_mul(1i128 << 22)))
@@ -713,7 +716,6 @@ impl<W: Window> Scorer<'_, W> {
             n,
         );
         Some(RungFit {
-            mse: sat64(mse),
             ss: sat64(ss),
             r2: sat64(r2),
             off: sat64(off),
@@ -730,8 +732,8 @@ impl<W: Window> Scorer<'_, W> {
         let rows = self.wedge_rows(wedge);
         let better = |s: &mut Self, best: &mut Option<(i64, i64)>, d: i64, half: bool| {
             if let Some(fit) = s.score(d >> 1, d >> 1, &rows, half) {
-                if best.is_none_or(|(b, _)| fit.mse < b) {
-                    *best = Some((fit.mse, d));
+                if best.is_none_or(|(b, _)| fit.r2 > b) {
+                    *best = Some((fit.r2, d));
                 }
             }
         };

@@ -50,7 +50,8 @@ pub const VECTOR: &[u8] = include_bytes!("../vectors/marker96.raw");
 pub type SelftestPipeline = Pipeline<96, 136, 9, 8, 200>;
 
 /// Run the pipeline on [`VECTOR`] (diameters 24–48 px) and digest every
-/// reported marker's raw bits (pose, contrast, `l2`, `r2`, emission row).
+/// reported marker's raw bits (pose, contrast, `l2`, `r2`, ring contrast,
+/// emission row).
 /// Returns the digest and the number of markers.
 ///
 /// # Errors
@@ -86,6 +87,7 @@ pub fn pipeline_digest() -> Result<(u32, u32), Error> {
                 q.contrast.yw.to_bits() as u32,
                 f.l2.to_bits(),
                 f.r2.to_bits() as u32,
+                f.ring.to_bits() as u32,
                 u32::from(m.emitted_at_row),
             ] {
                 h = fnv(h, w);
@@ -97,7 +99,7 @@ pub fn pipeline_digest() -> Result<(u32, u32), Error> {
 }
 
 /// [`pipeline_digest`] as computed on x86-64 (pinned by a test).
-pub const PIPELINE_DIGEST: u32 = 0x4097_1fe3;
+pub const PIPELINE_DIGEST: u32 = 0x93cc_1f3f;
 
 #[cfg(test)]
 mod tests {

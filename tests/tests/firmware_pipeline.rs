@@ -364,3 +364,121 @@ fn a_reused_pipeline_gives_what_a_fresh_one_gives() {
     let again = estimate_frame_fixed(&a.image, 24.0, 48.0, 32).unwrap();
     assert_eq!(again.0.len(), fa.0.len());
 }
+
+/// The robustness scenes of foreshortened markers (`sy / sx` down to 0.5,
+/// with clutter and look-alikes) in which the scale ladder's former
+/// criterion, the least mean squared residual, lost 4 of 32 markers: the
+/// grid's angle is up to 10 degrees off, and on the `v` wedge of such a
+/// marker a rung so large that it sees mostly flat background scored
+/// better than the right one. With the highest `r2` both engines find
+/// every marker, with its shape, and nothing else.
+#[test]
+fn foreshortened_markers_are_found_with_their_shape() {
+    for seed in [0u64, 4, 5, 7] {
+        let s = render(&SceneConfig {
+            markers: 8,
+            clutter: 20,
+            lookalikes: 8,
+            aniso: 0.5,
+            sigma: 0.05,
+            seed,
+            ..SceneConfig::default()
+        });
+        let (fixed, stats) = estimate_frame_fixed(&s.image, 20.0, 56.0, 64).unwrap();
+        let float = estimate_frame(&s.image, &EstimatorConfig::for_diameters(20.0, 56.0));
+        for (engine, found) in [("fixed", &fixed), ("float", &float)] {
+            for t in &s.truth {
+                let (e, pos, rot, scale) = nearest(t, found)
+                    .unwrap_or_else(|| panic!("{engine} seed {seed}: {t:?} lost ({stats:?})"));
+                let (p, q) = (&e.params.pose, &t.pose);
+                assert!(
+                    pos < 0.05 && rot < 0.5 && scale < 0.005,
+                    "{engine} seed {seed}: {pos} {rot} {scale}"
+                );
+                assert!(
+                    (p.sy / p.sx - q.sy / q.sx).abs() < 0.01,
+                    "{engine} {p:?} {q:?}"
+                );
+            }
+            assert_eq!(
+                found.len(),
+                s.truth.len(),
+                "{engine} seed {seed}: false positive"
+            );
+        }
+    }
+}
+
+/// Ring-less look-alikes (2 x 2 checkerboards and sector disks) that the
+/// marker model fits with `r2` above the acceptance threshold are turned
+/// away by the ring test alone: their ring contrast on the sectors' scale
+/// stays below 0.6 while every marker's is near 1. The scene is the one in
+/// which such a fit (r2 0.515) was reported before the test existed.
+#[test]
+fn look_alikes_that_fit_well_fail_the_ring_test() {
+    use quadmark_firmware::capture::{RowRing, Window};
+    use quadmark_firmware::detect::Detector;
+    use quadmark_firmware::grid::Grid;
+    use quadmark_firmware::refine::refine;
+    use quadmark_firmware::scale::{search_scale, ScaleSeed};
+    use quadmark_host::gray::Gray8;
+    struct Frame<'a>(&'a Gray8);
+    impl Window for Frame<'_> {
+        fn sample(&self, x: i32, y: i32) -> Option<u8> {
+            self.0.get(i64::from(x), i64::from(y))
+        }
+    }
+    let s = render(&SceneConfig {
+        markers: 8,
+        clutter: 20,
+        lookalikes: 8,
+        aniso: 0.4,
+        sigma: 0.05,
+        seed: 3,
+        ..SceneConfig::default()
+    });
+    let cfg = PipelineConfig::new(640, 480, Length::from_num(20), Length::from_num(56), 64);
+    let mut det: Box<Detector<640, 9, 1000>> =
+        Box::new(Detector::new(640, 480, cfg.detect).unwrap());
+    let mut ring: Box<RowRing<640, 16>> = Box::new(RowRing::new(640).unwrap());
+    for row in s.image.data.chunks_exact(640) {
+        ring.push(row).unwrap();
+        det.push_row(&*ring).unwrap();
+    }
+    let mut grid: Box<Grid<700>> = Box::new(Grid::new(cfg.grid).unwrap());
+    let w = Frame(&s.image);
+    let (mut good_fits, mut markers) = (0, 0);
+    for c in det.candidates() {
+        let (x, y) = (c.x.to_num::<f64>(), c.y.to_num::<f64>());
+        let marker = s
+            .truth
+            .iter()
+            .any(|t| (t.pose.x - x).hypot(t.pose.y - y) < 3.0);
+        let Some(g) = grid.search(&w, c.x, c.y).unwrap() else {
+            continue;
+        };
+        let Ok(st) = search_scale(&w, &ScaleSeed::from(&g), &cfg.scale) else {
+            continue;
+        };
+        let Ok(f) = refine(&w, &st.params, &cfg.refine) else {
+            continue;
+        };
+        let ring = f.ring.to_num::<f64>();
+        if marker {
+            markers += 1;
+            assert!(ring > 0.9, "marker at ({x}, {y}): ring {ring}");
+        } else if f.r2 >= cfg.accept.min_r2 {
+            good_fits += 1;
+            assert!(
+                f.ring < cfg.accept.min_ring,
+                "look-alike at ({x}, {y}): ring {ring}"
+            );
+            assert!(ring < 0.55, "({x}, {y}): ring {ring}");
+        }
+    }
+    assert!(markers >= 8, "{markers}");
+    assert!(
+        good_fits >= 1,
+        "no look-alike fits well: the test tests nothing"
+    );
+}

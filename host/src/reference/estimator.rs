@@ -5,7 +5,7 @@
 use super::crlb::{self, PoseStd};
 use super::detect::{self, DetectConfig};
 use super::grid::{self, GridConfig};
-use super::model::Params;
+use super::model::{MarkerFrame, Params, R_MASK, R_RING, R_SECTOR};
 use super::refine::{self, RefineConfig};
 use crate::gray::Gray8;
 
@@ -55,6 +55,9 @@ pub struct AcceptConfig {
     pub min_r2: f64,
     /// Smallest share of the mask pixels (at the fitted pose) that lie in the frame.
     pub min_visible: f64,
+    /// Smallest ring contrast on the sectors' scale ([`ring_contrast`]): a
+    /// marker shows about 1, a ring-less look-alike about 0.5 or less.
+    pub min_ring: f64,
 }
 
 impl Default for AcceptConfig {
@@ -63,6 +66,7 @@ impl Default for AcceptConfig {
             min_contrast: 0.15,
             min_r2: 0.5,
             min_visible: 0.6,
+            min_ring: 0.6,
         }
     }
 }
@@ -156,7 +160,10 @@ pub fn estimate_at(
     let std = crlb::fit_std(&img, &fit.params);
     let accept = &cfg.accept;
     let contrast = fit.params.contrast.yw - fit.params.contrast.yb;
-    if contrast < accept.min_contrast || fit.r2 < accept.min_r2 || fit.visible < accept.min_visible
+    if contrast < accept.min_contrast
+        || fit.r2 < accept.min_r2
+        || fit.visible < accept.min_visible
+        || ring_contrast(&img, &fit.params) < accept.min_ring
     {
         return None;
     }
@@ -170,6 +177,45 @@ pub fn estimate_at(
         n_pixels: fit.n_pixels,
         r2: fit.r2,
     })
+}
+
+/// The ring's contrast on the sectors' scale, as the firmware's
+/// `refine::Fit::ring`: `(mean(quiet zone) - mean(ring)) / (mean(white
+/// sectors) - mean(black sectors))` over the fit pixels whose square lies
+/// clear of every edge (its centre at least the pixel's reach from the
+/// circles and, in the sector disk, from both axes). About 1 on a marker
+/// (0.7 under a blur of 2 px on a 24 px marker), 0.5 or less on a ring-less
+/// look-alike (a checkerboard, a sector disk); 0 when a region has no such
+/// pixel or the sectors show no positive contrast.
+pub fn ring_contrast(img: &refine::ImageView, params: &Params) -> f64 {
+    let f = MarkerFrame::new(&params.pose);
+    let h = f.reach();
+    // (sum, count) of: black sectors, white sectors, ring, quiet zone.
+    let mut acc = [(0.0f64, 0usize); 4];
+    for &(i, j, o) in &refine::fit_set(img, &params.pose).pixels {
+        let q = f.to_local(i as f64, j as f64);
+        let rho = q.norm2().sqrt();
+        let k = if rho >= R_RING + h && rho <= R_MASK - h {
+            3
+        } else if rho >= R_SECTOR + h && rho <= R_RING - h {
+            2
+        } else if rho <= R_SECTOR - h && q.x.abs() >= h && q.y.abs() >= h {
+            usize::from(q.x * q.y > 0.0)
+        } else {
+            continue;
+        };
+        acc[k].0 += o;
+        acc[k].1 += 1;
+    }
+    if acc.iter().any(|&(_, n)| n == 0) {
+        return 0.0;
+    }
+    let m = acc.map(|(s, n)| s / n as f64);
+    let sectors = m[1] - m[0];
+    if sectors <= 0.0 {
+        return 0.0;
+    }
+    (m[3] - m[2]) / sectors
 }
 
 #[cfg(test)]

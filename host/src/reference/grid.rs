@@ -243,8 +243,10 @@ const WEDGE_DEG: f64 = 25.0;
 /// (which fixes `sx`) and around the `v` axis (which fixes `sy`), so that a
 /// foreshortened marker (`sx != sy`) starts near its true shape. Each search is
 /// coarse to fine: rungs `scale_ratio^3` apart over the whole range, then rungs
-/// `scale_ratio` apart around the best coarse rung; the rung with the least
-/// mean squared residual, contrast fitted by least squares, wins. The rungs are
+/// `scale_ratio` apart around the best coarse rung; the rung whose model,
+/// contrast fitted by least squares, explains the largest share of its
+/// pixels' variance (the highest `r2`; the first of equals) wins (why not the
+/// least mean squared residual: `quadmark_firmware::scale`). The rungs are
 /// scored on the checkerboard half of the wedge's pixels (`i + j` even), the
 /// start's last fit on every pixel of the mask.
 ///
@@ -263,7 +265,7 @@ pub fn search_scale(
     let coarse = cfg.scale_ratio.powi(3);
     let rungs = ((d1 / d0).ln() / coarse.ln()).ceil() as i32 + 1;
     let axis = |wedge: Wedge| -> Option<f64> {
-        // (mean squared residual, diameter) of the best rung so far.
+        // (r2, diameter) of the best rung so far.
         let better = |best: Option<(f64, f64)>, d: f64, density: Density| match score_rung(
             img,
             g,
@@ -272,7 +274,7 @@ pub fn search_scale(
             wedge,
             density,
         ) {
-            Some((mse, _)) if best.is_none_or(|(b, _)| mse < b) => Some((mse, d)),
+            Some(s) if best.is_none_or(|(b, _)| s.r2 > b) => Some((s.r2, d)),
             _ => best,
         };
         let mut best = None;
@@ -287,7 +289,7 @@ pub fn search_scale(
     };
     let sx = axis(Wedge::U)?;
     let sy = axis(Wedge::V)?;
-    let (_, mut s) = score_rung(img, g, sx, sy, Wedge::All, Density::Full)?;
+    let mut s = score_rung(img, g, sx, sy, Wedge::All, Density::Full)?;
     if s.params.contrast.yw - s.params.contrast.yb < 1e-3 {
         return None;
     }
@@ -295,9 +297,10 @@ pub fn search_scale(
     Some(s)
 }
 
-/// Mean squared residual of a marker with semi-axes `(sx, sy)` at the grid's
-/// position and angle over the pixels of `wedge`, with the best linear
-/// contrast; `None` if too few pixels or no positive contrast.
+/// The start a marker with semi-axes `(sx, sy)` at the grid's position and
+/// angle gives over the pixels of `wedge`, with the best linear contrast
+/// (its `l2` and `r2` over those pixels); `None` if too few pixels or no
+/// positive contrast.
 fn score_rung(
     img: &ImageView,
     g: &GridResult,
@@ -305,7 +308,7 @@ fn score_rung(
     sy: f64,
     wedge: Wedge,
     density: Density,
-) -> Option<(f64, Start)> {
+) -> Option<Start> {
     let pose = Pose {
         x: g.x,
         y: g.y,
@@ -363,18 +366,15 @@ fn score_rung(
         xw: 1.0,
         yw: (off + gain).clamp(0.0, 1.0),
     };
-    Some((
-        ss / n,
-        Start {
-            params: Params { pose, contrast },
-            l2: ss.sqrt(),
-            r2: if soo - so * so / n > 0.0 {
-                1.0 - ss / (soo - so * so / n)
-            } else {
-                0.0
-            },
+    Some(Start {
+        params: Params { pose, contrast },
+        l2: ss.sqrt(),
+        r2: if soo - so * so / n > 0.0 {
+            1.0 - ss / (soo - so * so / n)
+        } else {
+            0.0
         },
-    ))
+    })
 }
 
 #[cfg(test)]

@@ -232,6 +232,12 @@ impl MarkerFrame {
         }
     }
 
+    /// Bound on how far (in marker units) a pixel square reaches from its
+    /// centre.
+    pub fn reach(&self) -> f64 {
+        self.reach
+    }
+
     /// Marker-local coordinates of image point `(px, py)`.
     pub fn to_local(&self, px: f64, py: f64) -> V2 {
         let dx = px - self.cx;
