@@ -29,6 +29,9 @@ pub enum ToolError {
     /// A frame could not be written.
     #[error(transparent)]
     Pgm(#[from] PgmError),
+    /// The fixed-point pipeline refused a frame.
+    #[error(transparent)]
+    Engine(#[from] quadmark_host::fixed_engine::FixedEngineError),
 }
 
 impl ToolError {

@@ -9,9 +9,12 @@
 //! - [`summary`], [`output`], [`figures`], [`plots`]: the markdown tables,
 //!   `trials.jsonl` and the SVG figures;
 //! - [`frames`]: `frame_NNNN.pgm` + `truth.jsonl` sets for the host tool;
+//! - [`robustness`]: whole frames with camera effects, clutter and
+//!   look-alikes, scored against the truth (found, missed, false positives);
 //! - [`stats`]: mean, median, percentiles, Pearson R.
 //!
-//! The binaries are `quadmark-montecarlo` and `quadmark-synth`.
+//! The binaries are `quadmark-montecarlo`, `quadmark-robustness` and
+//! `quadmark-synth`.
 
 pub mod error;
 pub mod figures;
@@ -19,6 +22,7 @@ pub mod frames;
 pub mod montecarlo;
 pub mod output;
 pub mod plots;
+pub mod robustness;
 pub mod stats;
 pub mod summary;
 
