@@ -1506,13 +1506,8 @@ pub(crate) enum Fast {
     /// So far out that the pixel is plain quiet zone, outside the mask.
     Far,
     /// Clear of every edge: white share exactly 0 or 1, zero derivatives;
-    /// `inside` when its square lies wholly inside the mask; `ring` when
-    /// it lies outside the sector disk (in the black ring or the quiet zone).
-    Clear {
-        white: bool,
-        inside: bool,
-        ring: bool,
-    },
+    /// `inside` when its square lies wholly inside the mask.
+    Clear { white: bool, inside: bool },
     /// An edge may cross it: the single-edge or exact path decides.
     Edge,
 }
@@ -1812,6 +1807,7 @@ impl MarkerFrame {
     ///
     /// # Work bound
     /// As [`MarkerFrame::white_fast_raw`] plus at most 4 corner maps.
+    #[inline(always)]
     pub(crate) fn fast_class(&self, q: P2, i: i32, j: i32) -> Fast {
         self.fast_class_with(q, Some((i, j)))
     }
@@ -1821,10 +1817,24 @@ impl MarkerFrame {
     ///
     /// # Work bound
     /// As [`MarkerFrame::white_fast_raw`].
+    #[inline(always)]
     pub(crate) fn fast_share(&self, q: P2) -> Fast {
         self.fast_class_with(q, None)
     }
 
+    /// For a pixel [`Fast::Clear`] at local centre `q`: whether it lies in
+    /// the ring or the quiet zone (else in a sector). Of the fast paths'
+    /// three clear cases only the sectors' lies at `|q|^2 <= (0.7 - h)^2`,
+    /// the ring's and the quiet zone's at `|q|^2 >= (0.7 + h)^2`.
+    ///
+    /// # Work bound
+    /// Constant: two multiplications.
+    #[inline(always)]
+    pub(crate) fn clear_outside_sectors(&self, q: P2) -> bool {
+        norm2_near(q) > self.t_sec_in
+    }
+
+    #[inline(always)]
     fn fast_class_with(&self, q: P2, at: Option<(i32, i32)>) -> Fast {
         if q.0.abs() >= FAR_Q30 || q.1.abs() >= FAR_Q30 {
             return Fast::Far;
@@ -1834,10 +1844,6 @@ impl MarkerFrame {
             Some(w) => Fast::Clear {
                 white: w == ONE_Q30,
                 inside: at.is_some_and(|(i, j)| self.inside_at(i, j, r2)),
-                // Of `white_fast`'s three cases, only the sectors' lies at
-                // `r2 <= t_sec_in` (the ring's and the quiet zone's at
-                // `r2 >= t_sec_out > t_sec_in`).
-                ring: r2 > self.t_sec_in,
             },
             None => Fast::Edge,
         }
@@ -2310,13 +2316,9 @@ mod tests {
                             far += 1;
                             assert_eq!((m, inside, dm), (ONE_Q30, false, [0; N_POSE]));
                         }
-                        Fast::Clear {
-                            white,
-                            inside: a,
-                            ring,
-                        } => {
-                            let rho2 = norm2(q);
-                            assert_eq!(ring, rho2 > R2_SECTOR_Q30 << 30, "{i} {j}");
+                        Fast::Clear { white, inside: a } => {
+                            let ring = f.clear_outside_sectors(q);
+                            assert_eq!(ring, norm2(q) > R2_SECTOR_Q30 << 30, "{i} {j}");
                             clear += 1;
                             let w = if white { ONE_Q30 } else { 0 };
                             assert_eq!((m, inside, dm), (w, a, [0; N_POSE]));
@@ -2325,8 +2327,7 @@ mod tests {
                                 f.fast_share(q),
                                 Fast::Clear {
                                     white,
-                                    inside: false,
-                                    ring
+                                    inside: false
                                 }
                             );
                         }

@@ -1128,12 +1128,7 @@ fn jacobian_pass<W: Window>(
         let class = px.q.map_or(Fast::Edge, |q| base.fast_class(q, i, j));
         let in_old = old.is_some_and(|o| o.has(px.k));
         let in_span = span.holds(px.r, px.c);
-        if let Fast::Clear {
-            white,
-            inside,
-            ring,
-        } = class
-        {
+        if let Fast::Clear { white, inside } = class {
             // A pixel clear of every edge (most of them): the general arm
             // below, step for step, without its zero derivatives.
             let inside = inside && in_span;
@@ -1153,6 +1148,7 @@ fn jacobian_pass<W: Window>(
                 return;
             }
             set.put(px.k, true);
+            let ring = px.q.is_some_and(|q| base.clear_outside_sectors(q));
             nrm.regions.add(ring, white, o);
             if lv.ok {
                 lv.add(white, o);
@@ -1291,7 +1287,7 @@ fn set_pass<W: Window>(
         let class = px.q.map_or(Fast::Edge, |q| f.fast_class(q, i, j));
         let (m, inside) = match class {
             Fast::Far => (ONE_Q30, false),
-            Fast::Clear { white, inside, .. } => (if white { ONE_Q30 } else { 0 }, inside),
+            Fast::Clear { white, inside } => (if white { ONE_Q30 } else { 0 }, inside),
             Fast::Edge => f.white_inside_raw(i, j),
         };
         let inside = inside && in_span;

@@ -635,7 +635,7 @@ impl<W: Window> Scorer<'_, W> {
                 let class = q.map_or(Fast::Edge, |q| f.fast_class(q, i, j));
                 match class {
                     Fast::Far => {}
-                    Fast::Clear { white, inside, .. } => {
+                    Fast::Clear { white, inside } => {
                         if !inside {
                             continue;
                         }
