@@ -451,6 +451,7 @@ impl Curve {
     /// # Work bound
     /// One multiplication, then per `k` (at most `N_POSE`) two compares and
     /// three multiplications, or two [`Curve::apply_raw`].
+    #[inline(always)]
     pub fn secants(&self, m: i64, dm: &[i64; N_POSE]) -> [i64; N_POSE] {
         let mut out = [0i64; N_POSE];
         // `room`: how far m lies from the nearest kink, on its own side.

@@ -2119,8 +2119,10 @@ fn table(t: &[i64; 257], a: i64) -> i64 {
 }
 
 /// Steps of the bisection for the noise `sigma`, over `(0, 2]` in input
-/// units: the result is within `2^-31` of the root.
-const SIGMA_STEPS: usize = 32;
+/// units: the result is within `2^-23` of the root (`5e-6` of the `sigma`
+/// of a 0.02 noise on a contrast of 0.8; the reported `std` has 16
+/// fraction bits of a pixel).
+const SIGMA_STEPS: usize = 24;
 
 /// The noise variance in grey levels squared (raw [`crate::format::SumSq`])
 /// that explains a fit's residuals, as `host::reference::crlb::noise_sigma`:
@@ -2150,6 +2152,20 @@ fn noise_var(nrm: &Normal, c: &Contrast) -> Option<i64> {
     ));
     let want = div_round(i128::from(nrm.ss).saturating_mul(n), dof);
     let half_bin = 1i64 << (29 - EDGE_BIN_BITS);
+    // The occupied bins, once: (bin centre, count), in bin order.
+    let mut bins = [(0i64, 0i64); EDGE_BINS];
+    let mut occupied = 0usize;
+    for (k, cnt) in nrm.hist.iter().enumerate() {
+        if *cnt == 0 {
+            continue;
+        }
+        if let Some(b) = bins.get_mut(occupied) {
+            let m = ((k as i64) << (30 - EDGE_BIN_BITS)).saturating_add(half_bin);
+            *b = (m, i64::from(*cnt));
+            occupied = occupied.saturating_add(1);
+        }
+    }
+    let bins = bins.get(..occupied).unwrap_or(&[]);
     let total = |sigma: i64| -> i128 {
         // 1 / sigma with 30 fraction bits; a = distance * inv >> 30.
         let inv = sat64(div_round(1i128 << 60, i128::from(sigma)));
@@ -2165,11 +2181,7 @@ fn noise_var(nrm: &Normal, c: &Contrast) -> Option<i64> {
         let mut bracket = i64::from(nrm.n_black)
             .wrapping_mul(g(xb))
             .wrapping_add(i64::from(nrm.n_white).wrapping_mul(g(ONE_Q30.saturating_sub(xw))));
-        for (k, cnt) in nrm.hist.iter().enumerate() {
-            if *cnt == 0 {
-                continue;
-            }
-            let m = ((k as i64) << (30 - EDGE_BIN_BITS)).saturating_add(half_bin);
+        for &(m, cnt) in bins {
             let e = if m <= xb {
                 g(xb.saturating_sub(m))
             } else if m >= xw {
@@ -2179,7 +2191,7 @@ fn noise_var(nrm: &Normal, c: &Contrast) -> Option<i64> {
                     .wrapping_sub(h(m.saturating_sub(xb)))
                     .wrapping_sub(h(xw.saturating_sub(m)))
             };
-            bracket = bracket.wrapping_add(i64::from(*cnt).wrapping_mul(e));
+            bracket = bracket.wrapping_add(cnt.wrapping_mul(e));
         }
         let so = i128::from(mul_shr(slope, sigma, 30));
         shr_round(
@@ -2283,7 +2295,11 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
         };
         for it in 0..cfg.gn_iters {
             let sc = scale_normal(&nrm);
-            if nrm.n > N as u32 {
+            let last = it.wrapping_add(1) == cfg.gn_iters;
+            // The mutation scale of the evolutionary step that follows: the
+            // standard errors at the last iteration's point (the earlier
+            // iterations' would be overwritten unused).
+            if last && nrm.n > N as u32 {
                 let s2 = nrm
                     .ss
                     .checked_div(i64::from(nrm.n.saturating_sub(N as u32)))
@@ -2308,7 +2324,6 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
             // for the last iteration (whose Jacobian nothing would use),
             // with the trial's own pixel set and cost instead, where the
             // evolutionary step starts.
-            let last = it.wrapping_add(1) == cfg.gn_iters;
             let (c1, nrm_t, cost_t) = if last {
                 let (ct, c) = set_pass(win, &trial, &bx, &mut set_t, Some(&set), &mut work);
                 (c, None, ct)
