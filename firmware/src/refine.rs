@@ -1078,9 +1078,10 @@ fn fit_sample<W: Window>(
 }
 
 /// The Jacobian pass at `v`: the fit set (written to `set`), the normal
-/// equations, the cost and the pixel statistics; with `old`, in the same
-/// pixel loop, the cost at `v` over the pixels of `old` (what
-/// [`cost_pass`] gives, bit for bit; else 0).
+/// equations, the cost and the pixel statistics (with `REGIONS`, the ring
+/// test's region sums too); with `old`, in the same pixel loop, the cost
+/// at `v` over the pixels of `old` (what [`cost_pass`] gives, bit for bit;
+/// else 0).
 ///
 /// Row by row, the pixel centres step exactly ([`MarkerFrame::row_centres`])
 /// and the fast paths classify them ([`MarkerFrame::fast_class`]); a fit
@@ -1090,7 +1091,7 @@ fn fit_sample<W: Window>(
 ///
 /// # Work bound
 /// [`JACOBIAN_EVALS`] model evaluations (the cost over `old` reuses them).
-fn jacobian_pass<W: Window>(
+fn jacobian_pass<W: Window, const REGIONS: bool>(
     win: &W,
     v: &Vec9,
     bx: &PixelBox,
@@ -1148,8 +1149,10 @@ fn jacobian_pass<W: Window>(
                 return;
             }
             set.put(px.k, true);
-            let ring = px.q.is_some_and(|q| base.clear_outside_sectors(q));
-            nrm.regions.add(ring, white, o);
+            if REGIONS {
+                let ring = px.q.is_some_and(|q| base.clear_outside_sectors(q));
+                nrm.regions.add(ring, white, o);
+            }
             if lv.ok {
                 lv.add(white, o);
             } else {
@@ -2289,7 +2292,7 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
         // cost, known after the last Gauss–Newton trial.
         let mut es_start = None;
         let mut nrm = if cfg.gn_iters > 0 {
-            jacobian_pass(win, &v, &bx, &mut set, None, &mut work).0
+            jacobian_pass::<W, false>(win, &v, &bx, &mut set, None, &mut work).0
         } else {
             Normal::new()
         };
@@ -2328,7 +2331,8 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
                 let (ct, c) = set_pass(win, &trial, &bx, &mut set_t, Some(&set), &mut work);
                 (c, None, ct)
             } else {
-                let (nt, c) = jacobian_pass(win, &trial, &bx, &mut set_t, Some(&set), &mut work);
+                let (nt, c) =
+                    jacobian_pass::<W, false>(win, &trial, &bx, &mut set_t, Some(&set), &mut work);
                 (c, Some(nt), 0)
             };
             if step.is_some() && c1 < nrm.ss {
@@ -2356,7 +2360,8 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
             );
         }
     }
-    let (nrm, _) = jacobian_pass(win, &v, &bx, &mut set, None, &mut work);
+    // The final statistics, with the ring test's region sums.
+    let (nrm, _) = jacobian_pass::<W, true>(win, &v, &bx, &mut set, None, &mut work);
     let params = params_of(&v);
     let sc = scale_normal(&nrm);
     let std = noise_var(&nrm, &params.contrast)
