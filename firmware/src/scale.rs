@@ -20,8 +20,12 @@
 //! robustness scenes, 0 with `r2`). Every
 //! rung is scored on the checkerboard half of the wedge's pixels (`i + j`
 //! even): the Monte Carlo and the robustness scenes give the same errors as
-//! with every pixel, for half the work. A last evaluation on the whole mask,
-//! every pixel, gives the start's contrast, `l2` and `r2`.
+//! with every pixel, for half the work. The coarse rungs from twice the
+//! smallest diameter on take the quarter lattice (`i` and `j` even): a rung
+//! discriminates by its edge pixels, whose number grows with its diameter,
+//! and those rungs keep at least as many as the smallest one has on its
+//! half. A last evaluation on the whole mask, every pixel, gives the
+//! start's contrast, `l2` and `r2`.
 //!
 //! # Arithmetic
 //! Rung diameters are [`Length`]s, each the previous times the ratio
@@ -35,8 +39,9 @@
 //! # Work bound
 //! Every rung visits the same box of pixels, fixed by the configuration
 //! (centred on the seed, half side `ceil(1.3 s_top) + 1`, `s_top` half the
-//! largest diameter the ladder can reach), the rungs its checkerboard half:
-//! exactly [`scale_work`] model evaluations, whatever the pixels hold;
+//! largest diameter the ladder can reach), the rungs its checkerboard half
+//! or quarter lattice, fixed per rung by the configuration: exactly
+//! [`scale_work`] model evaluations, whatever the pixels hold;
 //! a visit computes the white share (fast or exact path, [`crate::model`])
 //! unless the rung's wedge leaves the pixel out.
 
@@ -101,8 +106,43 @@ pub struct Ladder {
     /// `ratio^-2, ratio^-1, ratio, ratio^2`.
     coarse: i64,
     fine: [i64; 4],
+    /// The first coarse rung scored on the quarter lattice: the first at
+    /// least twice the smallest (`coarse^k >= 2`).
+    quarter_from: usize,
     /// Half the box side, px.
     half: i32,
+}
+
+/// Which of a wedge's pixels a rung is scored on (by frame parity).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Density {
+    /// Every pixel.
+    Full,
+    /// The checkerboard half, `i + j` even.
+    Half,
+    /// The quarter lattice, `i` and `j` even.
+    Quarter,
+}
+
+impl Density {
+    /// Whether pixel `(i, j)` is one of this density's.
+    fn holds(self, i: i32, j: i32) -> bool {
+        match self {
+            Density::Full => true,
+            Density::Half => (i ^ j) & 1 == 0,
+            Density::Quarter => (i | j) & 1 == 0,
+        }
+    }
+
+    /// The most pixels of a `side x side` box it can hold.
+    fn visits(self, side: u32) -> u32 {
+        let full = side.saturating_mul(side);
+        match self {
+            Density::Full => full,
+            Density::Half => full.div_ceil(2),
+            Density::Quarter => side.div_ceil(2).saturating_mul(side.div_ceil(2)),
+        }
+    }
 }
 
 /// `a * r` for a raw [`Length`] and a raw [`LengthRatio`], rounded.
@@ -134,9 +174,13 @@ impl Ladder {
         let coarse = times(r2, r);
         let inv = sat64(div_round(1i128 << 60, i128::from(r)));
         let fine = [times(inv, inv), inv, r, r2];
-        // Rungs d0 coarse^k, k = 0..rungs, the last the first at or above d1.
-        let (mut d, mut rungs) = (d0, 1usize);
-        for _ in 0..MAX_RUNGS {
+        // Rungs d0 coarse^k, k = 0..rungs, the last the first at or above d1;
+        // from the first at least 2 d0 on, the quarter lattice.
+        let (mut d, mut rungs, mut quarter_from) = (d0, 1usize, MAX_RUNGS);
+        for k in 0..MAX_RUNGS {
+            if d >= d0.saturating_mul(2) {
+                quarter_from = quarter_from.min(k);
+            }
             if d < d1 {
                 d = times(d, coarse);
                 rungs = rungs.saturating_add(1);
@@ -157,6 +201,7 @@ impl Ladder {
             rungs,
             coarse,
             fine,
+            quarter_from,
             half: i32::try_from(half).map_err(|_| Error::BadConfig)?,
         })
     }
@@ -192,17 +237,33 @@ impl Ladder {
         .unwrap_or(u32::MAX)
     }
 
-    /// Pixel visits of one search: the box's checkerboard half
-    /// (`ceil(side^2 / 2)`, the most a box can hold of either parity) for
-    /// each rung, the box (`side^2`) for the last evaluation.
+    /// The density coarse rung `k` is scored on.
+    fn coarse_density(&self, k: usize) -> Density {
+        if k >= self.quarter_from {
+            Density::Quarter
+        } else {
+            Density::Half
+        }
+    }
+
+    /// Pixel visits of one search, per wedge: for each coarse rung below
+    /// twice the smallest and each fine rung, the box's checkerboard half
+    /// (`ceil(side^2 / 2)`, the most a box can hold of either parity); for
+    /// each coarse rung from there on, its quarter lattice
+    /// (`ceil(side / 2)^2`); then the box (`side^2`) for the last
+    /// evaluation.
     ///
     /// # Work bound
-    /// Constant.
+    /// Constant: at most [`MAX_RUNGS`] additions.
     pub fn pixel_visits(&self) -> u32 {
         let side = self.box_side();
-        let full = side.saturating_mul(side);
-        let rungs = self.evaluations().saturating_sub(1);
-        rungs.saturating_mul(full.div_ceil(2)).saturating_add(full)
+        let mut wedge = Density::Half.visits(side).saturating_mul(4);
+        for k in (0..MAX_RUNGS).take(self.rungs) {
+            wedge = wedge.saturating_add(self.coarse_density(k).visits(side));
+        }
+        wedge
+            .saturating_mul(2)
+            .saturating_add(Density::Full.visits(side))
     }
 }
 
@@ -583,21 +644,15 @@ impl<W: Window> Scorer<'_, W> {
     }
 
     /// Fit rung `(sx, sy)` (raw [`Length`]) over the wedge of `rows`, on
-    /// its pixels with `i + j` even where `half`; `None` when fewer than
-    /// [`MIN_RUNG_PIXELS`] pixels, no variance of the model or no positive
-    /// gain.
+    /// its pixels of `density`; `None` when fewer than [`MIN_RUNG_PIXELS`]
+    /// pixels, no variance of the model or no positive gain.
     ///
     /// # Work bound
-    /// One model evaluation over the box (its checkerboard half where
-    /// `half`).
-    fn score(&mut self, sx: i64, sy: i64, rows: &WedgeRows, half: bool) -> Option<RungFit> {
+    /// One model evaluation over the box's pixels of `density`.
+    fn score(&mut self, sx: i64, sy: i64, rows: &WedgeRows, density: Density) -> Option<RungFit> {
         let side = u32::try_from(self.side).unwrap_or(0);
-        let full = side.saturating_mul(side);
         self.work.model_evals = self.work.model_evals.saturating_add(1);
-        self.work.pixel_visits =
-            self.work
-                .pixel_visits
-                .saturating_add(if half { full.div_ceil(2) } else { full });
+        self.work.pixel_visits = self.work.pixel_visits.saturating_add(density.visits(side));
         let pose = Pose {
             x: self.seed.x,
             y: self.seed.y,
@@ -619,6 +674,10 @@ impl<W: Window> Scorer<'_, W> {
         let (mut n_c, mut so_c, mut n_w, mut so_w) = (0i64, 0i64, 0i64, 0i64);
         let win = self.win;
         self.each_kept_run(sx.max(sy), rows, |i0, j, len| {
+            if density == Density::Quarter && j & 1 != 0 {
+                // No pixel of an odd row is on the quarter lattice.
+                return;
+            }
             // Along the run the pixel centres step exactly and the fast
             // paths classify them, as `white_inside_raw` does first; the
             // other pixels take it.
@@ -627,9 +686,9 @@ impl<W: Window> Scorer<'_, W> {
             for k in 0..len.min(MAX_SIDE) {
                 // k < MAX_SIDE: cannot wrap.
                 let i = i0.wrapping_add(k as i32);
-                // Every centre is stepped; the other parity is skipped.
+                // Every centre is stepped; the other pixels are skipped.
                 let q = row.as_mut().map(|rc| rc.next_centre());
-                if half && (i ^ j) & 1 != 0 {
+                if !density.holds(i, j) {
                     continue;
                 }
                 let class = q.map_or(Fast::Edge, |q| f.fast_class(q, i, j));
@@ -730,21 +789,21 @@ impl<W: Window> Scorer<'_, W> {
     fn axis(&mut self, l: &Ladder, wedge: Wedge) -> Option<i64> {
         let mut best: Option<(i64, i64)> = None;
         let rows = self.wedge_rows(wedge);
-        let better = |s: &mut Self, best: &mut Option<(i64, i64)>, d: i64, half: bool| {
-            if let Some(fit) = s.score(d >> 1, d >> 1, &rows, half) {
+        let better = |s: &mut Self, best: &mut Option<(i64, i64)>, d: i64, density: Density| {
+            if let Some(fit) = s.score(d >> 1, d >> 1, &rows, density) {
                 if best.is_none_or(|(b, _)| fit.r2 > b) {
                     *best = Some((fit.r2, d));
                 }
             }
         };
         let mut d = l.d0;
-        for _ in (0..MAX_RUNGS).take(l.rungs) {
-            better(self, &mut best, d, true);
+        for k in (0..MAX_RUNGS).take(l.rungs) {
+            better(self, &mut best, d, l.coarse_density(k));
             d = times(d, l.coarse);
         }
         let dc = best.map_or(l.d0, |(_, d)| d);
         for r in l.fine {
-            better(self, &mut best, times(dc, r), true);
+            better(self, &mut best, times(dc, r), Density::Half);
         }
         best.map(|(_, d)| d >> 1)
     }
@@ -789,7 +848,7 @@ pub fn search_scale<W: Window>(
         sx.unwrap_or(l.d0 >> 1),
         sy.unwrap_or(l.d0 >> 1),
         &all,
-        false,
+        Density::Full,
     );
     let (Some(sx), Some(sy), Some(fit)) = (sx, sy, fit) else {
         return Err(Error::NoFit);
@@ -840,9 +899,16 @@ mod tests {
         assert_eq!(l.evaluations(), 43);
         let w = scale_work(&cfg).unwrap();
         assert_eq!(w.model_evals, 43);
-        // 42 rungs on half the box, the start's fit on all of it.
+        // Per wedge 12 coarse and 4 fine rungs on half the box, the 5
+        // coarse rungs from 44.1 px (twice 21.6 px) on its quarter lattice;
+        // the start's fit on all of it.
+        assert_eq!(l.quarter_from, 12);
         let side = l.box_side();
-        assert_eq!(w.pixel_visits, 42 * (side * side).div_ceil(2) + side * side);
+        let quarter = side.div_ceil(2) * side.div_ceil(2);
+        assert_eq!(
+            w.pixel_visits,
+            2 * (16 * (side * side).div_ceil(2) + 5 * quarter) + side * side
+        );
         assert!(Ladder::new(&ScaleConfig {
             ratio: LengthRatio::ONE,
             ..cfg

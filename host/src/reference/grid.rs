@@ -230,6 +230,9 @@ enum Wedge {
 enum Density {
     /// Those with `i + j` even (a checkerboard half): the ladder's rungs.
     Half,
+    /// Those with `i` and `j` even: the coarse rungs from twice the
+    /// smallest diameter on.
+    Quarter,
     /// All of them.
     Full,
 }
@@ -248,7 +251,9 @@ const WEDGE_DEG: f64 = 25.0;
 /// pixels' variance (the highest `r2`; the first of equals) wins (why not the
 /// least mean squared residual: `quadmark_firmware::scale`). The rungs are
 /// scored on the checkerboard half of the wedge's pixels (`i + j` even), the
-/// start's last fit on every pixel of the mask.
+/// coarse rungs from twice the smallest diameter on on the quarter lattice
+/// (`i`, `j` even: as many of their edge pixels as the smallest rung's
+/// half), the start's last fit on every pixel of the mask.
 ///
 /// # Work bound
 /// `2 (ceil(ln(1.1 d_max / 0.9 d_min) / (3 ln(scale_ratio))) + 1 + 4) + 1`
@@ -279,7 +284,13 @@ pub fn search_scale(
         };
         let mut best = None;
         for k in 0..rungs {
-            best = better(best, d0 * coarse.powi(k), Density::Half);
+            let d = d0 * coarse.powi(k);
+            let density = if d >= 2.0 * d0 {
+                Density::Quarter
+            } else {
+                Density::Half
+            };
+            best = better(best, d, density);
         }
         let (_, dc) = best?;
         for k in [-2, -1, 1, 2] {
@@ -330,7 +341,12 @@ fn score_rung(
                 Wedge::V => du <= tan_w * dv,
                 Wedge::All => true,
             };
-            if !keep || (density == Density::Half && (i + j) % 2 != 0) {
+            let lattice = match density {
+                Density::Half => (i + j) % 2 == 0,
+                Density::Quarter => i % 2 == 0 && j % 2 == 0,
+                Density::Full => true,
+            };
+            if !keep || !lattice {
                 continue;
             }
             let c = f.coverage(i as f64, j as f64);
