@@ -2483,6 +2483,58 @@ mod tests {
     }
 
     #[test]
+    fn ring_contrast_is_the_ratio_of_the_region_means() {
+        let mut r = Regions::default();
+        // An empty region (no quiet zone yet): 0.
+        for (ring, white, o, n) in [
+            (false, false, 20, 50),
+            (false, true, 220, 60),
+            (true, false, 30, 40),
+        ] {
+            for _ in 0..n {
+                r.add(ring, white, o);
+            }
+        }
+        assert_eq!(r.ring_contrast(), 0);
+        // Quiet zone at 200: (200 - 30) / (220 - 20) = 0.85.
+        for _ in 0..70 {
+            r.add(true, true, 200);
+        }
+        let want = (0.85f64 * f64::from(1u32 << 30)).round() as i64;
+        assert!(
+            (r.ring_contrast() - want).abs() <= 1,
+            "{}",
+            r.ring_contrast()
+        );
+        // Means, not sums: unequal counts of unequal samples.
+        r.add(true, true, 255);
+        let mq = (70.0 * 200.0 + 255.0) / 71.0;
+        let want = ((mq - 30.0) / 200.0 * f64::from(1u32 << 30)).round() as i64;
+        assert!((r.ring_contrast() - want).abs() <= 1);
+        // Sectors with no positive contrast: 0.
+        let mut flat = r;
+        flat.so[1] = flat.so[0] * i64::from(flat.n[1]) / i64::from(flat.n[0]);
+        assert_eq!(flat.ring_contrast(), 0);
+        // The extremes: a whole box of 255 against 0, and the clamp to the
+        // Q2.30 range (a ring far darker than the sectors' black).
+        let most = (MAX_SIDE * MAX_SIDE / 4) as u32;
+        let mut x = Regions {
+            n: [most; 4],
+            so: [0, 255 * i64::from(most), 0, 255 * i64::from(most)],
+        };
+        assert_eq!(x.ring_contrast(), 1 << 30);
+        x.so = [
+            250 * i64::from(most),
+            255 * i64::from(most),
+            0,
+            255 * i64::from(most),
+        ];
+        assert_eq!(x.ring_contrast(), i64::from(i32::MAX));
+        x.so = [0, 255 * i64::from(most), 255 * i64::from(most), 0];
+        assert_eq!(x.ring_contrast(), -(1 << 30));
+    }
+
+    #[test]
     fn level_sums_equal_the_per_pixel_sums() {
         let mut next = draws(0x1e7e1);
         for round in 0..200 {

@@ -421,7 +421,10 @@ fn look_alikes_that_fit_well_fail_the_ring_test() {
     use quadmark_firmware::grid::Grid;
     use quadmark_firmware::refine::refine;
     use quadmark_firmware::scale::{search_scale, ScaleSeed};
+    use quadmark_host::fixed_engine::params_from_fixed;
     use quadmark_host::gray::Gray8;
+    use quadmark_host::reference::estimator::ring_contrast;
+    use quadmark_host::reference::refine::ImageView;
     struct Frame<'a>(&'a Gray8);
     impl Window for Frame<'_> {
         fn sample(&self, x: i32, y: i32) -> Option<u8> {
@@ -447,6 +450,7 @@ fn look_alikes_that_fit_well_fail_the_ring_test() {
     }
     let mut grid: Box<Grid<700>> = Box::new(Grid::new(cfg.grid).unwrap());
     let w = Frame(&s.image);
+    let pix = s.image.to_f64();
     let (mut good_fits, mut markers) = (0, 0);
     for c in det.candidates() {
         let (x, y) = (c.x.to_num::<f64>(), c.y.to_num::<f64>());
@@ -464,6 +468,18 @@ fn look_alikes_that_fit_well_fail_the_ring_test() {
             continue;
         };
         let ring = f.ring.to_num::<f64>();
+        // The reference's statistic at the same pose: the same to 0.01 (the
+        // clear-pixel sets differ only at the thresholds; 0.005 observed).
+        let view = ImageView {
+            pix: &pix,
+            width: 640,
+            height: 480,
+        };
+        let ring_ref = ring_contrast(&view, &params_from_fixed(&f.params));
+        assert!(
+            (ring - ring_ref).abs() < 0.03,
+            "({x}, {y}): {ring} {ring_ref}"
+        );
         if marker {
             markers += 1;
             assert!(ring > 0.9, "marker at ({x}, {y}): ring {ring}");
