@@ -1763,7 +1763,12 @@ impl MarkerFrame {
     /// `(centre, |centre|^2)`, or `None` when the centre lies so far out that
     /// the pixel is plain quiet zone (saves the squares).
     fn centre_r2(&self, i: i32, j: i32) -> Option<(P2, i64)> {
-        let q = self.centre(i, j);
+        Self::near(self.centre(i, j))
+    }
+
+    /// [`MarkerFrame::centre_r2`] of a pixel whose centre maps to `q`.
+    #[inline(always)]
+    fn near(q: P2) -> Option<(P2, i64)> {
         if q.0.abs() >= FAR_Q30 || q.1.abs() >= FAR_Q30 {
             return None;
         }
@@ -1915,7 +1920,17 @@ impl MarkerFrame {
     /// # Work bound
     /// See the module: fast path or exact path, no loop beyond constant bounds.
     pub fn white_raw(&self, i: i32, j: i32) -> i64 {
-        let Some((q, r2)) = self.centre_r2(i, j) else {
+        self.white_raw_at(self.centre(i, j), i, j)
+    }
+
+    /// [`MarkerFrame::white_raw`] of pixel `(i, j)` whose centre maps to `q`
+    /// (from [`MarkerFrame::row_centres`], the same bits as the pixel's own
+    /// map): without that map.
+    ///
+    /// # Work bound
+    /// As [`MarkerFrame::white_raw`].
+    pub(crate) fn white_raw_at(&self, q: P2, i: i32, j: i32) -> i64 {
+        let Some((q, r2)) = Self::near(q) else {
             return ONE_Q30;
         };
         if let Some(w) = self.white_fast(q, r2) {
@@ -1972,7 +1987,16 @@ impl MarkerFrame {
     /// The exact path of [`MarkerFrame::white_raw`] plus, per edge piece
     /// inside a disk, `N_POSE` times six `i128` multiplications.
     pub fn white_grad_raw(&self, i: i32, j: i32) -> (i64, bool, [i64; N_POSE]) {
-        let Some((q, r2)) = self.centre_r2(i, j) else {
+        self.white_grad_at(self.centre(i, j), i, j)
+    }
+
+    /// [`MarkerFrame::white_grad_raw`] of pixel `(i, j)` whose centre maps
+    /// to `q` (from [`MarkerFrame::row_centres`]): without that map.
+    ///
+    /// # Work bound
+    /// As [`MarkerFrame::white_grad_raw`].
+    pub(crate) fn white_grad_at(&self, q: P2, i: i32, j: i32) -> (i64, bool, [i64; N_POSE]) {
+        let Some((q, r2)) = Self::near(q) else {
             return (ONE_Q30, false, [0; N_POSE]);
         };
         let inside = self.inside_at(i, j, r2);
@@ -2040,7 +2064,16 @@ impl MarkerFrame {
     /// # Work bound
     /// [`MarkerFrame::white_raw`] plus at most 4 corner maps.
     pub fn white_inside_raw(&self, i: i32, j: i32) -> (i64, bool) {
-        let Some((q, r2)) = self.centre_r2(i, j) else {
+        self.white_inside_at(self.centre(i, j), i, j)
+    }
+
+    /// [`MarkerFrame::white_inside_raw`] of pixel `(i, j)` whose centre
+    /// maps to `q` (from [`MarkerFrame::row_centres`]): without that map.
+    ///
+    /// # Work bound
+    /// As [`MarkerFrame::white_inside_raw`].
+    pub(crate) fn white_inside_at(&self, q: P2, i: i32, j: i32) -> (i64, bool) {
+        let Some((q, r2)) = Self::near(q) else {
             return (ONE_Q30, false);
         };
         let inside = self.inside_at(i, j, r2);
@@ -2312,6 +2345,10 @@ mod tests {
                     assert_eq!(q, f.centre(i, j), "{i} {j}");
                     let (m, inside, dm) = f.white_grad_raw(i, j);
                     assert_eq!(f.white_inside_raw(i, j), (m, inside));
+                    // The forms that take the stepped centre: the same bits.
+                    assert_eq!(f.white_grad_at(q, i, j), (m, inside, dm));
+                    assert_eq!(f.white_inside_at(q, i, j), (m, inside));
+                    assert_eq!(f.white_raw_at(q, i, j), f.white_raw(i, j));
                     match f.fast_class(q, i, j) {
                         Fast::Far => {
                             far += 1;

@@ -1164,7 +1164,10 @@ fn jacobian_pass<W: Window, const REGIONS: bool>(
         let (m0, inside, dm) = match class {
             Fast::Far | Fast::Clear { .. } if !in_old => return,
             Fast::Far | Fast::Clear { .. } => (ONE_Q30, false, [0; N_POSE]),
-            Fast::Edge if in_span || in_old => base.white_grad_raw(i, j),
+            Fast::Edge if in_span || in_old => px.q.map_or_else(
+                || base.white_grad_raw(i, j),
+                |q| base.white_grad_at(q, i, j),
+            ),
             Fast::Edge => return,
         };
         let inside = inside && in_span;
@@ -1244,7 +1247,10 @@ fn cost_pass<W: Window>(
                     0
                 }
             }
-            _ => f.white_raw(px.i, px.j),
+            _ => px.q.map_or_else(
+                || f.white_raw(px.i, px.j),
+                |q| f.white_raw_at(q, px.i, px.j),
+            ),
         };
         let r = curve.apply_raw(m).saturating_sub(o << 22);
         ss = ss.saturating_add(sq_level(r));
@@ -1291,7 +1297,9 @@ fn set_pass<W: Window>(
         let (m, inside) = match class {
             Fast::Far => (ONE_Q30, false),
             Fast::Clear { white, inside } => (if white { ONE_Q30 } else { 0 }, inside),
-            Fast::Edge => f.white_inside_raw(i, j),
+            Fast::Edge => {
+                px.q.map_or_else(|| f.white_inside_raw(i, j), |q| f.white_inside_at(q, i, j))
+            }
         };
         let inside = inside && in_span;
         if !inside && !in_old {

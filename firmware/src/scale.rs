@@ -709,7 +709,10 @@ impl<W: Window> Scorer<'_, W> {
                         soo = soo.wrapping_add(o.wrapping_mul(o));
                     }
                     Fast::Edge => {
-                        let (w, inside) = f.white_inside_raw(i, j);
+                        let (w, inside) = q.map_or_else(
+                            || f.white_inside_raw(i, j),
+                            |q| f.white_inside_at(q, i, j),
+                        );
                         if !inside {
                             continue;
                         }
