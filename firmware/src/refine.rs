@@ -226,7 +226,8 @@ pub struct RefineConfig {
 impl RefineConfig {
     /// Defaults for markers of diameter `d_min..=d_max` px: semi-axes within
     /// `[0.4 d_min, 0.6 d_max]`, centre within 3 px of the start, one pass
-    /// of 6 Gauss–Newton iterations and 4 generations: 12 model evaluations.
+    /// of [`gn_iters_for`] Gauss–Newton iterations (6 up to `d_max = 64`)
+    /// and 4 generations: 12 model evaluations up to 64 px.
     ///
     /// The Monte Carlo (300 trials per setting, paper protocol, fixed engine)
     /// chose them: (passes, iterations, generations) = (2, 8, 8), (1, 6, 8),
@@ -242,7 +243,7 @@ impl RefineConfig {
     pub fn for_diameters(d_min: Length, d_max: Length) -> Self {
         RefineConfig {
             passes: 1,
-            gn_iters: 6,
+            gn_iters: gn_iters_for(d_max),
             es_gens: 4,
             mutation_prob: MUTATION_PROB_03,
             mutation_scale: EsScale::lit("2"),
@@ -285,6 +286,28 @@ impl RefineConfig {
         let h = self.box_half()?;
         u32::try_from(h.saturating_mul(2).saturating_add(1)).map_err(|_| Error::BadConfig)
     }
+}
+
+/// Gauss–Newton iterations for markers up to `d_max` px: 6, one more per
+/// 16 px (or part) beyond 64.
+///
+/// The grid's 20 degree step leaves the start up to 10 degrees off. From
+/// there the iteration turns a large marker only slowly: its Jacobian sees
+/// the sector edges only where the true edge lies within about a pixel of
+/// the model's, near the centre, so the first steps are short. At the
+/// worst start angle (6 markers per diameter, sigma 0.05) the largest
+/// rotation errors with 6 / 7 / 8 iterations are 0.05 / 0.05 / 0.05 degrees
+/// at 64 px, 0.39 / 0.04 / 0.04 at 80 px and 2.0 / 0.82 / 0.05 at 96 px,
+/// against 0.03 to 0.1 degrees once converged; up to 56 px 5 iterations
+/// already converge. The count depends on the configuration only.
+///
+/// # Work bound
+/// Constant.
+pub fn gn_iters_for(d_max: Length) -> u8 {
+    let over = i64::from(d_max.to_bits()).saturating_sub(64 << 16).max(0);
+    // ceil(over / 16 px), at most 255 - 6.
+    let extra = over.saturating_add((16 << 16) - 1) >> 20;
+    6u8.saturating_add(u8::try_from(extra).unwrap_or(u8::MAX))
 }
 
 /// Work of one candidate, independent of the pixel values.
@@ -2488,6 +2511,23 @@ mod tests {
             x ^= x << 17;
             x
         }
+    }
+
+    #[test]
+    fn iterations_follow_the_largest_diameter() {
+        let it = |d: &str| gn_iters_for(Length::from_str(d).unwrap());
+        assert_eq!(it("24"), 6);
+        assert_eq!(it("48"), 6);
+        assert_eq!(it("64"), 6);
+        assert_eq!(it("64.0001"), 7);
+        assert_eq!(it("80"), 7);
+        assert_eq!(it("80.5"), 8);
+        assert_eq!(it("96"), 8);
+        assert_eq!(it("32767"), u8::MAX);
+        let c = RefineConfig::for_diameters(Length::lit("16"), Length::lit("96"));
+        assert_eq!(c.gn_iters, 8);
+        // 1 (9 + 4) + 1 evaluations.
+        assert_eq!(refine_work(&c).unwrap().model_evals, 14);
     }
 
     #[test]

@@ -498,3 +498,43 @@ fn look_alikes_that_fit_well_fail_the_ring_test() {
         "no look-alike fits well: the test tests nothing"
     );
 }
+
+/// Large markers at the grid's worst angle (10 degrees from either of its
+/// 20 degree steps): the refinement turns them the whole way. With the 6
+/// iterations that suffice up to 64 px, a 96 px marker kept 2 degrees of
+/// its start error (70 times its std); the count now follows the
+/// configuration's largest diameter (`refine::gn_iters_for`).
+#[test]
+fn large_markers_at_the_worst_start_angle_converge() {
+    use quadmark_host::reference::model::{Contrast, Params, Pose};
+    use quadmark_host::synth::render_single;
+    use rand::SeedableRng;
+    for (k, d) in [80.0f64, 88.0, 96.0].into_iter().enumerate() {
+        for theta in [10.0f64, 50.3, 129.7] {
+            let truth = Params {
+                pose: Pose {
+                    x: 70.3 + 0.1 * k as f64,
+                    y: 69.8,
+                    theta: theta.to_radians(),
+                    sx: d / 2.0,
+                    sy: d / 2.0,
+                },
+                contrast: Contrast {
+                    xb: 0.05,
+                    yb: 0.1,
+                    xw: 0.95,
+                    yw: 0.9,
+                },
+            };
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(k as u64);
+            let img = render_single(&mut rng, &truth, 141, 141, 0.05);
+            let (fixed, stats) = estimate_frame_fixed(&img, 16.0, 96.0, 8).unwrap();
+            let (_, pos, rot, scale) = nearest(&truth, &fixed)
+                .unwrap_or_else(|| panic!("d {d} theta {theta}: not found ({stats:?})"));
+            assert!(
+                pos < 0.02 && rot < 0.15 && scale < 0.002,
+                "d {d} theta {theta}: {pos} px {rot} deg {scale}"
+            );
+        }
+    }
+}

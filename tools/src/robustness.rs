@@ -18,9 +18,11 @@ use crate::ToolError;
 
 /// Largest centre distance at which an estimate is the true marker's, px.
 pub const MATCH_PX: f64 = 2.0;
-/// The diameters the engines look for: the scenes' 24–48 px with room for
-/// foreshortening and blur.
+/// The diameters the engines look for in most scenes: the scenes' 24–48 px
+/// with room for foreshortening and blur.
 pub const D_RANGE: (f64, f64) = (20.0, 56.0);
+/// The engines' range in the large-marker scene: the host tool's default.
+pub const D_RANGE_WIDE: (f64, f64) = (16.0, 96.0);
 /// The fixed pipeline's estimate budget per frame.
 pub const MAX_ESTIMATES: u16 = 64;
 
@@ -51,6 +53,8 @@ pub struct Scenario {
     pub name: &'static str,
     /// The frames' configuration.
     pub scene: SceneConfig,
+    /// The diameters the engines look for, px.
+    pub range: (f64, f64),
 }
 
 /// The standard set: a baseline (sigma 0.05, 20 clutter objects and 8
@@ -67,7 +71,11 @@ pub fn standard() -> Vec<Scenario> {
     let with = |name, f: fn(&mut SceneConfig)| {
         let mut scene = base.clone();
         f(&mut scene);
-        Scenario { name, scene }
+        Scenario {
+            name,
+            scene,
+            range: D_RANGE,
+        }
     };
     vec![
         with("baseline", |_| {}),
@@ -85,6 +93,14 @@ pub fn standard() -> Vec<Scenario> {
             s.clutter = 40;
             s.lookalikes = 16;
         }),
+        Scenario {
+            range: D_RANGE_WIDE,
+            ..with("markers of 48–96 px, engines 16–96 px", |s| {
+                s.d_min = 48.0;
+                s.d_max = 96.0;
+                s.sigma = 0.1;
+            })
+        },
         with(
             "all: sigma 0.1, blur 1, sy/sx >= 0.6, light 0.5, border",
             |s| {
@@ -219,7 +235,7 @@ fn score(truth: &[Params], est: &[Estimate], w: usize, h: usize, ms: f64) -> Tal
 /// # Errors
 /// [`ToolError::Engine`] when the fixed pipeline refuses a frame.
 pub fn run(sc: &Scenario, engine: Engine, frames: usize) -> Result<Outcome, ToolError> {
-    let (d_min, d_max) = D_RANGE;
+    let (d_min, d_max) = sc.range;
     let tallies: Vec<Tally> = (0..frames)
         .into_par_iter()
         .map(|k| {
