@@ -2186,16 +2186,15 @@ fn noise_var(nrm: &Normal, c: &Contrast) -> Option<i64> {
     ));
     let want = div_round(i128::from(nrm.ss).saturating_mul(n), dof);
     let half_bin = 1i64 << (29 - EDGE_BIN_BITS);
-    // The occupied bins, once: (bin centre, count), in bin order.
-    let mut bins = [(0i64, 0i64); EDGE_BINS];
+    // The occupied bins' indices, once, in bin order (256 bytes of stack).
+    let mut bins = [0u8; EDGE_BINS];
     let mut occupied = 0usize;
     for (k, cnt) in nrm.hist.iter().enumerate() {
         if *cnt == 0 {
             continue;
         }
-        if let Some(b) = bins.get_mut(occupied) {
-            let m = ((k as i64) << (30 - EDGE_BIN_BITS)).saturating_add(half_bin);
-            *b = (m, i64::from(*cnt));
+        if let (Some(b), Ok(k)) = (bins.get_mut(occupied), u8::try_from(k)) {
+            *b = k;
             occupied = occupied.saturating_add(1);
         }
     }
@@ -2215,7 +2214,9 @@ fn noise_var(nrm: &Normal, c: &Contrast) -> Option<i64> {
         let mut bracket = i64::from(nrm.n_black)
             .wrapping_mul(g(xb))
             .wrapping_add(i64::from(nrm.n_white).wrapping_mul(g(ONE_Q30.saturating_sub(xw))));
-        for &(m, cnt) in bins {
+        for &k in bins {
+            let cnt = i64::from(nrm.hist.get(usize::from(k)).copied().unwrap_or(0));
+            let m = (i64::from(k) << (30 - EDGE_BIN_BITS)).saturating_add(half_bin);
             let e = if m <= xb {
                 g(xb.saturating_sub(m))
             } else if m >= xw {
