@@ -23,6 +23,8 @@ pub const MATCH_PX: f64 = 2.0;
 pub const D_RANGE: (f64, f64) = (20.0, 56.0);
 /// The engines' range in the large-marker scene: the host tool's default.
 pub const D_RANGE_WIDE: (f64, f64) = (16.0, 96.0);
+/// The engines' range in the small-marker scenes.
+pub const D_RANGE_SMALL: (f64, f64) = (16.0, 56.0);
 /// The fixed pipeline's estimate budget per frame.
 pub const MAX_ESTIMATES: u16 = 64;
 
@@ -93,6 +95,23 @@ pub fn standard() -> Vec<Scenario> {
             s.clutter = 40;
             s.lookalikes = 16;
         }),
+        Scenario {
+            range: D_RANGE_SMALL,
+            ..with("12 markers of 16–24 px, engines 16–56 px", |s| {
+                s.markers = 12;
+                s.d_min = 16.0;
+                s.d_max = 24.0;
+            })
+        },
+        Scenario {
+            range: D_RANGE_SMALL,
+            ..with("12 markers of 16–24 px, blur 2 px", |s| {
+                s.markers = 12;
+                s.d_min = 16.0;
+                s.d_max = 24.0;
+                s.blur = 2.0;
+            })
+        },
         Scenario {
             range: D_RANGE_WIDE,
             ..with("markers of 48–96 px, engines 16–96 px", |s| {
