@@ -26,7 +26,7 @@
 //! (half the final `min_r2`) is no marker and spends no estimate. Only the
 //! candidates that pass take a place in the `max_estimates` budget, first
 //! come (in band order) first served; the rest are counted (`over_budget`).
-//! With the grid now cheap against the later stages (about 1/15 of a
+//! With the grid cheap against the later stages (about a fifth of a
 //! candidate's instructions), a frame full of noise or clutter candidates no
 //! longer exhausts the budget before the markers lower in the frame. A
 //! candidate inside the mask disk (1.3 of the smaller semi-axis: the outer
@@ -40,6 +40,14 @@
 //! refinement, so the bound is never exceeded. Per row, finding the
 //! candidates of the band that became ready scans the candidate list once
 //! (at most `CAP`).
+//!
+//! # Acceptance
+//! A refined fit is reported when ([`AcceptConfig`]) its contrast `yw - yb`,
+//! its `r2`, the share of its mask inside the frame and its ring contrast
+//! ([`Fit::ring`]: the ring and the quiet zone on the sectors' scale, which
+//! turns away ring-less look-alikes that the model fits well otherwise)
+//! reach their thresholds, and its centre lies within `max_shift` of the
+//! candidate.
 //!
 //! # RAM
 //! [`Pipeline::RAM_BYTES`]: the ring (`W x H` bytes), the detector's line
