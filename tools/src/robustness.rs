@@ -79,6 +79,18 @@ pub fn standard() -> Vec<Scenario> {
             range: D_RANGE,
         }
     };
+    // Twelve markers of 16–24 px under a blur of `blur` px.
+    let small = |name, blur| Scenario {
+        name,
+        scene: SceneConfig {
+            markers: 12,
+            d_min: 16.0,
+            d_max: 24.0,
+            blur,
+            ..base.clone()
+        },
+        range: D_RANGE_SMALL,
+    };
     vec![
         with("baseline", |_| {}),
         with("noise sigma 0.2", |s| s.sigma = 0.2),
@@ -95,23 +107,8 @@ pub fn standard() -> Vec<Scenario> {
             s.clutter = 40;
             s.lookalikes = 16;
         }),
-        Scenario {
-            range: D_RANGE_SMALL,
-            ..with("12 markers of 16–24 px, engines 16–56 px", |s| {
-                s.markers = 12;
-                s.d_min = 16.0;
-                s.d_max = 24.0;
-            })
-        },
-        Scenario {
-            range: D_RANGE_SMALL,
-            ..with("12 markers of 16–24 px, blur 2 px", |s| {
-                s.markers = 12;
-                s.d_min = 16.0;
-                s.d_max = 24.0;
-                s.blur = 2.0;
-            })
-        },
+        small("12 markers of 16–24 px, engines 16–56 px", 0.0),
+        small("12 markers of 16–24 px, blur 2 px", 2.0),
         Scenario {
             range: D_RANGE_WIDE,
             ..with("markers of 48–96 px, engines 16–96 px", |s| {
