@@ -226,17 +226,21 @@ pub struct RefineConfig {
 impl RefineConfig {
     /// Defaults for markers of diameter `d_min..=d_max` px: semi-axes within
     /// `[0.4 d_min, 0.6 d_max]`, centre within 3 px of the start, one pass
-    /// of [`gn_iters_for`] Gauss–Newton iterations (6 up to `d_max = 64`)
-    /// and 4 generations: 12 model evaluations up to 64 px.
+    /// of [`gn_iters_for`] Gauss–Newton iterations (5 up to `d_max = 64`)
+    /// and 4 generations: 11 model evaluations up to 64 px.
     ///
-    /// The Monte Carlo (300 trials per setting, paper protocol, fixed engine)
-    /// chose them: (passes, iterations, generations) = (2, 8, 8), (1, 6, 8),
-    /// (1, 5, 4) all give position 1.04–1.05x and rotation 1.09–1.10x the
-    /// CRLB at sigma 0.2 and 1.01x / 1.05x at sigma 0.02; (1, 4, 4) lets the
-    /// rotation at sigma 0.02 slip to 1.23x, (1, 3, 4) to 4.9x. Six
-    /// iterations keep one of margin. The evolutionary step changes no error
-    /// measurably after Gauss–Newton (the paper used 1000 generations with a
-    /// weaker gradient step); it stays as the paper's safety net.
+    /// The Monte Carlo (600 trials per setting, paper protocol, fixed
+    /// engine, the grid's sub-step angle as start) chose them: 3, 4, 5 and 6
+    /// iterations all give position 1.07x, rotation 1.06–1.08x and scale
+    /// 1.02–1.03x the CRLB at sigma 0.2 and 1.02x / 1.02x / 0.95–0.96x at
+    /// sigma 0.02, but with 3 the result is not converged (its p99 distance
+    /// from the f64 reference grows from 0.11 to 0.28 std at sigma 0.02),
+    /// and under a 2 px blur the iteration creeps (see [`gn_iters_for`]).
+    /// From the grid's own angle (up to 10 degrees off) 4 iterations had let
+    /// the rotation at sigma 0.02 slip to 1.23x. The evolutionary step
+    /// changes no error measurably after Gauss–Newton (the paper used 1000
+    /// generations with a weaker gradient step); it stays as the paper's
+    /// safety net.
     ///
     /// # Work bound
     /// Constant: two multiplications.
@@ -288,26 +292,31 @@ impl RefineConfig {
     }
 }
 
-/// Gauss–Newton iterations for markers up to `d_max` px: 6, one more per
+/// Gauss–Newton iterations for markers up to `d_max` px: 5, one more per
 /// 16 px (or part) beyond 64.
 ///
-/// The grid's 20 degree step leaves the start up to 10 degrees off. From
-/// there the iteration turns a large marker only slowly: its Jacobian sees
-/// the sector edges only where the true edge lies within about a pixel of
-/// the model's, near the centre, so the first steps are short. At the
-/// worst start angle (6 markers per diameter, sigma 0.05) the largest
-/// rotation errors with 6 / 7 / 8 iterations are 0.05 / 0.05 / 0.05 degrees
-/// at 64 px, 0.39 / 0.04 / 0.04 at 80 px and 2.0 / 0.82 / 0.05 at 96 px,
-/// against 0.03 to 0.1 degrees once converged; up to 56 px 5 iterations
-/// already converge. The count depends on the configuration only.
+/// The grid's sub-step angle ([`crate::grid::GridResult::theta_sub`])
+/// leaves the start within about 4 degrees (0.9 on average) where the
+/// grid's own step left it up to 10. From there a large marker still turns
+/// more slowly than a small one: its Jacobian sees the sector edges only
+/// where the true edge lies within about a pixel of the model's, near the
+/// centre, so the first steps are short. Started 4 degrees off (6 markers
+/// per diameter, sigma 0.05), 4 / 5 iterations leave at most 0.06 / 0.05
+/// degrees at 72 px and 0.04 / 0.03 at 96 px; started 6 degrees off, 5 / 6
+/// leave 0.20 / 0.03 at 96 px and 0.04 / 0.04 at 72 px, against 0.03 to 0.04
+/// once converged. Under a 2 px blur (the robustness scene, 80 markers) the
+/// model's edges are sharper than the image's and the steps fall short
+/// ([`secant_omega`] lengthens them): 4 / 5 / 6 iterations end at a mean
+/// position error of 0.076 / 0.065 / 0.059 px. The count depends on the
+/// configuration only.
 ///
 /// # Work bound
 /// Constant.
 pub fn gn_iters_for(d_max: Length) -> u8 {
     let over = i64::from(d_max.to_bits()).saturating_sub(64 << 16).max(0);
-    // ceil(over / 16 px), at most 255 - 6.
+    // ceil(over / 16 px), at most 255 - 5.
     let extra = over.saturating_add((16 << 16) - 1) >> 20;
-    6u8.saturating_add(u8::try_from(extra).unwrap_or(u8::MAX))
+    5u8.saturating_add(u8::try_from(extra).unwrap_or(u8::MAX))
 }
 
 /// Work of one candidate, independent of the pixel values.
@@ -336,7 +345,7 @@ impl WorkCount {
 /// for the step's start when `gn_iters = 0`) when `es_gens > 0` else 0;
 /// then [`JACOBIAN_EVALS`] for the result: `passes * (G + E) +
 /// JACOBIAN_EVALS`, each over `box_side()^2` pixels. The default
-/// configuration on `d = 24..48`: `1 (7 + 4) + 1 = 12` evaluations of
+/// configuration on `d = 24..48`: `1 (6 + 4) + 1 = 11` evaluations of
 /// `85^2` pixels.
 ///
 /// # Errors
@@ -2309,6 +2318,7 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
     let mut work = WorkCount::default();
     let mut set = PixelSet::new();
     let mut lambda = LAMBDA_START;
+    let mut omega = OMEGA_ONE;
     let mut std_est = STD_START;
     let mut seed = cfg.seed
         ^ (i64::from(s.x.to_bits()) as u64).rotate_left(17)
@@ -2350,7 +2360,13 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
             };
             let mut trial = v;
             if let Some(step) = step {
-                for (t, d) in trial.iter_mut().zip(step) {
+                for (k, (t, d)) in trial.iter_mut().zip(step).enumerate() {
+                    let d = if k < N_POSE {
+                        let cap = STEP_CAP.get(k).copied().unwrap_or(0);
+                        (d.saturating_mul(omega) >> OMEGA_FRAC).clamp(cap.saturating_neg(), cap)
+                    } else {
+                        d
+                    };
                     *t = t.saturating_add(d);
                 }
                 bounds.project(&mut trial);
@@ -2368,15 +2384,17 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
                 (c, Some(nt), 0)
             };
             if step.is_some() && c1 < nrm.ss {
-                v = trial;
                 lambda = (lambda.saturating_mul(LAMBDA_DOWN.0) >> LAMBDA_DOWN.1).max(LAMBDA_MIN);
                 core::mem::swap(&mut set, &mut set_t);
                 if let Some(nt) = nrm_t {
+                    omega = secant_omega(&v, &trial, &nrm.g, &nt.g, omega);
                     nrm = nt;
                 }
+                v = trial;
                 es_start = Some(cost_t);
             } else {
                 lambda = lambda.saturating_mul(LAMBDA_UP).min(LAMBDA_MAX);
+                omega = OMEGA_ONE;
                 // v stays: its pixel set is `set` and its cost the one its
                 // Jacobian pass summed (the same sum `set_pass` forms; an
                 // invalid model costs i64::MAX there).
@@ -2426,6 +2444,60 @@ pub fn refine<W: Window>(win: &W, start: &Params, cfg: &RefineConfig) -> Result<
         std,
         work,
     })
+}
+
+/// Fraction bits of the pose step's scale `omega`.
+const OMEGA_FRAC: u32 = 16;
+/// `omega = 1`: the Gauss–Newton step as solved.
+const OMEGA_ONE: i64 = 1 << OMEGA_FRAC;
+/// Largest `omega`.
+const OMEGA_MAX: i64 = 4 << OMEGA_FRAC;
+
+/// The pose step's scale for the next iteration, from the secant along the
+/// step just taken from `v` to `t`: with the cost's slopes `c'(0) = g0 .
+/// delta` and `c'(1) = g1 . delta` at both ends (`g0`, `g1` the gradients
+/// `J^T r` the two Jacobian passes summed), the slope's zero lies at
+/// `alpha = c'(0) / (c'(0) - c'(1))` steps; the next step is `omega alpha`
+/// times the solved one, within `[1, OMEGA_MAX]`.
+///
+/// Why: on a sharp image `J^T J` is the cost's curvature and `alpha` is
+/// about 1. Under blur the model's edges are sharper than the image's, `J^T
+/// J` overstates the curvature of the pose directions and the solved step
+/// falls short: the iteration creeps. The contrast part stays as solved
+/// (the curve is linear in its levels). Measured (robustness scenes, 80
+/// markers each, 5 iterations): mean position error 0.065 px with the
+/// secant and 0.079 without under a 2 px blur, 0.084 and 0.116 under 3 px;
+/// on the paper protocol (600 trials) the CRLB ratios are the same either
+/// way. It is reset to 1 after a rejected step.
+///
+/// # Arithmetic
+/// `delta` in Jacobian units times `2^22` (each step below `2^34`), the
+/// gradients below `2^62`: the dot products stay below `2^100` in `i128`.
+///
+/// # Work bound
+/// Constant: `2 N` multiplications and one division.
+fn secant_omega(v: &Vec9, t: &Vec9, g0: &Vec9, g1: &Vec9, omega: i64) -> i64 {
+    let (mut d0, mut d1) = (0i128, 0i128);
+    for k in 0..N {
+        let a = v.get(k).copied().unwrap_or(0);
+        let b = t.get(k).copied().unwrap_or(0);
+        let mut d = b.saturating_sub(a);
+        if k == idx::THETA {
+            // Modulo 2^32 (the angle wraps).
+            d = i64::from(d as i32);
+        }
+        let u = UNIT_SHIFT.get(k).copied().unwrap_or(22);
+        let d = i128::from(d) << 22u32.saturating_sub(u);
+        d0 = d0.saturating_add(d.saturating_mul(i128::from(g0.get(k).copied().unwrap_or(0))));
+        d1 = d1.saturating_add(d.saturating_mul(i128::from(g1.get(k).copied().unwrap_or(0))));
+    }
+    // A descent step (`c'(0) < 0`) whose slope grew (`c'(1) > c'(0)`).
+    let den = d1.saturating_sub(d0);
+    if d0 >= 0 || den <= 0 {
+        return OMEGA_ONE;
+    }
+    let alpha = div_round(d0.saturating_neg().saturating_mul(i128::from(omega)), den);
+    sat64(alpha).clamp(OMEGA_ONE, OMEGA_MAX)
 }
 
 /// Whether `v` is a model the passes can evaluate (a valid pose and curve).
@@ -2514,21 +2586,67 @@ mod tests {
         }
     }
 
+    /// The secant's step scale: the zero of the cost's slope along the
+    /// step, in steps, times the scale used, within `[1, OMEGA_MAX]`.
+    #[test]
+    fn the_secant_scale_is_the_zero_of_the_slope() {
+        let v = [0i64; N];
+        let mut t = [0i64; N];
+        t[idx::X] = 1 << 16;
+        let g = |x: i64| {
+            let mut g = [0i64; N];
+            g[idx::X] = x;
+            g
+        };
+        let one = OMEGA_ONE;
+        // Slope -100 at the start, -50 after the step: the zero two steps on.
+        assert_eq!(secant_omega(&v, &t, &g(-100), &g(-50), one), 2 * one);
+        // ... of a step already 1.5 times the solved one: 3.
+        assert_eq!(
+            secant_omega(&v, &t, &g(-100), &g(-50), 3 * one / 2),
+            3 * one
+        );
+        // Far beyond: capped.
+        assert_eq!(secant_omega(&v, &t, &g(-100), &g(-99), one), OMEGA_MAX);
+        // Overshot (slope turned positive): the solved step.
+        assert_eq!(secant_omega(&v, &t, &g(-100), &g(60), one), one);
+        // Not a descent step, or a slope that fell (no minimum ahead).
+        assert_eq!(secant_omega(&v, &t, &g(100), &g(150), one), one);
+        assert_eq!(secant_omega(&v, &t, &g(-100), &g(-150), one), one);
+        // The angle wraps: a step from just below 2^32 to just above 0 is
+        // short and positive.
+        let (mut va, mut ta) = ([0i64; N], [0i64; N]);
+        va[idx::THETA] = 0xffff_ff00;
+        ta[idx::THETA] = 0x100;
+        let mut g0 = [0i64; N];
+        let mut g1 = [0i64; N];
+        g0[idx::THETA] = -100;
+        g1[idx::THETA] = -50;
+        assert_eq!(secant_omega(&va, &ta, &g0, &g1, one), 2 * one);
+        // Extreme gradients and steps: no overflow, a value in range.
+        let mut big = [0i64; N];
+        for (b, c) in big.iter_mut().zip(STEP_CAP) {
+            *b = c;
+        }
+        let w = secant_omega(&v, &big, &[i64::MIN; N], &[i64::MAX; N], one);
+        assert!((one..=OMEGA_MAX).contains(&w));
+    }
+
     #[test]
     fn iterations_follow_the_largest_diameter() {
         let it = |d: &str| gn_iters_for(Length::from_str(d).unwrap());
-        assert_eq!(it("24"), 6);
-        assert_eq!(it("48"), 6);
-        assert_eq!(it("64"), 6);
-        assert_eq!(it("64.0001"), 7);
-        assert_eq!(it("80"), 7);
-        assert_eq!(it("80.5"), 8);
-        assert_eq!(it("96"), 8);
+        assert_eq!(it("24"), 5);
+        assert_eq!(it("48"), 5);
+        assert_eq!(it("64"), 5);
+        assert_eq!(it("64.0001"), 6);
+        assert_eq!(it("80"), 6);
+        assert_eq!(it("80.5"), 7);
+        assert_eq!(it("96"), 7);
         assert_eq!(it("32767"), u8::MAX);
         let c = RefineConfig::for_diameters(Length::lit("16"), Length::lit("96"));
-        assert_eq!(c.gn_iters, 8);
-        // 1 (9 + 4) + 1 evaluations.
-        assert_eq!(refine_work(&c).unwrap().model_evals, 14);
+        assert_eq!(c.gn_iters, 7);
+        // 1 (8 + 4) + 1 evaluations.
+        assert_eq!(refine_work(&c).unwrap().model_evals, 13);
     }
 
     #[test]

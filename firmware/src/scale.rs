@@ -299,7 +299,7 @@ impl From<&crate::grid::GridResult> for ScaleSeed {
         ScaleSeed {
             x: g.x,
             y: g.y,
-            theta: FineAngle::from_angle(g.theta),
+            theta: FineAngle::from_angle(g.theta_sub),
         }
     }
 }

@@ -11,7 +11,7 @@ use quadmark_firmware::grid::{grid_work, Grid, GridConfig as FwGridConfig, GridP
 use quadmark_host::gray::Gray8;
 use quadmark_host::reference::detect::{detect, DetectConfig};
 use quadmark_host::reference::grid::{halfplane_coverage, search, GridConfig};
-use quadmark_host::reference::model::{Contrast, Params, Pose};
+use quadmark_host::reference::model::{rotation_error_deg, Contrast, Params, Pose};
 use quadmark_host::reference::refine::ImageView;
 use quadmark_host::synth::{render, render_single, ContrastRange, SceneConfig};
 use quadmark_tests::flat;
@@ -356,6 +356,8 @@ struct Case {
     img: Gray8,
     x0: Coord,
     y0: Coord,
+    /// The marker's true orientation, radians.
+    theta: f64,
 }
 
 fn random_case(rng: &mut ChaCha8Rng, sigma: f64) -> Case {
@@ -374,7 +376,12 @@ fn random_case(rng: &mut ChaCha8Rng, sigma: f64) -> Case {
     let x0 = Coord::from_num(params.pose.x + rng.gen_range(-0.5..0.5));
     let y0 = Coord::from_num(params.pose.y + rng.gen_range(-0.5..0.5));
     let img = render_single(rng, &params, 81, 81, sigma);
-    Case { img, x0, y0 }
+    Case {
+        img,
+        x0,
+        y0,
+        theta: params.pose.theta,
+    }
 }
 
 /// The fixed-point grid agrees with the reference grid: the same grid point
@@ -410,6 +417,10 @@ fn grid_agrees_with_the_reference() {
         // The tolerance the bound states: (B(fw) + B(ref)) / S_min.
         let mut stated: f64 = 0.0;
         let mut worst_r2: f64 = 0.0;
+        // Orientation errors against the truth (degrees): the grid point's,
+        // the sub-step's; and the sub-step's engine difference.
+        let (mut err_grid, mut err_sub, mut worst_sub, mut worst_dsub) = (0.0, 0.0, 0.0f64, 0.0f64);
+        let deg = |a: f64, b: f64| rotation_error_deg(a.to_degrees(), b.to_degrees());
         for _ in 0..cases {
             let case = random_case(&mut rng, sigma);
             let pix = case.img.to_f64();
@@ -477,8 +488,14 @@ fn grid_agrees_with_the_reference() {
                 tightness = tightness.max(d / bound);
                 stated = stated.max(2.0 * bound / min);
             }
+            let sub = f64::from(got.theta_sub.0) / 65536.0 * std::f64::consts::PI;
+            let grid_angle = f64::from(got.theta.0) / 65536.0 * std::f64::consts::PI;
+            err_grid += deg(grid_angle, case.theta);
+            err_sub += deg(sub, case.theta);
+            worst_sub = worst_sub.max(deg(sub, case.theta));
             if got.point == ref_point {
                 same += 1;
+                worst_dsub = worst_dsub.max(deg(sub, want.theta_sub));
             } else {
                 let excess = scores[idx(got.point)] - min;
                 // S_ref(fw) <= S_fw(fw) + D <= S_fw(ref) + D <= S_ref(ref) + 2D.
@@ -500,6 +517,21 @@ fn grid_agrees_with_the_reference() {
              {tightness:.2} of the a-priori bound at the minima; stated tolerance \
              (B(fw) + B(ref)) / S_min <= {stated:.2e}; worst |r2_fw - r2_ref| {worst_r2:.1e}"
         ));
+        // The sub-step angle: within 0.01 degrees of the reference's where
+        // both picked the same grid point; on average under a third of the
+        // grid point's error, 5 degrees at most (half the grid's step).
+        let (err_grid, err_sub) = (err_grid / cases as f64, err_sub / cases as f64);
+        report.push(format!(
+            "sigma {sigma}: orientation error mean {err_grid:.2} deg at the grid point, \
+             {err_sub:.2} deg (max {worst_sub:.2}) at the sub-step angle; sub-step angles \
+             within {worst_dsub:.1e} deg of the reference's"
+        ));
+        assert!(worst_dsub < 0.01, "sigma {sigma}: {worst_dsub}");
+        assert!(
+            err_sub * 3.0 < err_grid,
+            "sigma {sigma}: {err_sub} {err_grid}"
+        );
+        assert!(worst_sub < 5.0, "sigma {sigma}: {worst_sub}");
         // The large majority: at least 90 % on the same point.
         assert!(
             same * 10 >= cases * 9,

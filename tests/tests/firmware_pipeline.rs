@@ -476,9 +476,13 @@ fn look_alikes_that_fit_well_fail_the_ring_test() {
             height: 480,
         };
         let ring_ref = ring_contrast(&view, &params_from_fixed(&f.params));
+        // On fits the screens would pass (a clutter object fitted with r2
+        // 0.07 differs by 0.031: no edge of its model is on the image, so
+        // many pixels lie at the clear-pixel thresholds).
         assert!(
-            (ring - ring_ref).abs() < 0.03,
-            "({x}, {y}): {ring} {ring_ref}"
+            f.r2 < cfg.accept.min_screen_r2 || (ring - ring_ref).abs() < 0.03,
+            "({x}, {y}): {ring} {ring_ref}, r2 {}",
+            f.r2
         );
         if marker {
             markers += 1;

@@ -587,7 +587,7 @@ fn scale_search_matches_the_reference() {
         let seed = ScaleSeed {
             x: Coord::from_num(g.x),
             y: Coord::from_num(g.y),
-            theta: rad_to_fine(g.theta),
+            theta: rad_to_fine(g.theta_sub),
         };
         let got = from_fx(
             &search_scale(&Frame(&img), &seed, &scale_config())

@@ -72,8 +72,13 @@ pub struct GridResult {
     pub x: f64,
     /// Centre row.
     pub y: f64,
-    /// Orientation, radians.
+    /// Orientation of the grid point, radians.
     pub theta: f64,
+    /// Orientation between the grid's steps, radians, the start the scale
+    /// search takes: `theta` moved by the vertex of the V through the
+    /// lowest scores of the best orientation and its two neighbours
+    /// (the firmware's `grid::sub_step`).
+    pub theta_sub: f64,
     /// Black level from the window.
     pub lo: f64,
     /// White level from the window.
@@ -166,16 +171,19 @@ pub fn search(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Option<Gri
     }
     let n = cfg.positions_per_axis();
     let na = cfg.angles();
+    let mut mins = vec![f64::INFINITY; na];
+    let mut best_ka = 0;
     let mut best = GridResult {
         x: x0,
         y: y0,
         theta: 0.0,
+        theta_sub: 0.0,
         lo,
         hi,
         score: f64::INFINITY,
         r2: 0.0,
     };
-    for ka in 0..na {
+    for (ka, min) in mins.iter_mut().enumerate() {
         let theta = (ka as f64 * cfg.angle_step_deg).to_radians();
         let (s, c) = theta.sin_cos();
         for kv in 0..n {
@@ -189,11 +197,14 @@ pub fn search(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Option<Gri
                     let m = lo + (hi - lo) * sector_white(px, py, x, y, c, s);
                     score += (m - o) * (m - o);
                 }
+                *min = min.min(score);
                 if score < best.score {
+                    best_ka = ka;
                     best = GridResult {
                         x,
                         y,
                         theta,
+                        theta_sub: theta,
                         lo,
                         hi,
                         score,
@@ -201,6 +212,17 @@ pub fn search(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Option<Gri
                     };
                 }
             }
+        }
+    }
+    if na >= 3 {
+        let (s0, sm, sp) = (
+            mins[best_ka],
+            mins[(best_ka + na - 1) % na],
+            mins[(best_ka + 1) % na],
+        );
+        let den = 2.0 * (sm.max(sp) - s0);
+        if den > 0.0 {
+            best.theta_sub = best.theta + (sm - sp) / den * (180.0 / na as f64).to_radians();
         }
     }
     let n = vals.len() as f64;
@@ -323,12 +345,12 @@ fn score_rung(
     let pose = Pose {
         x: g.x,
         y: g.y,
-        theta: g.theta,
+        theta: g.theta_sub,
         sx,
         sy,
     };
     let f = MarkerFrame::new(&pose);
-    let (sn, cs) = g.theta.sin_cos();
+    let (sn, cs) = g.theta_sub.sin_cos();
     let tan_w = WEDGE_DEG.to_radians().tan();
     let (i0, i1, j0, j1) = super::model::pixel_bounds(&pose, R_MASK, img.width, img.height);
     let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
