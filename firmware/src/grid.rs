@@ -325,7 +325,7 @@ pub struct GridResult {
     pub theta: Angle,
     /// Orientation between the grid's steps, the start the later stages
     /// take: `theta` moved by the vertex of the V through the lowest scores
-    /// of the best orientation and of its two neighbours ([`sub_step`]).
+    /// of the best orientation and of its two neighbours (the module docs).
     pub theta_sub: Angle,
     /// The grid point of `(x, y, theta)`.
     pub point: GridPoint,

@@ -306,7 +306,7 @@ impl RefineConfig {
 /// leave 0.20 / 0.03 at 96 px and 0.04 / 0.04 at 72 px, against 0.03 to 0.04
 /// once converged. Under a 2 px blur (the robustness scene, 80 markers) the
 /// model's edges are sharper than the image's and the steps fall short
-/// ([`secant_omega`] lengthens them): 4 / 5 / 6 iterations end at a mean
+/// (the secant step scale lengthens them): 4 / 5 / 6 iterations end at a mean
 /// position error of 0.076 / 0.065 / 0.059 px. The count depends on the
 /// configuration only.
 ///
@@ -2457,8 +2457,10 @@ const OMEGA_MAX: i64 = 4 << OMEGA_FRAC;
 /// step just taken from `v` to `t`: with the cost's slopes `c'(0) = g0 .
 /// delta` and `c'(1) = g1 . delta` at both ends (`g0`, `g1` the gradients
 /// `J^T r` the two Jacobian passes summed), the slope's zero lies at
-/// `alpha = c'(0) / (c'(0) - c'(1))` steps; the next step is `omega alpha`
-/// times the solved one, within `[1, OMEGA_MAX]`.
+/// `alpha = c'(0) / (c'(0) - c'(1))` steps (`delta` the whole step, pose
+/// and contrast); the pose part of the next step is `omega alpha` times the
+/// solved one (then capped by [`STEP_CAP`]), `omega alpha` within `[1,
+/// OMEGA_MAX]`.
 ///
 /// Why: on a sharp image `J^T J` is the cost's curvature and `alpha` is
 /// about 1. Under blur the model's edges are sharper than the image's, `J^T
