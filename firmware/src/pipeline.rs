@@ -46,8 +46,13 @@
 //! its `r2`, the share of its mask inside the frame and its ring contrast
 //! ([`Fit::ring`]: the ring and the quiet zone on the sectors' scale, which
 //! turns away ring-less look-alikes that the model fits well otherwise)
-//! reach their thresholds, and its centre lies within `max_shift` of the
-//! candidate.
+//! reach their thresholds, its centre lies within `max_shift` of the
+//! candidate, and both semi-axes lie strictly inside the refinement's
+//! bounds ([`RefineConfig::s_min`], [`RefineConfig::s_max`]): a fit held
+//! on a bound is a marker the configuration cannot represent (a marker
+//! near `d_max` foreshortened so that its long semi-axis exceeds `0.6
+//! d_max`), whose scale would be reported biased (by up to 4 % at `sy /
+//! sx = 0.5` in the Monte Carlo); it is turned away, as the reference does.
 //!
 //! # RAM
 //! [`Pipeline::RAM_BYTES`]: the ring (`W x H` bytes), the detector's line
@@ -448,12 +453,16 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         let lim = a.max_shift.to_bits().unsigned_abs();
         let shift_ok =
             p.pose.x.abs_diff(c.x).to_bits() <= lim && p.pose.y.abs_diff(c.y).to_bits() <= lim;
+        let r = &self.cfg.refine;
+        let inside = |s: Length| s > r.s_min && s < r.s_max;
         (contrast >= a.min_contrast
             && fit.r2 >= a.min_r2
             && fit.visible >= a.min_visible
             && fit.ring >= a.min_ring
-            && shift_ok)
-            .then_some(fit)
+            && shift_ok
+            && inside(p.pose.sx)
+            && inside(p.pose.sy))
+        .then_some(fit)
     }
 
     /// Whether `(x, y)` lies within `share` of the smaller semi-axis of a

@@ -225,7 +225,10 @@ pub struct RefineConfig {
 
 impl RefineConfig {
     /// Defaults for markers of diameter `d_min..=d_max` px: semi-axes within
-    /// `[0.4 d_min, 0.6 d_max]`, centre within 3 px of the start, one pass
+    /// `[0.3 d_min, 0.6 d_max]` (a marker of `d_min` foreshortened to `sy /
+    /// sx = 0.43` has `sy = 0.3 d_min`; the upper end sizes the box, and so
+    /// the pipeline's row ring, and the pipeline rejects a fit that ends on
+    /// either end), centre within 3 px of the start, one pass
     /// of [`gn_iters_for`] Gauss–Newton iterations (5 up to `d_max = 64`)
     /// and 4 generations: 11 model evaluations up to 64 px.
     ///
@@ -253,7 +256,7 @@ impl RefineConfig {
             mutation_scale: EsScale::lit("2"),
             seed: 0x5eed,
             max_shift: Length::lit("3"),
-            s_min: d_min.saturating_mul(Length::lit("0.4")).max(S_MIN),
+            s_min: d_min.saturating_mul(Length::lit("0.3")).max(S_MIN),
             s_max: d_max.saturating_mul(Length::lit("0.6")),
         }
     }

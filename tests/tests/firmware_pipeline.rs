@@ -542,3 +542,63 @@ fn large_markers_at_the_worst_start_angle_converge() {
         }
     }
 }
+
+/// Foreshortened markers at the ends of the diameter range (24–48 px): a
+/// small one whose short semi-axis lies below the old bound `0.4 d_min` is
+/// measured; a large one whose long semi-axis exceeds `0.6 d_max` (which
+/// sizes the fit box) is turned away by both engines, where the firmware
+/// used to report it held on the bound with its scale 3–4 % off.
+#[test]
+fn foreshortened_markers_at_the_range_ends_are_measured_or_refused() {
+    use quadmark_host::reference::model::{Contrast, Params, Pose};
+    use quadmark_host::synth::render_single;
+    use rand::SeedableRng;
+    let c = Contrast {
+        xb: 0.05,
+        yb: 0.1,
+        xw: 0.95,
+        yw: 0.9,
+    };
+    let cfg = EstimatorConfig::for_diameters(24.0, 48.0);
+    for (k, (d, ratio, theta)) in [
+        (24.5f64, 0.45f64, 20.0f64),
+        (25.0, 0.5, 75.0),
+        (47.0, 0.5, 10.0),
+        (46.0, 0.55, 130.0),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let sx = d / (1.0 + ratio);
+        let truth = Params {
+            pose: Pose {
+                x: 50.3,
+                y: 49.8,
+                theta: theta.to_radians(),
+                sx,
+                sy: d - sx,
+            },
+            contrast: c,
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(k as u64);
+        let img = render_single(&mut rng, &truth, 101, 101, 0.05);
+        let (fixed, _) = estimate_frame_fixed(&img, 24.0, 48.0, 8).unwrap();
+        let float = estimate_frame(&img, &cfg);
+        for (engine, found) in [("fixed", &fixed), ("float", &float)] {
+            let hit = nearest(&truth, found).filter(|h| h.1 < 2.0);
+            if sx < 0.6 * 48.0 {
+                let (_, pos, _, scale) =
+                    hit.unwrap_or_else(|| panic!("{engine}: d {d} ratio {ratio} not found"));
+                assert!(
+                    pos < 0.05 && scale < 0.005,
+                    "{engine}: d {d} ratio {ratio}: {pos} px, scale {scale}"
+                );
+            } else {
+                assert!(
+                    hit.is_none(),
+                    "{engine}: d {d} ratio {ratio} (sx {sx:.1} > 28.8) reported"
+                );
+            }
+        }
+    }
+}

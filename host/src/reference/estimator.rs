@@ -170,6 +170,13 @@ pub fn estimate_at(
     if (fit.params.pose.x - x0).hypot(fit.params.pose.y - y0) > cfg.grid.max_shift {
         return None;
     }
+    // The firmware's semi-axis range (`RefineConfig::for_diameters`): a
+    // fit outside it is a marker the configuration does not cover.
+    let (s_lo, s_hi) = ((0.3 * cfg.d_min).max(2.0), 0.6 * cfg.d_max);
+    let p = &fit.params.pose;
+    if !(p.sx > s_lo && p.sx < s_hi && p.sy > s_lo && p.sy < s_hi) {
+        return None;
+    }
     Some(Estimate {
         params: fit.params,
         l2: fit.l2,
