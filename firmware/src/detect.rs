@@ -102,12 +102,36 @@
 //! Columns whose window would reach left of column 0 (only when `n > r + 1`)
 //! are tested one at a time on the stored rows, before the chunks.
 //!
+//! # Adaptive threshold
+//! With [`DetectConfig::adaptive`] (the default), the threshold follows the
+//! frame's noise: on a sensor image the ChESS response of the background
+//! is noise, its median magnitude grows with the noise (about `0.03 + 4.2
+//! sigma` intensity units on the robustness scenes) and structure barely
+//! moves it (a marker or a clutter object covers a small part of a frame),
+//! and the noise's own local maxima lie a fixed factor above it. Every
+//! [`NOISE_STRIDE`]-th evaluated column of each response row goes into a
+//! histogram of `|R|` ([`NoiseMeter`]: [`NOISE_BINS`] bins of `2^10`
+//! [`Response`] units, [`NOISE_METER_BYTES`]); each row's suppression takes
+//! [`NoiseMeter::threshold`] of the rows formed so far (the response rows up
+//! to `j + n` for centre row `j`): `clamp(ceil(gain * med / 1000), floor,
+//! cap)`. Until [`NOISE_WARMUP`] samples are in, [`DetectConfig::threshold`]
+//! applies: the first 13 response rows of a 640-wide frame, every row of a
+//! window narrower than about 100 px (a Monte Carlo window, the 96x96 test
+//! vector). At [`NOISE_HALVE_AT`] samples the bins are halved (rounded up),
+//! which keeps them in `u16` and weighs the latest rows most: on a frame
+//! whose noise changes from top to bottom the threshold follows it. The
+//! frame's candidates then depend on the rows above them only, and the
+//! reference does the same integer bookkeeping on `round(20655 R)`.
+//! Candidates are confirmed as before: the work per row grows by `w / 8`
+//! histogram updates and one scan of the bins, fixed by the configuration.
+//!
 //! # RAM (line buffers)
 //! `W * (4 L + 4)` bytes for `Detector<W, L, CAP>`: `L` slots of a box-sum
 //! row and a response row (two `u16` lines, see above) and one `i32`
 //! scratch line of the suppression (the centre row's unbiased responses). `L =
 //! 2 max(r, n) + 1` ([`DetectConfig::lines`]). Plus `CAP` candidates of 12
-//! bytes. See [`line_buffer_bytes`]. The raw rows are not copied:
+//! bytes and the noise histogram ([`NOISE_METER_BYTES`], 132 bytes). See
+//! [`line_buffer_bytes`]. The raw rows are not copied:
 //! [`Detector::push_row`] reads the 3 it needs from a [`RowSource`] (the
 //! pipeline's ring).
 //!
@@ -141,6 +165,48 @@ pub struct DetectConfig {
     /// A candidate must be the largest response within this many pixels (at
     /// least 1).
     pub nms_radius: u16,
+    /// The threshold that follows the frame's noise (see *Adaptive
+    /// threshold* in the module docs); `None`: `threshold` throughout.
+    /// While it has too few samples, `threshold` applies.
+    pub adaptive: Option<Adaptive>,
+}
+
+/// The noise-following threshold: `clamp(ceil(gain * med / 1000), floor,
+/// cap)`, `med` the median `|R|` of the frame's rows so far (module docs,
+/// *Adaptive threshold*).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Adaptive {
+    /// Lowest threshold, [`Response`] units (at least 1).
+    pub floor: Response,
+    /// Highest threshold, [`Response`] units (at least `floor`).
+    pub cap: Response,
+    /// Threshold per unit of the median `|R|`, thousandths (at least 1).
+    pub gain: u16,
+}
+
+impl Adaptive {
+    /// The defaults: floor 0.6 (the fixed threshold's), cap 2.0 (intensity
+    /// units), gain 1.2: the threshold rises with the noise, never below
+    /// where it was.
+    ///
+    /// Measured on the robustness scenes (10 frames each, the f64 detector
+    /// with the same row thresholds): the median `|R|` is about `0.03 + 4.2
+    /// sigma` for noise `sigma`, and structure barely moves it (0.28 with 40
+    /// clutter objects and 16 look-alikes against 0.23 without, at sigma
+    /// 0.05). Other candidates per frame at sigma 0.2: 68.6 with the fixed
+    /// 0.6, 10.5 with this; at sigma 0.3: 268.7 and 13.3 (most of them in
+    /// the warm-up rows), every marker kept, the weakest at 1.15 times its
+    /// row's threshold (with a gain of 1.4 one marker of 80 fell below it at
+    /// sigma 0.3). A lower floor lets weak markers through where the noise
+    /// is low, for more clutter candidates: with 0.4, 112 instead of 102 of
+    /// 120 markers of 16–24 px under a 2 px blur, and 23.6 instead of 20.5
+    /// other candidates per frame among 40 clutter objects.
+    pub const DEFAULT: Adaptive = Adaptive {
+        floor: threshold_from_thousandths(600),
+        cap: threshold_from_thousandths(2000),
+        gain: 1200,
+    };
 }
 
 /// The reference's threshold `t / 1000` (intensity units) in [`Response`]
@@ -169,7 +235,8 @@ impl DetectConfig {
     /// `DetectConfig::for_diameters`): the circle at half the smallest
     /// sector-disk radius, `radius = max(3, round(0.175 d_min))` (exact
     /// rational rounding, half away from zero), `nms_radius = max(radius, 3)`,
-    /// threshold 0.6.
+    /// threshold 0.6 until the [`Adaptive::DEFAULT`] threshold has its
+    /// samples.
     pub fn for_diameters(d_min: Length) -> DetectConfig {
         // 0.175 = 7 / 40; d_min < 2^15 px, so 7 * bits < 2^34.
         let bits = i128::from(d_min.to_bits()).max(0);
@@ -179,6 +246,7 @@ impl DetectConfig {
             radius,
             threshold: Self::DEFAULT_THRESHOLD,
             nms_radius: radius.max(3),
+            adaptive: Some(Adaptive::DEFAULT),
         }
     }
 
@@ -299,6 +367,104 @@ pub struct Detector<const W: usize, const L: usize, const CAP: usize> {
     candidates: Vec<Candidate, CAP>,
     dropped: u32,
     work: DetectWork,
+    /// The frame's `|R|` histogram, for the adaptive threshold.
+    noise: NoiseMeter,
+}
+
+/// Bins of the `|R|` histogram of the adaptive threshold.
+pub const NOISE_BINS: usize = 64;
+/// Index of the last bin.
+const LAST_NOISE_BIN: u32 = NOISE_BINS as u32 - 1;
+/// log2 of a bin's width in [`Response`] units: 1024 = 0.0496 intensity
+/// units; the last bin takes every `|R|` from 63 widths (3.12) on.
+pub const NOISE_BIN_SHIFT: u32 = 10;
+/// Every this many evaluated columns of a response row is a sample.
+pub const NOISE_STRIDE: usize = 8;
+/// Samples the histogram needs before the adaptive threshold applies.
+pub const NOISE_WARMUP: u32 = 1024;
+/// At this many samples every bin is halved (rounded up), so that the
+/// counts stay within `u16` and the latest rows weigh the most.
+pub const NOISE_HALVE_AT: u32 = 16384;
+
+/// Bytes of a [`NoiseMeter`]: the bins and the total.
+pub const NOISE_METER_BYTES: usize = 2 * NOISE_BINS + 4;
+
+/// The histogram of `|R|` over the sampled responses of the rows so far
+/// (module docs, *Adaptive threshold*).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NoiseMeter {
+    bins: [u16; NOISE_BINS],
+    total: u32,
+}
+
+impl Default for NoiseMeter {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl NoiseMeter {
+    /// An empty histogram.
+    pub const fn new() -> Self {
+        NoiseMeter {
+            bins: [0; NOISE_BINS],
+            total: 0,
+        }
+    }
+
+    /// Count response `r` ([`Response`] units).
+    ///
+    /// # Work bound
+    /// Constant, and [`NOISE_BINS`] halvings every `NOISE_HALVE_AT / 2`
+    /// samples or so.
+    pub fn add(&mut self, r: Response) {
+        let b = (r.unsigned_abs() >> NOISE_BIN_SHIFT).min(LAST_NOISE_BIN);
+        if let Some(x) = self.bins.get_mut(b as usize) {
+            // Below NOISE_HALVE_AT < 2^16: cannot saturate.
+            *x = x.saturating_add(1);
+        }
+        self.total = self.total.saturating_add(1);
+        if self.total >= NOISE_HALVE_AT {
+            let mut total = 0u32;
+            for x in &mut self.bins {
+                *x = x.div_ceil(2);
+                total = total.saturating_add(u32::from(*x));
+            }
+            self.total = total;
+        }
+    }
+
+    /// Samples counted (after the halvings).
+    pub const fn total(&self) -> u32 {
+        self.total
+    }
+
+    /// The threshold `a` gives for these samples, `None` below
+    /// [`NOISE_WARMUP`] of them: the median bin `b` (the first whose
+    /// cumulative count reaches half the total), its centre `med = 1024 b +
+    /// 512`, then `clamp(ceil(gain med / 1000), floor, cap)`.
+    ///
+    /// # Work bound
+    /// At most [`NOISE_BINS`] additions.
+    pub fn threshold(&self, a: &Adaptive) -> Option<Response> {
+        if self.total < NOISE_WARMUP {
+            return None;
+        }
+        let mut cum = 0u32;
+        let mut med = LAST_NOISE_BIN;
+        for (b, &x) in (0u32..).zip(&self.bins) {
+            cum = cum.saturating_add(u32::from(x));
+            if cum.saturating_mul(2) >= self.total {
+                med = b;
+                break;
+            }
+        }
+        // med < 2^16 and gain < 2^16: below 2^32 in u64.
+        let centre = u64::from(med << NOISE_BIN_SHIFT | 1 << (NOISE_BIN_SHIFT - 1));
+        let t = (centre.saturating_mul(u64::from(a.gain))).div_ceil(1000);
+        let t = Response::try_from(t).unwrap_or(Response::MAX);
+        Some(t.clamp(a.floor, a.cap.max(a.floor)))
+    }
 }
 
 /// Inclusive index range `margin ..= len - 1 - margin`, `None` when empty.
@@ -426,6 +592,9 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             || usize::from(cfg.nms_radius) > MAX_RADIUS
             || cfg.lines() > L
             || cfg.threshold < 1
+            || cfg
+                .adaptive
+                .is_some_and(|a| a.floor < 1 || a.cap < a.floor || a.gain == 0)
         {
             return Err(Error::BadConfig);
         }
@@ -445,6 +614,7 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
                 responses: 0,
                 nms_tests: 0,
             },
+            noise: NoiseMeter::new(),
         })
     }
 
@@ -458,6 +628,24 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         self.candidates.clear();
         self.dropped = 0;
         self.work = DetectWork::default();
+        self.noise = NoiseMeter::new();
+    }
+
+    /// The threshold the suppression applies now: the adaptive one once it
+    /// has its samples, else [`DetectConfig::threshold`].
+    ///
+    /// # Work bound
+    /// At most [`NOISE_BINS`] additions.
+    pub fn threshold(&self) -> Response {
+        self.cfg
+            .adaptive
+            .and_then(|a| self.noise.threshold(&a))
+            .unwrap_or(self.cfg.threshold)
+    }
+
+    /// The frame's `|R|` histogram so far.
+    pub const fn noise(&self) -> &NoiseMeter {
+        &self.noise
     }
 
     /// The configuration.
@@ -695,6 +883,19 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             }
             t = t.saturating_add(BLOCK);
         }
+        if self.cfg.adaptive.is_some() {
+            // Every NOISE_STRIDE-th evaluated column into the histogram.
+            if let (Some(lo), Some(hi)) = (self.lows.get(out_slot), self.boxes.get(out_slot)) {
+                let cols = (
+                    lo.get(c0..=c1).unwrap_or(&[]),
+                    hi.get(c0..=c1).unwrap_or(&[]),
+                );
+                for k in keys(cols).step_by(NOISE_STRIDE) {
+                    // Biased responses lie in [28568, 689528]: no wrap.
+                    self.noise.add(k.wrapping_sub(RESPONSE_BIAS));
+                }
+            }
+        }
         if let Some(row) = self.lows.get_mut(out_slot) {
             let (head, tail) = (c0, c1.saturating_add(1));
             if let Some(x) = row.get_mut(..head) {
@@ -776,7 +977,7 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             above.get(..na).unwrap_or(&[]),
             below.get(..nb).unwrap_or(&[]),
         );
-        let t1 = self.cfg.threshold.saturating_sub(1);
+        let t1 = self.threshold().saturating_sub(1);
         let ctx = Confirm {
             centre,
             up,
@@ -1753,12 +1954,57 @@ mod tests {
             }
         };
         let n = i64::from(cfg.nms_radius);
+        // The threshold of each row: with `adaptive`, from the |R|
+        // histogram of every 8th valid column of the valid rows up to `y +
+        // n` (the last valid row at the frame's end), halved at 16384
+        // samples; `threshold` below 1024 samples.
+        let mut thr = std::vec![i64::from(cfg.threshold); h];
+        if let Some(a) = cfg.adaptive {
+            let mut bins = [0u32; 64];
+            let mut total = 0u32;
+            let t_of = |bins: &[u32; 64], total: u32| -> i64 {
+                if total < 1024 {
+                    return i64::from(cfg.threshold);
+                }
+                let (mut cum, mut b) = (0, 63);
+                for (k, &x) in bins.iter().enumerate() {
+                    cum += x;
+                    if 2 * cum >= total {
+                        b = k as i64;
+                        break;
+                    }
+                }
+                let t = (i64::from(a.gain) * (1024 * b + 512) + 999) / 1000;
+                t.clamp(i64::from(a.floor), i64::from(a.cap))
+            };
+            let last = hi - 1 - m;
+            for y in m..=last {
+                let mut x = m;
+                while x <= wi - 1 - m {
+                    bins[((resp[(y * wi + x) as usize].abs() >> 10).min(63)) as usize] += 1;
+                    total += 1;
+                    if total >= 16384 {
+                        for b in bins.iter_mut() {
+                            *b = b.div_ceil(2);
+                        }
+                        total = bins.iter().sum();
+                    }
+                    x += 8;
+                }
+                if y - n >= m {
+                    thr[(y - n) as usize] = t_of(&bins, total);
+                }
+            }
+            for y in (last - n + 1).max(m)..=last {
+                thr[y as usize] = t_of(&bins, total);
+            }
+        }
         let mut list: Vec<Candidate, CAP> = Vec::new();
         let mut dropped = 0;
         for y in 0..hi {
             for x in 0..wi {
                 let v = at(x, y);
-                if !valid(x, y) || v < i64::from(cfg.threshold) {
+                if !valid(x, y) || v < thr[y as usize] {
                     continue;
                 }
                 let mut is_max = true;
@@ -1811,6 +2057,7 @@ mod tests {
                 radius,
                 threshold,
                 nms_radius,
+                adaptive: None,
             };
             let mut pix: StdVec<u8> = std::vec![128; w * h];
             match case % 4 {
@@ -1855,11 +2102,137 @@ mod tests {
         assert!(checked > 500, "{checked}");
     }
 
+    /// Frames large enough for the adaptive threshold (640 x 240: warm-up
+    /// after 13 response rows, a halving of the histogram near the bottom),
+    /// noise that grows from top to bottom, saddles and a checker patch:
+    /// the streaming detector gives the transcription's candidates bit for
+    /// bit; the threshold follows the noise (the floor on a clean frame,
+    /// higher the noisier the frame, held at the cap).
+    #[test]
+    fn adaptive_threshold_matches_the_transcription() {
+        let (w, h) = (640usize, 240usize);
+        let mut st = 11u64;
+        let mut thresholds = StdVec::new();
+        for case in 0..4u32 {
+            let amp = [0u32, 160, 220, 255][case as usize];
+            let mut pix: StdVec<u8> = std::vec![128; w * h];
+            for (k, v) in pix.iter_mut().enumerate() {
+                // Noise of amplitude up to `amp`, growing down the frame.
+                let a = amp * (k / w) as u32 / h as u32;
+                let e = (u32::from(lcg(&mut st)) * (2 * a + 1)) >> 8;
+                *v = (128 + e as i32 - a as i32).clamp(0, 255) as u8;
+            }
+            for _ in 0..12 {
+                let half = 3 + (lcg(&mut st) % 10) as usize;
+                let cx = half + (lcg(&mut st) as usize * 2) % (w - 2 * half);
+                let cy = half + (lcg(&mut st) as usize) % (h - 2 * half);
+                saddle(&mut pix, w, cx, cy, half, 60 + lcg(&mut st) / 2);
+            }
+            let base = DetectConfig {
+                radius: 4,
+                threshold: DetectConfig::DEFAULT_THRESHOLD,
+                nms_radius: 4,
+                adaptive: Some(Adaptive::DEFAULT),
+            };
+            let capped = DetectConfig {
+                adaptive: Some(Adaptive {
+                    cap: 13_000,
+                    ..Adaptive::DEFAULT
+                }),
+                ..base
+            };
+            let variants = [
+                base,
+                DetectConfig {
+                    adaptive: Some(Adaptive {
+                        floor: 1,
+                        cap: Response::MAX,
+                        gain: 3000,
+                    }),
+                    radius: 3,
+                    ..base
+                },
+                capped,
+            ];
+            for cfg in variants {
+                let mut det = Detector::<640, 9, 400>::new(w as u16, h as u16, cfg).unwrap();
+                run(&mut det, &pix, w);
+                let (want, dropped) = oracle::<400>(&pix, w, h, &cfg);
+                assert_eq!(det.candidates(), &want[..], "case {case} {cfg:?}");
+                assert_eq!(det.dropped(), dropped, "case {case}");
+                assert!(det.noise().total() > 8192, "{}", det.noise().total());
+                let t = det.threshold();
+                if cfg == base {
+                    thresholds.push(t);
+                }
+                if cfg == capped && amp > 0 {
+                    assert_eq!(t, 13_000, "held at the cap");
+                }
+            }
+        }
+        assert_eq!(thresholds[0], Adaptive::DEFAULT.floor, "clean frame");
+        assert!(
+            thresholds.windows(2).all(|p| p[0] < p[1]),
+            "noisier frames, higher thresholds: {thresholds:?}"
+        );
+    }
+
+    /// The histogram's threshold: none before the warm-up, the median bin's
+    /// centre times the gain, clamped; halving keeps the median bin.
+    #[test]
+    fn noise_meter_threshold_is_the_scaled_median() {
+        let a = Adaptive {
+            floor: 1,
+            cap: 1 << 20,
+            gain: 1000,
+        };
+        let mut m = NoiseMeter::new();
+        for k in 0..NOISE_WARMUP - 1 {
+            m.add(if k % 2 == 0 {
+                5 * 1024 + 7
+            } else {
+                -(9 * 1024)
+            });
+        }
+        assert_eq!(m.threshold(&a), None);
+        m.add(-(5 * 1024));
+        // 512 samples in bin 5, 512 in bin 9: the median bin is 5.
+        assert_eq!(m.threshold(&a), Some(5 * 1024 + 512));
+        let a14 = Adaptive { gain: 1400, ..a };
+        assert_eq!(
+            m.threshold(&a14),
+            Some((1400 * (5 * 1024 + 512) + 999) / 1000)
+        );
+        assert_eq!(
+            m.threshold(&Adaptive {
+                cap: 100,
+                floor: 50,
+                ..a
+            }),
+            Some(100)
+        );
+        assert_eq!(
+            m.threshold(&Adaptive {
+                floor: 9000,
+                cap: 1 << 20,
+                ..a
+            }),
+            Some(9000)
+        );
+        // Extremes go to the last bin; halving keeps the total bounded.
+        for _ in 0..3 * NOISE_HALVE_AT {
+            m.add(Response::MIN);
+        }
+        assert!(m.total() < NOISE_HALVE_AT);
+        assert_eq!(m.threshold(&a), Some(63 * 1024 + 512));
+    }
+
     #[test]
     fn line_buffer_bytes_are_the_arrays() {
         type D = Detector<640, 9, 0>;
         assert_eq!(D::LINE_BUFFER_BYTES, 640 * (4 * 9 + 4));
         assert!(core::mem::size_of::<D>() >= D::LINE_BUFFER_BYTES);
-        assert!(core::mem::size_of::<D>() < D::LINE_BUFFER_BYTES + 256);
+        assert!(core::mem::size_of::<D>() < D::LINE_BUFFER_BYTES + 256 + NOISE_METER_BYTES);
+        assert_eq!(core::mem::size_of::<NoiseMeter>(), NOISE_METER_BYTES);
     }
 }

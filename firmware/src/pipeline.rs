@@ -60,10 +60,11 @@
 //! `u16` lines a slot, and one scratch line; it reads its raw rows from the ring,
 //! so nothing the ring holds is stored twice) and candidate list, the
 //! grid window and the list of accepted centres. For 640x480 frames and
-//! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 130,784 bytes
-//! (ring 103,688; detector 21,416, of which line buffers 20,480 and
-//! candidates 768; grid window 4,760; accepted centres, counters and
-//! configuration 920), at most 128 KiB (tested); it was 143,584 with the
+//! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 130,952 bytes
+//! (ring 103,688; detector 21,568, of which line buffers 20,480,
+//! candidates 768 and the noise histogram of the adaptive threshold 132;
+//! grid window 4,760; accepted centres, counters and configuration 936),
+//! at most 128 KiB (tested: 120 bytes to spare); it was 143,584 with the
 //! detector's own raw rows, box-sum rows and a second scratch line.
 
 use crate::capture::RowRing;
@@ -520,7 +521,7 @@ mod tests {
         assert!(P::new(cfg).is_ok());
         // Ring 103,680, detector line buffers 640 * (4 * 7 + 4) = 20,480.
         assert_eq!(P::detector_ram(), 20_480);
-        assert_eq!(P::RAM_BYTES, 130_784);
+        assert_eq!(P::RAM_BYTES, 130_952);
         const { assert!(P::RAM_BYTES <= 131_072) };
     }
 }

@@ -112,6 +112,21 @@ pub fn estimate_frame_fixed(
     d_max: f64,
     max_estimates: u16,
 ) -> Result<(Vec<Estimate>, FrameStats), FixedEngineError> {
+    estimate_frame_fixed_with(img, d_min, d_max, max_estimates, |_| {})
+}
+
+/// [`estimate_frame_fixed`] with the configuration changed by `adjust`
+/// first (for example the detector's threshold).
+///
+/// # Errors
+/// As [`estimate_frame_fixed`].
+pub fn estimate_frame_fixed_with(
+    img: &Gray8,
+    d_min: f64,
+    d_max: f64,
+    max_estimates: u16,
+    adjust: impl FnOnce(&mut PipelineConfig),
+) -> Result<(Vec<Estimate>, FrameStats), FixedEngineError> {
     let too_large = FixedEngineError::TooLarge {
         width: img.width,
         height: img.height,
@@ -123,13 +138,14 @@ pub fn estimate_frame_fixed(
     if img.width > MAX_WIDTH {
         return Err(too_large);
     }
-    let cfg = PipelineConfig::new(
+    let mut cfg = PipelineConfig::new(
         w,
         h,
         Length::from_num(d_min),
         Length::from_num(d_max),
         max_estimates,
     );
+    adjust(&mut cfg);
     PIPELINE.with(|slot| {
         let mut slot = slot.borrow_mut();
         let pipe = match slot.take() {

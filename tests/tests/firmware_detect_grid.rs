@@ -9,7 +9,7 @@ use quadmark_firmware::detect::{Candidate, DetectConfig as FwDetectConfig, Detec
 use quadmark_firmware::format::{Angle, Coord, Length, RESPONSE_PER_UNIT};
 use quadmark_firmware::grid::{grid_work, Grid, GridConfig as FwGridConfig, GridPoint};
 use quadmark_host::gray::Gray8;
-use quadmark_host::reference::detect::{detect, DetectConfig};
+use quadmark_host::reference::detect::{detect, response, row_thresholds, DetectConfig};
 use quadmark_host::reference::grid::{halfplane_coverage, search, GridConfig};
 use quadmark_host::reference::model::{rotation_error_deg, Contrast, Params, Pose};
 use quadmark_host::reference::refine::ImageView;
@@ -98,9 +98,18 @@ fn detector_candidates_equal_the_reference() {
         f64,
         f64,
     ) = (0, 0.0, 0.0, f64::INFINITY);
+    let mut raised = 0;
     for (name, img) in scenes() {
         run_detector(&mut det, &img);
         let want = detect(&img.to_f64(), W, H, &cfg_ref);
+        // The adaptive threshold: the same integer bookkeeping in both (the
+        // firmware's last rows use the whole frame's histogram).
+        let thr = row_thresholds(&response(&img.to_f64(), W, H, &cfg_ref), W, H, &cfg_ref);
+        let last = H - 2 - cfg_ref.radius;
+        assert_eq!(i64::from(det.threshold()), thr[last], "{name}");
+        if det.threshold() > det.config().threshold {
+            raised += 1;
+        }
         let got: &[Candidate] = det.candidates();
         assert!(want.len() < CAP, "{name}: the reference truncated");
         assert_eq!(det.dropped(), 0, "{name}");
@@ -124,8 +133,8 @@ fn detector_candidates_equal_the_reference() {
         // How close the integer responses came to the threshold and to ties:
         // the only places where float rounding could make the two differ.
         for g in got {
-            closest_to_threshold =
-                closest_to_threshold.min(f64::from(g.response - det.config().threshold));
+            let row = g.y.round().to_num::<usize>();
+            closest_to_threshold = closest_to_threshold.min(g.response as f64 - thr[row] as f64);
         }
         total += got.len();
     }
@@ -135,6 +144,8 @@ fn detector_candidates_equal_the_reference() {
          smallest margin above the threshold {closest_to_threshold} LSB"
     );
     assert!(worst_pos <= PEAK_ROUNDING_PX + 1e-12, "{worst_pos}");
+    // The sigma 0.2 frames raise the threshold above the fixed one.
+    assert_eq!(raised, 4, "frames with a raised threshold");
 }
 
 /// A candidate exactly at the threshold and two equal neighbouring responses

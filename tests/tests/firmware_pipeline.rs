@@ -4,7 +4,7 @@
 use quadmark_firmware::error::Error;
 use quadmark_firmware::format::Length;
 use quadmark_firmware::pipeline::{candidate_work, Pipeline, PipelineConfig};
-use quadmark_host::fixed_engine::{estimate_frame_fixed, to_estimate};
+use quadmark_host::fixed_engine::{estimate_frame_fixed, estimate_frame_fixed_with, to_estimate};
 use quadmark_host::reference::estimator::{estimate_frame, EstimatorConfig};
 use quadmark_host::synth::{render, SceneConfig};
 use quadmark_tests::{assert_border_case, checkerboard, nearest};
@@ -224,43 +224,64 @@ fn border_cut_and_clipped_markers_match_the_reference_behaviour() {
     );
 }
 
-/// A frame of heavy noise (sigma 0.2) with clutter: the noise makes
-/// dozens of detector candidates. The grid screen turns them away before
-/// they spend the estimate budget, so the markers low in the frame (whose
-/// bands come last) are still estimated with a small budget.
+/// A frame of heavy noise (sigma 0.2) with clutter. With the fixed
+/// threshold (0.6) the noise makes dozens of detector candidates; the grid
+/// screen turns them away before they spend the estimate budget, so the
+/// markers low in the frame (whose bands come last) are still estimated
+/// with a small budget. The default threshold follows the noise: it rises
+/// above 1 and most of those candidates never appear, and every marker is
+/// found all the same.
 #[test]
 fn noise_candidates_do_not_exhaust_the_budget() {
-    let mut found = 0;
-    let mut truth = 0;
-    let mut screened = 0;
-    for seed in [6u64, 7] {
-        let s = render(&SceneConfig {
-            markers: 8,
-            clutter: 20,
-            lookalikes: 8,
-            sigma: 0.2,
-            seed,
-            ..SceneConfig::default()
-        });
-        let (est, st) = estimate_frame_fixed(&s.image, 20.0, 56.0, 24).unwrap();
-        assert!(st.estimated <= 24, "{st:?}");
-        screened += st.screened;
-        truth += s.truth.len();
-        found += s
-            .truth
-            .iter()
-            .filter(|t| nearest(t, &est).is_some_and(|(_, pos, ..)| pos < 0.5))
-            .count();
-        assert!(
-            est.iter().all(|e| s
+    let mut fixed_candidates = 0;
+    for adaptive in [false, true] {
+        let mut found = 0;
+        let mut truth = 0;
+        let mut screened = 0;
+        let mut candidates = 0;
+        for seed in [6u64, 7] {
+            let s = render(&SceneConfig {
+                markers: 8,
+                clutter: 20,
+                lookalikes: 8,
+                sigma: 0.2,
+                seed,
+                ..SceneConfig::default()
+            });
+            let (est, st) = estimate_frame_fixed_with(&s.image, 20.0, 56.0, 24, |c| {
+                if !adaptive {
+                    c.detect.adaptive = None;
+                }
+            })
+            .unwrap();
+            assert!(st.estimated <= 24, "{st:?}");
+            screened += st.screened;
+            candidates +=
+                u32::from(st.estimated) + u32::from(st.screened) + u32::from(st.duplicates);
+            truth += s.truth.len();
+            found += s
                 .truth
                 .iter()
-                .any(|t| (t.pose.x - e.params.pose.x).hypot(t.pose.y - e.params.pose.y) < 2.0)),
-            "false positive"
-        );
+                .filter(|t| nearest(t, &est).is_some_and(|(_, pos, ..)| pos < 0.5))
+                .count();
+            assert!(
+                est.iter()
+                    .all(|e| s.truth.iter().any(|t| (t.pose.x - e.params.pose.x)
+                        .hypot(t.pose.y - e.params.pose.y)
+                        < 2.0)),
+                "false positive"
+            );
+        }
+        eprintln!("adaptive {adaptive}: {candidates} candidates, {screened} screened");
+        if adaptive {
+            // 38 against 181 on these two frames.
+            assert!(3 * candidates < fixed_candidates, "{candidates}");
+        } else {
+            assert!(screened > 20, "{screened}");
+            fixed_candidates = candidates;
+        }
+        assert_eq!(found, truth);
     }
-    assert!(screened > 20, "{screened}");
-    assert_eq!(found, truth);
 }
 
 /// The top of the documented diameter range: markers of 80–94 px with the

@@ -16,7 +16,10 @@
 //!   window (its own detector, pipeline set-up, every candidate it confirms,
 //!   at most 8);
 //! - `frame 640x480, 8 markers`: `estimate_frame` and `estimate_frame_fixed`
-//!   (diameters 24..48, at most 64 estimates).
+//!   (diameters 24..48, at most 64 estimates);
+//! - `frame 640x480, 8 markers, noise sigma 0.2`: the firmware pipeline on
+//!   the same scene under heavy noise, with its default (noise-following)
+//!   detector threshold and with the fixed 0.6.
 //!
 //! The groups of slow entries (tens to hundreds of ms per iteration) sample
 //! flat (the same iteration count per sample), so `--measurement-time 3`
@@ -34,7 +37,8 @@ use quadmark_firmware::detect::{DetectConfig as FixedDetectConfig, Detector};
 
 type Ring = RowRing<640, 16>;
 use quadmark_firmware::format::Length;
-use quadmark_host::fixed_engine::estimate_frame_fixed;
+use quadmark_firmware::pipeline::PipelineConfig;
+use quadmark_host::fixed_engine::{estimate_frame_fixed, estimate_frame_fixed_with};
 use quadmark_host::reference::detect::{detect, DetectConfig};
 use quadmark_host::reference::estimator::{estimate_at, estimate_frame, EstimatorConfig};
 use quadmark_host::reference::model::{Params, Pose};
@@ -192,5 +196,54 @@ fn bench_frame(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_detect, bench_marker, bench_frame);
+/// The same frame under noise sigma 0.2: the noise's own saddles are
+/// detector candidates; the default threshold follows the noise, the
+/// fixed 0.6 lets dozens of them through to the grid screen.
+fn bench_noisy_frame(c: &mut Criterion) {
+    let scene = render(&SceneConfig {
+        markers: 8,
+        clutter: 10,
+        lookalikes: 4,
+        sigma: 0.2,
+        seed: 11,
+        ..SceneConfig::default()
+    });
+    let fixed_threshold = |cfg: &mut PipelineConfig| cfg.detect.adaptive = None;
+    for (name, adaptive) in [("adaptive threshold", true), ("fixed threshold 0.6", false)] {
+        let (est, st) = estimate_frame_fixed_with(&scene.image, 24.0, 48.0, 64, |c| {
+            if !adaptive {
+                fixed_threshold(c)
+            }
+        })
+        .expect("640x480");
+        eprintln!(
+            "noisy frame, {name}: {} true markers; {} candidates ({} screened, {} estimated), \
+             reported {}",
+            scene.truth.len(),
+            u32::from(st.screened) + u32::from(st.estimated) + u32::from(st.duplicates),
+            st.screened,
+            st.estimated,
+            est.len()
+        );
+    }
+    let mut g = c.benchmark_group("frame 640x480, 8 markers, noise sigma 0.2");
+    g.sample_size(10).sampling_mode(SamplingMode::Flat);
+    g.bench_function("fixed firmware, adaptive threshold", |b| {
+        b.iter(|| estimate_frame_fixed(black_box(&scene.image), 24.0, 48.0, 64))
+    });
+    g.bench_function("fixed firmware, fixed threshold 0.6", |b| {
+        b.iter(|| {
+            estimate_frame_fixed_with(black_box(&scene.image), 24.0, 48.0, 64, fixed_threshold)
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(
+    benches,
+    bench_detect,
+    bench_marker,
+    bench_frame,
+    bench_noisy_frame
+);
 criterion_main!(benches);

@@ -24,6 +24,108 @@ pub struct DetectConfig {
     pub nms_radius: usize,
     /// Most candidates returned (the strongest are kept).
     pub max_candidates: usize,
+    /// The threshold that follows the frame's noise ([`row_thresholds`]);
+    /// `None`: `threshold` everywhere. `threshold` applies until it has its
+    /// samples.
+    pub adaptive: Option<AdaptiveThreshold>,
+}
+
+/// The noise-following threshold (the firmware's `detect::Adaptive`):
+/// `clamp(gain * median |R|, floor, cap)`, intensity units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdaptiveThreshold {
+    /// Lowest threshold.
+    pub floor: f64,
+    /// Highest threshold.
+    pub cap: f64,
+    /// Threshold per unit of the median `|R|` (used in thousandths).
+    pub gain: f64,
+}
+
+impl AdaptiveThreshold {
+    /// The defaults: floor 0.6 (the fixed threshold's), cap 2.0, gain 1.2
+    /// (the firmware's `Adaptive::DEFAULT`, where the measurements are).
+    pub const DEFAULT: AdaptiveThreshold = AdaptiveThreshold {
+        floor: 0.6,
+        cap: 2.0,
+        gain: 1.2,
+    };
+}
+
+/// A response in intensity units as the firmware's integer `R9 = 20655 R`
+/// (`9 * 9 * 255`: box sums of raw samples instead of box means of
+/// intensities); exact, as `R` is a sum of box means to within `1e-12`.
+fn r9(v: f64) -> i64 {
+    (v * 20655.0).round() as i64
+}
+
+/// An intensity-unit threshold as the firmware's: `ceil(20655 t)`.
+fn t9(t: f64) -> i64 {
+    (t * 20655.0 - 1e-6).ceil() as i64
+}
+
+/// The threshold of each row `j` of a `w x h` response image, in `R9`
+/// units (the firmware's streaming bookkeeping on the same integers): a
+/// histogram of `|R9| >> 10` in 64 bins (the last takes the rest) over
+/// every 8th column of the rows where the ring fits, from the first such
+/// column; after row `k`, row `k - nms_radius` takes `clamp(ceil(gain_1000
+/// (1024 b + 512) / 1000), floor, cap)` with `b` the first bin whose
+/// cumulative count reaches half the total, the rows after the last one
+/// the final histogram's; below 1024 samples `threshold`; at 16384 samples
+/// every bin is halved, rounded up.
+pub fn row_thresholds(resp: &[f64], w: usize, h: usize, cfg: &DetectConfig) -> Vec<i64> {
+    let fixed = t9(cfg.threshold);
+    let mut out = vec![fixed; h];
+    let Some(a) = cfg.adaptive else {
+        return out;
+    };
+    let m = cfg.radius + 1;
+    if w < 2 * m + 1 || h < 2 * m + 1 || resp.len() != w * h {
+        return out;
+    }
+    let (floor, cap, gain) = (t9(a.floor), t9(a.cap), (a.gain * 1000.0).round() as i64);
+    let mut bins = [0u32; 64];
+    let mut total = 0u32;
+    let thr = |bins: &[u32; 64], total: u32| -> i64 {
+        if total < 1024 {
+            return fixed;
+        }
+        let mut cum = 0;
+        let b = bins
+            .iter()
+            .position(|&x| {
+                cum += x;
+                2 * cum >= total
+            })
+            .unwrap_or(63) as i64;
+        ((gain * (1024 * b + 512) + 999) / 1000).clamp(floor, cap.max(floor))
+    };
+    let last = h - 1 - m;
+    let n = cfg.nms_radius;
+    for k in m..=last {
+        for i in (m..w - m).step_by(8) {
+            let b = (r9(resp[k * w + i]).unsigned_abs() >> 10).min(63) as usize;
+            bins[b] += 1;
+            total += 1;
+            if total >= 16384 {
+                for x in &mut bins {
+                    *x = x.div_ceil(2);
+                }
+                total = bins.iter().sum();
+            }
+        }
+        if k >= m + n {
+            out[k - n] = thr(&bins, total);
+        }
+    }
+    for row in out
+        .iter_mut()
+        .take(last + 1)
+        .skip((last + 1).saturating_sub(n).max(m))
+    {
+        *row = thr(&bins, total);
+    }
+    out
 }
 
 impl DetectConfig {
@@ -36,6 +138,7 @@ impl DetectConfig {
             threshold: 0.6,
             nms_radius: radius.max(3),
             max_candidates: 1000,
+            adaptive: Some(AdaptiveThreshold::DEFAULT),
         }
     }
 }
@@ -119,12 +222,17 @@ pub fn response(pix: &[f64], w: usize, h: usize, cfg: &DetectConfig) -> Vec<f64>
 /// first, at most `max_candidates`.
 pub fn detect(pix: &[f64], w: usize, h: usize, cfg: &DetectConfig) -> Vec<Candidate> {
     let resp = response(pix, w, h, cfg);
+    let thr = cfg.adaptive.map(|_| row_thresholds(&resp, w, h, cfg));
     let n = cfg.nms_radius as i64;
     let mut out = Vec::new();
     for j in 0..h as i64 {
         for i in 0..w as i64 {
             let v = resp[j as usize * w + i as usize];
-            if v < cfg.threshold {
+            let below = match &thr {
+                Some(t) => r9(v) < t[j as usize],
+                None => v < cfg.threshold,
+            };
+            if below {
                 continue;
             }
             let mut is_max = true;
