@@ -7,10 +7,14 @@
 use anyhow::{Context, Result};
 use clap::{Args, CommandFactory, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
+use quadmark_firmware::detect::{
+    threshold_from_thousandths, Adaptive, DetectConfig as FixedDetectConfig,
+};
 use quadmark_host::fixed_engine;
 use quadmark_host::gray::Gray8;
 use quadmark_host::latency::FixedCounters;
 use quadmark_host::output::{FrameRecord, MarkerRecord, TruthMarker, TruthRecord};
+use quadmark_host::reference::detect::{AdaptiveThreshold, DetectConfig};
 use quadmark_host::reference::estimator::{estimate_frame, EstimatorConfig};
 use quadmark_host::reference::model::Pose;
 use quadmark_host::{overlay, pgm, report, synth};
@@ -103,6 +107,73 @@ enum Command {
     Marker(cli::marker::MarkerArgs),
 }
 
+/// The detector's threshold, for both engines (`detect`, `stream`, `check`).
+#[derive(Debug, Clone, Copy, PartialEq, Args)]
+pub(crate) struct ThresholdArgs {
+    /// The detector's threshold on the ChESS response (intensity units, in
+    /// steps of 0.001): the lowest the noise-following threshold goes, and
+    /// its value until it has its samples (the first rows of a frame, and
+    /// every row of a frame under about 100 px wide). Lower finds weaker
+    /// (smaller, more blurred) markers for more clutter candidates.
+    #[arg(long, default_value_t = 0.6, value_name = "R")]
+    pub threshold: f64,
+    /// Keep the threshold at --threshold everywhere instead of raising it
+    /// to 1.2 times the median response magnitude of the frame's rows so
+    /// far (at most 2.0, or --threshold if higher).
+    #[arg(long)]
+    pub fixed_threshold: bool,
+}
+
+impl Default for ThresholdArgs {
+    fn default() -> Self {
+        ThresholdArgs {
+            threshold: 0.6,
+            fixed_threshold: false,
+        }
+    }
+}
+
+impl ThresholdArgs {
+    /// The threshold in thousandths, or an error naming the option.
+    fn thousandths(&self) -> Result<u32, String> {
+        let t = self.threshold;
+        if !(t.is_finite() && (0.001..=1000.0).contains(&t)) {
+            return Err(format!("--threshold {t}: must lie in 0.001..=1000"));
+        }
+        Ok((t * 1000.0).round() as u32)
+    }
+
+    /// Apply to the f64 reference's detector settings.
+    fn apply_float(&self, cfg: &mut DetectConfig) -> Result<(), String> {
+        let t = f64::from(self.thousandths()?) / 1000.0;
+        cfg.threshold = t;
+        cfg.adaptive = cfg
+            .adaptive
+            .filter(|_| !self.fixed_threshold)
+            .map(|a| AdaptiveThreshold {
+                floor: t,
+                cap: a.cap.max(t),
+                ..a
+            });
+        Ok(())
+    }
+
+    /// Apply to the firmware pipeline's detector settings.
+    fn apply_fixed(&self, cfg: &mut FixedDetectConfig) -> Result<(), String> {
+        let t = threshold_from_thousandths(self.thousandths()?);
+        cfg.threshold = t;
+        cfg.adaptive = cfg
+            .adaptive
+            .filter(|_| !self.fixed_threshold)
+            .map(|a| Adaptive {
+                floor: t,
+                cap: a.cap.max(t),
+                ..a
+            });
+        Ok(())
+    }
+}
+
 /// Which pose estimator to run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Engine {
@@ -118,8 +189,14 @@ impl Engine {
     /// # Errors
     /// The fixed-point engine refuses frames or diameter ranges its buffers
     /// do not cover; the message says which.
-    fn run(self, img: &Gray8, d_min: f64, d_max: f64) -> Result<Vec<MarkerRecord>, String> {
-        self.run_counted(img, d_min, d_max).map(|(m, _)| m)
+    fn run(
+        self,
+        img: &Gray8,
+        d_min: f64,
+        d_max: f64,
+        th: &ThresholdArgs,
+    ) -> Result<Vec<MarkerRecord>, String> {
+        self.run_counted(img, d_min, d_max, th).map(|(m, _)| m)
     }
 
     /// As [`Engine::run`], with the fixed-point engine's counters.
@@ -131,10 +208,12 @@ impl Engine {
         img: &Gray8,
         d_min: f64,
         d_max: f64,
+        th: &ThresholdArgs,
     ) -> Result<(Vec<MarkerRecord>, Option<FixedCounters>), String> {
         match self {
             Engine::Float => {
-                let cfg = EstimatorConfig::for_diameters(d_min, d_max);
+                let mut cfg = EstimatorConfig::for_diameters(d_min, d_max);
+                th.apply_float(&mut cfg.detect)?;
                 let m = estimate_frame(img, &cfg)
                     .iter()
                     .map(report::marker_record)
@@ -142,11 +221,16 @@ impl Engine {
                 Ok((m, None))
             }
             Engine::Fixed => {
-                let (est, stats) = fixed_engine::estimate_frame_fixed(
+                th.thousandths()?;
+                let (est, stats) = fixed_engine::estimate_frame_fixed_with(
                     img,
                     d_min,
                     d_max,
                     fixed_engine::CANDIDATES as u16,
+                    |cfg| {
+                        // Checked above: cannot fail.
+                        let _ = th.apply_fixed(&mut cfg.detect);
+                    },
                 )
                 .map_err(|e| format!("fixed-point engine, diameters {d_min}..{d_max} px: {e}"))?;
                 let m = est.iter().map(report::marker_record).collect();
@@ -178,6 +262,8 @@ struct DetectArgs {
     /// Largest marker diameter to look for, pixels.
     #[arg(long, default_value_t = 96.0, value_name = "PX")]
     d_max: f64,
+    #[command(flatten)]
+    threshold: ThresholdArgs,
     /// Also write an overlay PNG per image into DIR (created if missing), named STEM.overlay.png after the input.
     #[arg(long, value_name = "DIR")]
     overlay: Option<PathBuf>,
@@ -316,7 +402,10 @@ fn detect(args: &DetectArgs) -> Result<ExitCode> {
                 continue;
             }
         };
-        let markers = match args.engine.run(&img, args.d_min, args.d_max) {
+        let markers = match args
+            .engine
+            .run(&img, args.d_min, args.d_max, &args.threshold)
+        {
             Ok(m) => m,
             Err(e) => {
                 msg.error(&format!("{}: {e}", path.display()));
@@ -433,7 +522,12 @@ fn demo(args: &DemoArgs) -> Result<ExitCode> {
     let t0 = Instant::now();
     let markers = args
         .engine
-        .run(img, DEMO_D_RANGE.0, DEMO_D_RANGE.1)
+        .run(
+            img,
+            DEMO_D_RANGE.0,
+            DEMO_D_RANGE.1,
+            &ThresholdArgs::default(),
+        )
         .map_err(anyhow::Error::msg)?;
     let elapsed = t0.elapsed();
 

@@ -213,3 +213,64 @@ fn demo_writes_its_files_and_finds_the_markers() {
         "{stderr}"
     );
 }
+
+/// `--threshold` sets the detector's threshold for both engines: on small
+/// markers under a 2 px blur a lower one finds markers whose detector
+/// response lies below the default 0.6 (with no false positive), and a
+/// threshold outside 0.001..=1000 is refused with a message naming it.
+#[test]
+fn a_lower_threshold_finds_weak_markers() {
+    let dir = TempDir::new("cli", "threshold");
+    let file = dir.path("blurred.pgm");
+    let scene = synth::render(&synth::SceneConfig {
+        markers: 12,
+        clutter: 20,
+        lookalikes: 8,
+        d_min: 16.0,
+        d_max: 24.0,
+        blur: 2.0,
+        sigma: 0.05,
+        seed: 0,
+        ..synth::SceneConfig::default()
+    });
+    pgm::write(&file, &scene.image).unwrap();
+    let found = |extra: &[&str]| -> usize {
+        let mut args = vec!["detect", "--json", "--d-min", "16", "--d-max", "56"];
+        args.extend_from_slice(extra);
+        args.push(s(&file));
+        let out = quadmark(&args);
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        let rec: FrameRecord = serde_json::from_str(text(&out.stdout).trim()).unwrap();
+        for m in &rec.markers {
+            assert!(
+                scene
+                    .truth
+                    .iter()
+                    .any(|t| (t.pose.x - m.x).hypot(t.pose.y - m.y) < 2.0),
+                "false positive at ({}, {})",
+                m.x,
+                m.y
+            );
+        }
+        rec.markers.len()
+    };
+    let default = found(&[]);
+    let low = found(&["--threshold", "0.4"]);
+    let fixed_low = found(&["--threshold", "0.4", "--fixed-threshold"]);
+    eprintln!(
+        "{} markers: {default} found at 0.6, {low} at 0.4, {fixed_low} at a fixed 0.4",
+        scene.truth.len()
+    );
+    assert!(low > default, "{low} vs {default}");
+    assert_eq!(fixed_low, low, "low noise: the threshold stays at its floor");
+    for bad in ["0", "-1", "nan", "2000"] {
+        let arg = format!("--threshold={bad}");
+        let out = quadmark(&["detect", &arg, s(&file)]);
+        assert!(!out.status.success(), "--threshold {bad} accepted");
+        assert!(
+            text(&out.stderr).contains("--threshold"),
+            "{}",
+            text(&out.stderr)
+        );
+    }
+}

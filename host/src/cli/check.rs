@@ -1,7 +1,7 @@
 //! `quadmark check SOURCE`: the fixed-point engine against the f64
 //! reference on the same frames (see `quadmark_host::compare`).
 
-use crate::{emit, Engine};
+use crate::{emit, Engine, ThresholdArgs};
 use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -33,6 +33,8 @@ pub struct CheckArgs {
     /// cover up to 96) [default: 96; for a synthetic source 1.2 times its dmax].
     #[arg(long, value_name = "PX")]
     pub d_max: Option<f64>,
+    #[command(flatten)]
+    pub threshold: ThresholdArgs,
     /// Stop after N frames.
     #[arg(long, value_name = "N")]
     pub frames: Option<u64>,
@@ -72,11 +74,11 @@ struct Done {
     float_time: Duration,
 }
 
-fn estimate(p: &Pending, d_min: f64, d_max: f64) -> Result<Done, String> {
+fn estimate(p: &Pending, d_min: f64, d_max: f64, th: &ThresholdArgs) -> Result<Done, String> {
     let t0 = Instant::now();
-    let fixed = Engine::Fixed.run(&p.image, d_min, d_max)?;
+    let fixed = Engine::Fixed.run(&p.image, d_min, d_max, th)?;
     let t1 = Instant::now();
-    let float = Engine::Float.run(&p.image, d_min, d_max)?;
+    let float = Engine::Float.run(&p.image, d_min, d_max, th)?;
     let t2 = Instant::now();
     let mut cmp = compare::compare(&p.name, &fixed, &float);
     cmp.truth = p
@@ -181,7 +183,7 @@ pub fn run(args: &CheckArgs) -> Result<ExitCode> {
         let results: Vec<Result<Done, String>> = pool.install(|| {
             batch
                 .par_iter()
-                .map(|p| estimate(p, d_min, d_max))
+                .map(|p| estimate(p, d_min, d_max, &args.threshold))
                 .collect()
         });
         for (p, r) in batch.iter().zip(results) {

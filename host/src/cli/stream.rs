@@ -1,7 +1,7 @@
 //! `quadmark stream SOURCE`: frames from any source, one JSON line per frame
 //! on stdout as soon as it is done, a status line on stderr.
 
-use crate::{emit, Engine};
+use crate::{emit, Engine, ThresholdArgs};
 use anyhow::{Context, Result};
 use clap::Args;
 use quadmark_host::latency::{self, FrameTiming, RunInfo, Summary};
@@ -31,6 +31,8 @@ pub struct StreamArgs {
     /// 96) [default: 96; for a synthetic source 1.2 times its dmax].
     #[arg(long, value_name = "PX")]
     pub d_max: Option<f64>,
+    #[command(flatten)]
+    pub threshold: ThresholdArgs,
     /// Stop after N frames.
     #[arg(long, value_name = "N")]
     pub frames: Option<u64>,
@@ -160,13 +162,17 @@ pub fn run(args: &StreamArgs) -> Result<ExitCode> {
             }
         };
         let t_est = Instant::now();
-        let (markers, fixed) = match args.engine.run_counted(&frame.image, d_min, d_max) {
-            Ok(r) => r,
-            Err(e) => {
-                failure = Some(format!("{}: {e}", frame.name));
-                break;
-            }
-        };
+        let (markers, fixed) =
+            match args
+                .engine
+                .run_counted(&frame.image, d_min, d_max, &args.threshold)
+            {
+                Ok(r) => r,
+                Err(e) => {
+                    failure = Some(format!("{}: {e}", frame.name));
+                    break;
+                }
+            };
         let t_out = Instant::now();
         let n_markers = markers.len();
         let labelled: Vec<(Pose, f64)> = if args.overlay.is_some() {
