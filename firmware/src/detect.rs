@@ -117,12 +117,13 @@
 //! cap)`. Until [`NOISE_WARMUP`] samples are in, [`DetectConfig::threshold`]
 //! applies: the first 13 response rows of a 640-wide frame, every row of a
 //! window narrower than about 100 px (a Monte Carlo window, the 96x96 test
-//! vector). At [`NOISE_HALVE_AT`] samples the bins are halved (rounded up),
+//! vector). At the end of a row with [`NOISE_HALVE_AT`] samples or more the
+//! bins are halved (rounded up),
 //! which keeps them in `u16` and weighs the latest rows most: on a frame
 //! whose noise changes from top to bottom the threshold follows it. The
 //! frame's candidates then depend on the rows above them only, and the
 //! reference does the same integer bookkeeping on `round(20655 R)`.
-//! Candidates are confirmed as before: the work per row grows by `w / 8`
+//! Candidates are confirmed as before: the work per row grows by `w / 16`
 //! histogram updates and one scan of the bins, fixed by the configuration.
 //!
 //! # RAM (line buffers)
@@ -195,8 +196,8 @@ impl Adaptive {
     /// sigma` for noise `sigma`, and structure barely moves it (0.28 with 40
     /// clutter objects and 16 look-alikes against 0.23 without, at sigma
     /// 0.05). Other candidates per frame at sigma 0.2: 68.6 with the fixed
-    /// 0.6, 10.5 with this; at sigma 0.3: 268.7 and 13.3 (most of them in
-    /// the warm-up rows), every marker kept, the weakest at 1.15 times its
+    /// 0.6, 10.7 with this; at sigma 0.3: 268.7 and 13.5 (most of them in
+    /// the warm-up rows), every marker kept, the weakest at 1.26 times its
     /// row's threshold (with a gain of 1.4 one marker of 80 fell below it at
     /// sigma 0.3). A lower floor lets weak markers through where the noise
     /// is low, for more clutter candidates: with 0.4, 112 instead of 102 of
@@ -379,11 +380,15 @@ const LAST_NOISE_BIN: u32 = NOISE_BINS as u32 - 1;
 /// units; the last bin takes every `|R|` from 63 widths (3.12) on.
 pub const NOISE_BIN_SHIFT: u32 = 10;
 /// Every this many evaluated columns of a response row is a sample.
-pub const NOISE_STRIDE: usize = 8;
+pub const NOISE_STRIDE: usize = 16;
+/// Most samples a row gives: `2^15 / NOISE_STRIDE` (frames are narrower
+/// than `2^15`).
+pub const MAX_ROW_SAMPLES: usize = (1 << 15) / NOISE_STRIDE;
 /// Samples the histogram needs before the adaptive threshold applies.
-pub const NOISE_WARMUP: u32 = 1024;
-/// At this many samples every bin is halved (rounded up), so that the
-/// counts stay within `u16` and the latest rows weigh the most.
+pub const NOISE_WARMUP: u32 = 512;
+/// At the end of a row with this many samples every bin is halved (rounded
+/// up), so that the counts stay within `u16` and the latest rows weigh the
+/// most.
 pub const NOISE_HALVE_AT: u32 = 16384;
 
 /// Bytes of a [`NoiseMeter`]: the bins and the total.
@@ -412,18 +417,30 @@ impl NoiseMeter {
         }
     }
 
-    /// Count response `r` ([`Response`] units).
+    /// Count response `r` ([`Response`] units): [`NoiseMeter::add_row`] of
+    /// one sample.
+    pub fn add(&mut self, r: Response) {
+        self.add_row(core::iter::once(r));
+    }
+
+    /// Count the samples of one row ([`Response`] units, at most
+    /// [`MAX_ROW_SAMPLES`]), then halve every bin (rounded up) if the total
+    /// has reached [`NOISE_HALVE_AT`].
     ///
     /// # Work bound
-    /// Constant, and [`NOISE_BINS`] halvings every `NOISE_HALVE_AT / 2`
-    /// samples or so.
-    pub fn add(&mut self, r: Response) {
-        let b = (r.unsigned_abs() >> NOISE_BIN_SHIFT).min(LAST_NOISE_BIN);
-        if let Some(x) = self.bins.get_mut(b as usize) {
-            // Below NOISE_HALVE_AT < 2^16: cannot saturate.
-            *x = x.saturating_add(1);
+    /// Constant per sample; [`NOISE_BINS`] halvings every `NOISE_HALVE_AT /
+    /// 2` samples or so.
+    pub fn add_row(&mut self, samples: impl Iterator<Item = Response>) {
+        for r in samples.take(MAX_ROW_SAMPLES) {
+            let b = (r.unsigned_abs() >> NOISE_BIN_SHIFT).min(LAST_NOISE_BIN);
+            if let Some(x) = self.bins.get_mut(b as usize) {
+                // Every bin is below NOISE_HALVE_AT = 2^14 before the row
+                // and gains at most MAX_ROW_SAMPLES = 2^11: below 2^16.
+                *x = x.wrapping_add(1);
+            }
+            // Below 2^14 + 2^11 likewise.
+            self.total = self.total.wrapping_add(1);
         }
-        self.total = self.total.saturating_add(1);
         if self.total >= NOISE_HALVE_AT {
             let mut total = 0u32;
             for x in &mut self.bins {
@@ -886,14 +903,11 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         if self.cfg.adaptive.is_some() {
             // Every NOISE_STRIDE-th evaluated column into the histogram.
             if let (Some(lo), Some(hi)) = (self.lows.get(out_slot), self.boxes.get(out_slot)) {
-                let cols = (
-                    lo.get(c0..=c1).unwrap_or(&[]),
-                    hi.get(c0..=c1).unwrap_or(&[]),
-                );
-                for k in keys(cols).step_by(NOISE_STRIDE) {
+                let cols = (c0..=c1).step_by(NOISE_STRIDE);
+                self.noise.add_row(cols.filter_map(|x| {
                     // Biased responses lie in [28568, 689528]: no wrap.
-                    self.noise.add(k.wrapping_sub(RESPONSE_BIAS));
-                }
+                    Some(key(*lo.get(x)?, *hi.get(x)?).wrapping_sub(RESPONSE_BIAS))
+                }));
             }
         }
         if let Some(row) = self.lows.get_mut(out_slot) {
@@ -1955,15 +1969,15 @@ mod tests {
         };
         let n = i64::from(cfg.nms_radius);
         // The threshold of each row: with `adaptive`, from the |R|
-        // histogram of every 8th valid column of the valid rows up to `y +
-        // n` (the last valid row at the frame's end), halved at 16384
-        // samples; `threshold` below 1024 samples.
+        // histogram of every 16th valid column of the valid rows up to `y +
+        // n` (the last valid row at the frame's end), halved at the end of a row
+        // with 16384 samples or more; `threshold` below 512 samples.
         let mut thr = std::vec![i64::from(cfg.threshold); h];
         if let Some(a) = cfg.adaptive {
             let mut bins = [0u32; 64];
             let mut total = 0u32;
             let t_of = |bins: &[u32; 64], total: u32| -> i64 {
-                if total < 1024 {
+                if total < 512 {
                     return i64::from(cfg.threshold);
                 }
                 let (mut cum, mut b) = (0, 63);
@@ -1983,13 +1997,13 @@ mod tests {
                 while x <= wi - 1 - m {
                     bins[((resp[(y * wi + x) as usize].abs() >> 10).min(63)) as usize] += 1;
                     total += 1;
-                    if total >= 16384 {
-                        for b in bins.iter_mut() {
-                            *b = b.div_ceil(2);
-                        }
-                        total = bins.iter().sum();
+                    x += 16;
+                }
+                if total >= 16384 {
+                    for b in bins.iter_mut() {
+                        *b = b.div_ceil(2);
                     }
-                    x += 8;
+                    total = bins.iter().sum();
                 }
                 if y - n >= m {
                     thr[(y - n) as usize] = t_of(&bins, total);
@@ -2102,7 +2116,7 @@ mod tests {
         assert!(checked > 500, "{checked}");
     }
 
-    /// Frames large enough for the adaptive threshold (640 x 240: warm-up
+    /// Frames large enough for the adaptive threshold (640 x 448: warm-up
     /// after 13 response rows, a halving of the histogram near the bottom),
     /// noise that grows from top to bottom, saddles and a checker patch:
     /// the streaming detector gives the transcription's candidates bit for
@@ -2110,7 +2124,7 @@ mod tests {
     /// higher the noisier the frame, held at the cap).
     #[test]
     fn adaptive_threshold_matches_the_transcription() {
-        let (w, h) = (640usize, 240usize);
+        let (w, h) = (640usize, 448usize);
         let mut st = 11u64;
         let mut thresholds = StdVec::new();
         for case in 0..4u32 {
@@ -2196,7 +2210,7 @@ mod tests {
         }
         assert_eq!(m.threshold(&a), None);
         m.add(-(5 * 1024));
-        // 512 samples in bin 5, 512 in bin 9: the median bin is 5.
+        // 256 samples in bin 5, 256 in bin 9: the median bin is 5.
         assert_eq!(m.threshold(&a), Some(5 * 1024 + 512));
         let a14 = Adaptive { gain: 1400, ..a };
         assert_eq!(

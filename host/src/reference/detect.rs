@@ -67,12 +67,12 @@ fn t9(t: f64) -> i64 {
 /// The threshold of each row `j` of a `w x h` response image, in `R9`
 /// units (the firmware's streaming bookkeeping on the same integers): a
 /// histogram of `|R9| >> 10` in 64 bins (the last takes the rest) over
-/// every 8th column of the rows where the ring fits, from the first such
+/// every 16th column of the rows where the ring fits, from the first such
 /// column; after row `k`, row `k - nms_radius` takes `clamp(ceil(gain_1000
 /// (1024 b + 512) / 1000), floor, cap)` with `b` the first bin whose
 /// cumulative count reaches half the total, the rows after the last one
-/// the final histogram's; below 1024 samples `threshold`; at 16384 samples
-/// every bin is halved, rounded up.
+/// the final histogram's; below 512 samples `threshold`; at the end of a
+/// row with 16384 samples or more every bin is halved, rounded up.
 pub fn row_thresholds(resp: &[f64], w: usize, h: usize, cfg: &DetectConfig) -> Vec<i64> {
     let fixed = t9(cfg.threshold);
     let mut out = vec![fixed; h];
@@ -87,7 +87,7 @@ pub fn row_thresholds(resp: &[f64], w: usize, h: usize, cfg: &DetectConfig) -> V
     let mut bins = [0u32; 64];
     let mut total = 0u32;
     let thr = |bins: &[u32; 64], total: u32| -> i64 {
-        if total < 1024 {
+        if total < 512 {
             return fixed;
         }
         let mut cum = 0;
@@ -103,16 +103,16 @@ pub fn row_thresholds(resp: &[f64], w: usize, h: usize, cfg: &DetectConfig) -> V
     let last = h - 1 - m;
     let n = cfg.nms_radius;
     for k in m..=last {
-        for i in (m..w - m).step_by(8) {
+        for i in (m..w - m).step_by(16) {
             let b = (r9(resp[k * w + i]).unsigned_abs() >> 10).min(63) as usize;
             bins[b] += 1;
             total += 1;
-            if total >= 16384 {
-                for x in &mut bins {
-                    *x = x.div_ceil(2);
-                }
-                total = bins.iter().sum();
+        }
+        if total >= 16384 {
+            for x in &mut bins {
+                *x = x.div_ceil(2);
             }
+            total = bins.iter().sum();
         }
         if k >= m + n {
             out[k - n] = thr(&bins, total);
