@@ -36,8 +36,15 @@
 //! other marker's centre lies there. Every
 //! estimated candidate does the full work of every stage it reaches; one
 //! whose scale ladder finds no rung, or whose start fits with `r2` below
-//! the screen (the reference's second early exit), stops before the
-//! refinement, so the bound is never exceeded. Per row, finding the
+//! the screen (the reference's second early exit) or shows a ring contrast
+//! below [`AcceptConfig::min_screen_ring`] (half the final `min_ring`, the
+//! reference's third), stops before the refinement, so the bound is never
+//! exceeded. The ring screen turns away most ring-less look-alikes before
+//! they cost a refinement: on the robustness scenes (10 frames each, the f64
+//! engine) every marker's start shows a ring contrast of at least 0.50 (a
+//! 16–24 px marker under a 2 px blur; 0.94 and more without blur), while
+//! the other candidates that pass the `r2` screen show at most 0.57, and
+//! 0.3 turns away 78 % of them (262 of 334). Per row, finding the
 //! candidates of the band that became ready scans the candidate list once
 //! (at most `CAP`).
 //!
@@ -60,11 +67,11 @@
 //! `u16` lines a slot, and one scratch line; it reads its raw rows from the ring,
 //! so nothing the ring holds is stored twice) and candidate list, the
 //! grid window and the list of accepted centres. For 640x480 frames and
-//! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 130,952 bytes
+//! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 130,960 bytes
 //! (ring 103,688; detector 21,568, of which line buffers 20,480,
 //! candidates 768 and the noise histogram of the adaptive threshold 132;
-//! grid window 4,760; accepted centres, counters and configuration 936),
-//! at most 128 KiB (tested: 120 bytes to spare); it was 143,584 with the
+//! grid window 4,760; accepted centres, counters and configuration 944),
+//! at most 128 KiB (tested: 112 bytes to spare); it was 143,584 with the
 //! detector's own raw rows, box-sum rows and a second scratch line.
 
 use crate::capture::RowRing;
@@ -94,6 +101,10 @@ pub struct AcceptConfig {
     /// Smallest `r2` of the grid window and of the scale ladder's start: the
     /// screens before the budgeted stages (the reference's early exits).
     pub min_screen_r2: Ratio,
+    /// Smallest ring contrast of the scale ladder's start
+    /// ([`Start::ring`](crate::scale::Start::ring)), half `min_ring`: the
+    /// screen before the refinement, as the reference's third early exit.
+    pub min_screen_ring: Ratio,
     /// Smallest share of the mask inside the frame.
     pub min_visible: Ratio,
     /// Smallest ring contrast on the sectors' scale ([`Fit::ring`]): a
@@ -106,12 +117,14 @@ pub struct AcceptConfig {
 
 impl Default for AcceptConfig {
     /// The reference's thresholds: contrast 0.15 of full scale, `r2 >= 0.5`
-    /// (`0.25` for the screens), 60 % visible, 3 px.
+    /// (`0.25` for the screens), ring contrast 0.6 (0.3 for the start's
+    /// screen), 60 % visible, 3 px.
     fn default() -> Self {
         AcceptConfig {
             min_contrast: Level::lit("38.25"),
             min_r2: Ratio::lit("0.5"),
             min_screen_r2: Ratio::lit("0.25"),
+            min_screen_ring: Ratio::lit("0.3"),
             min_visible: Ratio::lit("0.6"),
             min_ring: Ratio::lit("0.6"),
             max_shift: Length::lit("3"),
@@ -443,7 +456,8 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
             self.stats.model_evals = self.stats.model_evals.saturating_add(s.work.model_evals);
         }
         let start = start.ok()?;
-        if start.r2 < self.cfg.accept.min_screen_r2 {
+        let a = &self.cfg.accept;
+        if start.r2 < a.min_screen_r2 || start.ring < a.min_screen_ring {
             return None;
         }
         let fit = refine(&self.ring, &start.params, &self.cfg.refine).ok()?;
@@ -521,7 +535,7 @@ mod tests {
         assert!(P::new(cfg).is_ok());
         // Ring 103,680, detector line buffers 640 * (4 * 7 + 4) = 20,480.
         assert_eq!(P::detector_ram(), 20_480);
-        assert_eq!(P::RAM_BYTES, 130_952);
+        assert_eq!(P::RAM_BYTES, 130_960);
         const { assert!(P::RAM_BYTES <= 131_072) };
     }
 }

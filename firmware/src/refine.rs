@@ -752,13 +752,13 @@ struct Normal {
 /// white quiet zone (index `2 ring + white`). At most `MAX_SIDE^2 < 2^15`
 /// pixels of samples `<= 255`: the sums stay below `2^23`.
 #[derive(Debug, Clone, Copy, Default)]
-struct Regions {
+pub(crate) struct Regions {
     n: [u32; 4],
     so: [i64; 4],
 }
 
 impl Regions {
-    fn add(&mut self, ring: bool, white: bool, o: i64) {
+    pub(crate) fn add(&mut self, ring: bool, white: bool, o: i64) {
         let k = usize::from(ring) << 1 | usize::from(white);
         if let (Some(n), Some(so)) = (self.n.get_mut(k), self.so.get_mut(k)) {
             *n = n.saturating_add(1);
@@ -774,7 +774,7 @@ impl Regions {
     ///
     /// # Work bound
     /// Constant: one `i128` division.
-    fn ring_contrast(&self) -> i64 {
+    pub(crate) fn ring_contrast(&self) -> i64 {
         let [n_b, n_w, n_r, n_q] = self.n.map(i128::from);
         let [so_b, so_w, so_r, so_q] = self.so.map(i128::from);
         // Means as so / n: the ratio is (so_q n_r - so_r n_q) n_w n_b /

@@ -52,7 +52,7 @@ use crate::model::{
     div_round, isqrt_u128, mul_shr, sat64, Contrast, Fast, MarkerFrame, Params, Pose, ONE_Q30,
     R_MASK_Q30, S_MIN,
 };
-use crate::refine::{mask_range, WorkCount};
+use crate::refine::{mask_range, Regions, WorkCount};
 
 /// Most coarse rungs a ladder may have.
 pub const MAX_RUNGS: usize = 64;
@@ -313,6 +313,11 @@ pub struct Start {
     pub l2: L2,
     /// Share of the mask pixels' variance the start explains.
     pub r2: Ratio,
+    /// Ring contrast of the start on the sectors' scale, as
+    /// [`Fit::ring`](crate::refine::Fit::ring) over the start's fit pixels
+    /// clear of every edge: about 1 on a marker, 0.5 or less on a ring-less
+    /// look-alike.
+    pub ring: Ratio,
     /// Work done (equals [`scale_work`]).
     pub work: WorkCount,
 }
@@ -330,6 +335,9 @@ enum Wedge {
 struct RungFit {
     /// Sum of squared residuals, raw [`crate::format::SumSq`].
     ss: i64,
+    /// Ring contrast, raw [`Ratio`] (0 unless the rung was scored with
+    /// its regions).
+    ring: i64,
     /// `1 - SS / SST`, raw [`Ratio`].
     r2: i64,
     /// Offset and gain of the contrast, raw [`Level`] (gain per unit coverage).
@@ -649,7 +657,14 @@ impl<W: Window> Scorer<'_, W> {
     ///
     /// # Work bound
     /// One model evaluation over the box's pixels of `density`.
-    fn score(&mut self, sx: i64, sy: i64, rows: &WedgeRows, density: Density) -> Option<RungFit> {
+    fn score(
+        &mut self,
+        sx: i64,
+        sy: i64,
+        rows: &WedgeRows,
+        density: Density,
+        regions: bool,
+    ) -> Option<RungFit> {
         let side = u32::try_from(self.side).unwrap_or(0);
         self.work.model_evals = self.work.model_evals.saturating_add(1);
         self.work.pixel_visits = self.work.pixel_visits.saturating_add(density.visits(side));
@@ -672,6 +687,7 @@ impl<W: Window> Scorer<'_, W> {
         let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) =
             (0i64, 0i64, 0i64, 0i128, 0i64, 0i64);
         let (mut n_c, mut so_c, mut n_w, mut so_w) = (0i64, 0i64, 0i64, 0i64);
+        let mut reg = Regions::default();
         let win = self.win;
         self.each_kept_run(sx.max(sy), rows, |i0, j, len| {
             if density == Density::Quarter && j & 1 != 0 {
@@ -701,6 +717,10 @@ impl<W: Window> Scorer<'_, W> {
                         let Some(o) = samples.get(i) else {
                             continue;
                         };
+                        if regions {
+                            let ring = q.is_some_and(|q| f.clear_outside_sectors(q));
+                            reg.add(ring, white, i64::from(o));
+                        }
                         let (o, white) = (i64::from(o), i64::from(white));
                         n_c = n_c.wrapping_add(1);
                         so_c = so_c.wrapping_add(o);
@@ -779,6 +799,7 @@ impl<W: Window> Scorer<'_, W> {
         );
         Some(RungFit {
             ss: sat64(ss),
+            ring: if regions { reg.ring_contrast() } else { 0 },
             r2: sat64(r2),
             off: sat64(off),
             gain: sat64(gain),
@@ -793,7 +814,7 @@ impl<W: Window> Scorer<'_, W> {
         let mut best: Option<(i64, i64)> = None;
         let rows = self.wedge_rows(wedge);
         let better = |s: &mut Self, best: &mut Option<(i64, i64)>, d: i64, density: Density| {
-            if let Some(fit) = s.score(d >> 1, d >> 1, &rows, density) {
+            if let Some(fit) = s.score(d >> 1, d >> 1, &rows, density, false) {
                 if best.is_none_or(|(b, _)| fit.r2 > b) {
                     *best = Some((fit.r2, d));
                 }
@@ -852,6 +873,7 @@ pub fn search_scale<W: Window>(
         sy.unwrap_or(l.d0 >> 1),
         &all,
         Density::Full,
+        true,
     );
     let (Some(sx), Some(sy), Some(fit)) = (sx, sy, fit) else {
         return Err(Error::NoFit);
@@ -885,6 +907,7 @@ pub fn search_scale<W: Window>(
         },
         l2: L2::from_bits(u32::try_from(l2.max(0)).unwrap_or(u32::MAX)),
         r2: Ratio::from_bits(bits(fit.r2)),
+        ring: Ratio::from_bits(bits(fit.ring)),
         work: s.work,
     })
 }

@@ -262,7 +262,10 @@ fn a_lower_threshold_finds_weak_markers() {
         scene.truth.len()
     );
     assert!(low > default, "{low} vs {default}");
-    assert_eq!(fixed_low, low, "low noise: the threshold stays at its floor");
+    assert_eq!(
+        fixed_low, low,
+        "low noise: the threshold stays at its floor"
+    );
     for bad in ["0", "-1", "nan", "2000"] {
         let arg = format!("--threshold={bad}");
         let out = quadmark(&["detect", &arg, s(&file)]);

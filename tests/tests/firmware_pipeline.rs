@@ -435,6 +435,10 @@ fn foreshortened_markers_are_found_with_their_shape() {
 /// away by the ring test alone: their ring contrast on the sectors' scale
 /// stays below 0.6 while every marker's is near 1. The scene is the one in
 /// which such a fit (r2 0.515) was reported before the test existed.
+/// The start's ring contrast, the screen before the refinement, is the
+/// reference's statistic at the start's pose; every marker's start is above
+/// 0.8, and of the other candidates that pass the start's `r2` screen most
+/// (4 of 7) are turned away by the ring screen and cost no refinement.
 #[test]
 fn look_alikes_that_fit_well_fail_the_ring_test() {
     use quadmark_firmware::capture::{RowRing, Window};
@@ -472,7 +476,7 @@ fn look_alikes_that_fit_well_fail_the_ring_test() {
     let mut grid: Box<Grid<700>> = Box::new(Grid::new(cfg.grid).unwrap());
     let w = Frame(&s.image);
     let pix = s.image.to_f64();
-    let (mut good_fits, mut markers) = (0, 0);
+    let (mut good_fits, mut markers, mut passed, mut screened) = (0, 0, 0, 0);
     for c in det.candidates() {
         let (x, y) = (c.x.to_num::<f64>(), c.y.to_num::<f64>());
         let marker = s
@@ -485,17 +489,35 @@ fn look_alikes_that_fit_well_fail_the_ring_test() {
         let Ok(st) = search_scale(&w, &ScaleSeed::from(&g), &cfg.scale) else {
             continue;
         };
+        let view = ImageView {
+            pix: &pix,
+            width: 640,
+            height: 480,
+        };
+        // The start's ring contrast (the screen before the refinement) is
+        // the reference's statistic at the start's pose.
+        let start_ring = st.ring.to_num::<f64>();
+        let start_ref = ring_contrast(&view, &params_from_fixed(&st.params));
+        assert!(
+            st.r2 < cfg.accept.min_screen_r2 || (start_ring - start_ref).abs() < 0.03,
+            "start at ({x}, {y}): {start_ring} {start_ref}, r2 {}",
+            st.r2
+        );
+        if marker {
+            assert!(
+                start_ring > 0.8,
+                "marker at ({x}, {y}): start ring {start_ring}"
+            );
+        } else if st.r2 >= cfg.accept.min_screen_r2 {
+            passed += 1;
+            screened += usize::from(st.ring < cfg.accept.min_screen_ring);
+        }
         let Ok(f) = refine(&w, &st.params, &cfg.refine) else {
             continue;
         };
         let ring = f.ring.to_num::<f64>();
         // The reference's statistic at the same pose: the same to 0.01 (the
         // clear-pixel sets differ only at the thresholds; 0.005 observed).
-        let view = ImageView {
-            pix: &pix,
-            width: 640,
-            height: 480,
-        };
         let ring_ref = ring_contrast(&view, &params_from_fixed(&f.params));
         // On fits the screens would pass (a clutter object fitted with r2
         // 0.07 differs by 0.031: no edge of its model is on the image, so
@@ -517,7 +539,10 @@ fn look_alikes_that_fit_well_fail_the_ring_test() {
             assert!(ring < 0.55, "({x}, {y}): ring {ring}");
         }
     }
+    eprintln!("{passed} others pass the r2 screen, {screened} of them the ring screen");
     assert!(markers >= 8, "{markers}");
+    // Most of them never reach the refinement in the pipeline.
+    assert!(screened * 2 > passed, "{screened} of {passed}");
     assert!(
         good_fits >= 1,
         "no look-alike fits well: the test tests nothing"

@@ -141,12 +141,15 @@ pub fn estimate_at(
     let g = grid::search(&img, x0, y0, &cfg.grid)?;
     // Early exits, each at half the final threshold so that they only drop
     // what refinement could not rescue: no saddle in the window, then no
-    // ring and quiet zone around it.
+    // marker model that explains the window's ring and quiet zone, then no
+    // ring darker than the quiet zone (a ring-less look-alike).
     if g.r2 < 0.5 * cfg.accept.min_r2 {
         return None;
     }
     let start = grid::search_scale(&img, &g, cfg.d_min, cfg.d_max, &cfg.grid)?;
-    if start.r2 < 0.5 * cfg.accept.min_r2 {
+    if start.r2 < 0.5 * cfg.accept.min_r2
+        || ring_contrast(&img, &start.params) < 0.5 * cfg.accept.min_ring
+    {
         return None;
     }
     if let Some(t) = trace.as_deref_mut() {
