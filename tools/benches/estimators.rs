@@ -14,7 +14,9 @@
 //!   detector), the reference `estimate_frame` on the 75x75 window (detector
 //!   included), and the firmware pipeline `estimate_frame_fixed` on the same
 //!   window (its own detector, pipeline set-up, every candidate it confirms,
-//!   at most 8);
+//!   at most 8); diameters 24, 36, 48 and 56 (the worst case of the
+//!   24–48 configuration: the largest pose its box allows, the most edge
+//!   pixels);
 //! - `frame 640x480, 8 markers`: `estimate_frame` and `estimate_frame_fixed`
 //!   (diameters 24..48, at most 64 estimates);
 //! - `frame 640x480, 8 markers, noise sigma 0.2`: the firmware pipeline on
@@ -137,7 +139,10 @@ fn bench_marker(c: &mut Criterion) {
     let cfg = EstimatorConfig::for_diameters(24.0, 48.0);
     let mut g = c.benchmark_group("one marker");
     g.sample_size(20).sampling_mode(SamplingMode::Flat);
-    for d in [24.0, 36.0, 48.0] {
+    // d 56 is past the configured 48 px, near the largest pose the
+    // refinement's box allows (semi-axes 0.6 d_max): the most edge pixels a
+    // candidate of this configuration can meet, so its worst case.
+    for d in [24.0, 36.0, 48.0, 56.0] {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(d as u64);
         let truth = Params {
             pose: Pose {
