@@ -71,8 +71,19 @@ pub struct SceneConfig {
     pub lookalikes: usize,
     /// Gaussian optical blur, pixels (0: none, the exact area-sampled model).
     pub blur: f64,
+    /// Motion blur: the length, pixels, of the straight path the image moves
+    /// along during the exposure (0: none), centred on the pose drawn (the
+    /// truth is the pose at mid-exposure).
+    pub motion_blur: f64,
+    /// Direction of the motion blur, radians from the `x` axis towards `y`.
+    pub motion_angle: f64,
     /// Illumination falls off by this fraction from one corner to the other.
     pub light_gradient: f64,
+    /// Display gamma of the sensor's output encoding: each intensity `I`
+    /// becomes `I^(1 / gamma)` after the contrast curve (1: linear, the
+    /// MARKER.md model; 2.2 an sRGB-like camera), so the curve the estimator
+    /// fits is no longer piecewise linear.
+    pub gamma: f64,
     /// Let markers be cut by the frame border.
     pub border_cut: bool,
     /// Random seed: the same seed gives the same frame, bit for bit.
@@ -93,7 +104,10 @@ impl Default for SceneConfig {
             clutter: 0,
             lookalikes: 0,
             blur: 0.0,
+            motion_blur: 0.0,
+            motion_angle: 0.0,
             light_gradient: 0.0,
+            gamma: 1.0,
             border_cut: false,
             seed: 1,
         }
@@ -148,6 +162,9 @@ pub fn render(cfg: &SceneConfig) -> Scene {
     if cfg.blur > 0.0 {
         refl = gaussian_blur(&refl, w, h, cfg.blur);
     }
+    if cfg.motion_blur > 0.0 {
+        refl = motion_blur(&refl, w, h, cfg.motion_blur, cfg.motion_angle);
+    }
     if cfg.light_gradient != 0.0 {
         let diag = ((w * w + h * h) as f64).sqrt();
         for j in 0..h {
@@ -161,7 +178,12 @@ pub fn render(cfg: &SceneConfig) -> Scene {
     for (k, v) in data.iter_mut().enumerate() {
         let n: f64 = StandardNormal.sample(&mut rng);
         let c = owner[k].map_or(Contrast::IDENTITY, |o| truth[o].contrast);
-        *v = quantise(c.apply(refl[k] + cfg.sigma * n));
+        let i = c.apply(refl[k] + cfg.sigma * n);
+        *v = quantise(if cfg.gamma == 1.0 {
+            i
+        } else {
+            i.clamp(0.0, 1.0).powf(1.0 / cfg.gamma)
+        });
     }
     Scene {
         image: Gray8 {
@@ -453,6 +475,40 @@ fn background<R: Rng>(rng: &mut R, cfg: &SceneConfig, markers: &[Params]) -> Vec
     out
 }
 
+/// Linear motion blur with clamped edges: each pixel is the mean of the
+/// image over a segment of `length` pixels through its centre in direction
+/// `angle` (radians from `x` towards `y`), sampled at `ceil(length) * 4 + 1`
+/// evenly spaced points with bilinear interpolation. `length <= 0` copies
+/// the image.
+pub fn motion_blur(src: &[f64], w: usize, h: usize, length: f64, angle: f64) -> Vec<f64> {
+    if length.is_nan() || length <= 0.0 || w == 0 || h == 0 {
+        return src.to_vec();
+    }
+    let n = (length.ceil() as usize) * 4 + 1;
+    let (c, s) = (angle.cos(), angle.sin());
+    let at = |x: f64, y: f64| {
+        let x = x.clamp(0.0, (w - 1) as f64);
+        let y = y.clamp(0.0, (h - 1) as f64);
+        let (i0, j0) = (x.floor() as usize, y.floor() as usize);
+        let (i1, j1) = ((i0 + 1).min(w - 1), (j0 + 1).min(h - 1));
+        let (fx, fy) = (x - i0 as f64, y - j0 as f64);
+        let row = |j: usize| src[j * w + i0] * (1.0 - fx) + src[j * w + i1] * fx;
+        row(j0) * (1.0 - fy) + row(j1) * fy
+    };
+    let mut out = vec![0.0; w * h];
+    for j in 0..h {
+        for i in 0..w {
+            let mut acc = 0.0;
+            for k in 0..n {
+                let t = length * (k as f64 / (n - 1) as f64 - 0.5);
+                acc += at(i as f64 + t * c, j as f64 + t * s);
+            }
+            out[j * w + i] = acc / n as f64;
+        }
+    }
+    out
+}
+
 /// Separable Gaussian blur with clamped edges.
 pub fn gaussian_blur(src: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
     let rad = (3.0 * sigma).ceil() as i64;
@@ -551,5 +607,77 @@ mod tests {
                 assert!((p.pose.x - q.pose.x).hypot(p.pose.y - q.pose.y) > r + rq);
             }
         }
+    }
+    #[test]
+    fn motion_blur_averages_along_its_direction_only() {
+        let (w, h) = (40, 30);
+        // Vertical stripes (constant along y): a blur along y leaves them.
+        let stripes: Vec<f64> = (0..w * h).map(|k| ((k % w) / 4 % 2) as f64).collect();
+        let along = motion_blur(&stripes, w, h, 6.0, std::f64::consts::FRAC_PI_2);
+        assert!(along
+            .iter()
+            .zip(&stripes)
+            .all(|(a, b)| (a - b).abs() < 1e-12));
+        // Across them (along x), an interior step of 4 px stripes under a
+        // 6 px blur: every value between the stripes' levels, contrast lost.
+        let across = motion_blur(&stripes, w, h, 6.0, 0.0);
+        assert!(across.iter().all(|&v| (-1e-12..=1.0 + 1e-12).contains(&v)));
+        let row = &across[15 * w + 8..15 * w + 32];
+        let (lo, hi) = row
+            .iter()
+            .fold((1.0f64, 0.0f64), |(l, u), &v| (l.min(v), u.max(v)));
+        assert!(hi - lo < 0.6, "{lo} {hi}");
+        // The mean is kept away from the clamped edges (a centred kernel).
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        assert!((mean(row) - mean(&stripes[15 * w + 8..15 * w + 32])).abs() < 0.05);
+        // Length 0 copies; a point spreads to a segment symmetric about it.
+        assert_eq!(motion_blur(&stripes, w, h, 0.0, 1.0), stripes);
+        let mut dot = vec![0.0; w * h];
+        dot[15 * w + 20] = 1.0;
+        let b = motion_blur(&dot, w, h, 8.0, 0.3);
+        let (mut sx, mut sy, mut sum) = (0.0, 0.0, 0.0);
+        for j in 0..h {
+            for i in 0..w {
+                let v = b[j * w + i];
+                sx += v * i as f64;
+                sy += v * j as f64;
+                sum += v;
+            }
+        }
+        assert!((sum - 1.0).abs() < 1e-9, "{sum}");
+        assert!((sx / sum - 20.0).abs() < 1e-9 && (sy / sum - 15.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn gamma_brightens_mid_tones_and_keeps_the_ends() {
+        let cfg = SceneConfig {
+            width: 120,
+            height: 90,
+            markers: 1,
+            sigma: 0.0,
+            ..SceneConfig::default()
+        };
+        let lin = render(&cfg);
+        let enc = render(&SceneConfig { gamma: 2.2, ..cfg });
+        assert_eq!(lin.truth, enc.truth);
+        let mut mids = 0;
+        for (&a, &b) in lin.image.data.iter().zip(&enc.image.data) {
+            match a {
+                0 | 255 => assert_eq!(a, b),
+                // Above the darkest levels (where the encoding's slope
+                // magnifies the linear value's rounding), within one level
+                // of encoding the 8-bit linear value, and brighter.
+                20.. => {
+                    let want = quantise((f64::from(a) / 255.0).powf(1.0 / 2.2));
+                    assert!(want.abs_diff(b) <= 1, "{a} -> {b}, want {want}");
+                    if a < 235 {
+                        mids += 1;
+                        assert!(b > a, "{a} -> {b}");
+                    }
+                }
+                _ => assert!(b >= a, "{a} -> {b}"),
+            }
+        }
+        assert!(mids > 0);
     }
 }

@@ -1,8 +1,8 @@
 //! Robustness scenes: whole 640x480 frames made the way real cameras make
-//! them (noise, optical blur, foreshortening, uneven light, markers cut by
-//! the border) with clutter and ring-less look-alikes, each estimated by
-//! the fixed-point pipeline or the f64 reference, and scored against the
-//! ground truth: markers found, missed, false positives, worst errors.
+//! them (noise, optical and motion blur, foreshortening, uneven light, a
+//! gamma-encoded output, markers cut by the border) with clutter and
+//! ring-less look-alikes, each estimated by the fixed-point pipeline or the
+//! f64 reference, and scored against the ground truth: markers found, missed, false positives, worst errors.
 //!
 //! The paper's Monte Carlo ([`crate::montecarlo`]) measures accuracy on one
 //! clean marker per window; these scenes measure what a deployment sees.
@@ -98,10 +98,19 @@ pub fn standard() -> Vec<Scenario> {
         with("blur 1 px", |s| s.blur = 1.0),
         with("blur 2 px", |s| s.blur = 2.0),
         with("blur 3 px", |s| s.blur = 3.0),
+        with("motion blur 4 px at 30 deg", |s| {
+            s.motion_blur = 4.0;
+            s.motion_angle = 30f64.to_radians();
+        }),
+        with("motion blur 8 px at 30 deg", |s| {
+            s.motion_blur = 8.0;
+            s.motion_angle = 30f64.to_radians();
+        }),
         with("foreshortening sy/sx >= 0.6", |s| s.aniso = 0.4),
         with("foreshortening sy/sx >= 0.4", |s| s.aniso = 0.6),
         with("light fall-off 0.5", |s| s.light_gradient = 0.5),
         with("light fall-off 0.8", |s| s.light_gradient = 0.8),
+        with("gamma 2.2 output encoding", |s| s.gamma = 2.2),
         with("cut by the border", |s| s.border_cut = true),
         with("40 clutter, 16 look-alikes", |s| {
             s.clutter = 40;

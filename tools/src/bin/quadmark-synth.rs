@@ -44,6 +44,15 @@ struct Args {
     /// Gaussian optical blur, pixels (0: none).
     #[arg(long, default_value_t = 0.0)]
     blur: f64,
+    /// Motion blur: length of the exposure's straight path, pixels (0: none).
+    #[arg(long, default_value_t = 0.0)]
+    motion_blur: f64,
+    /// Direction of the motion blur, degrees from x towards y.
+    #[arg(long, default_value_t = 0.0)]
+    motion_angle: f64,
+    /// Display gamma of the output encoding (1: linear; 2.2: sRGB-like).
+    #[arg(long, default_value_t = 1.0)]
+    gamma: f64,
     /// Illumination fall-off from one corner to the other, fraction.
     #[arg(long, default_value_t = 0.0)]
     light_gradient: f64,
@@ -75,6 +84,15 @@ fn main() -> Result<()> {
         "--sigma and --blur must be >= 0"
     );
     ensure!(
+        a.motion_blur >= 0.0 && a.motion_blur <= 64.0 && a.motion_angle.is_finite(),
+        "--motion-blur must be in [0, 64] px and --motion-angle finite"
+    );
+    ensure!(
+        a.gamma.is_finite() && a.gamma > 0.0,
+        "--gamma must be positive, got {}",
+        a.gamma
+    );
+    ensure!(
         (0.0..1.0).contains(&a.aniso),
         "--aniso must be in [0, 1), got {}",
         a.aniso
@@ -91,7 +109,10 @@ fn main() -> Result<()> {
         clutter: a.clutter,
         lookalikes: a.lookalikes,
         blur: a.blur,
+        motion_blur: a.motion_blur,
+        motion_angle: a.motion_angle.to_radians(),
         light_gradient: a.light_gradient,
+        gamma: a.gamma,
         border_cut: a.border_cut,
         seed: a.seed,
     };
