@@ -107,7 +107,8 @@ enum Command {
     Marker(cli::marker::MarkerArgs),
 }
 
-/// The detector's threshold, for both engines (`detect`, `stream`, `check`).
+/// The detector's threshold and sample radius, for both engines (`detect`,
+/// `stream`, `check`).
 #[derive(Debug, Clone, Copy, PartialEq, Args)]
 pub(crate) struct ThresholdArgs {
     /// The detector's threshold on the ChESS response (intensity units, in
@@ -122,13 +123,28 @@ pub(crate) struct ThresholdArgs {
     /// far (at most 2.0, or --threshold if higher).
     #[arg(long)]
     pub fixed_threshold: bool,
+    /// Radius of the detector's circle of samples, pixels, 3 to 11 (default:
+    /// half the smallest marker's sector-disk radius, round(0.175 * d-min),
+    /// at least 3). Larger survives motion blur (a smear up to about twice
+    /// the radius) but loses markers whose sector disk is smaller than the
+    /// circle: keep it at most a quarter of the smallest diameter. Under 8
+    /// px of motion blur, 6 finds 75 of 80 markers of 24-48 px where the
+    /// default 4 (d-min 20) finds 29; on markers of 16-24 px it finds 84 of
+    /// 120 where the default 3 finds all.
+    #[arg(long, value_name = "PX")]
+    pub detector_radius: Option<u16>,
 }
+
+/// Largest `--detector-radius`: the fixed engine's host build holds
+/// `2 * 11 + 1` detector line buffers.
+const MAX_DETECTOR_RADIUS: u16 = (fixed_engine::LINES as u16 - 1) / 2;
 
 impl Default for ThresholdArgs {
     fn default() -> Self {
         ThresholdArgs {
             threshold: 0.6,
             fixed_threshold: false,
+            detector_radius: None,
         }
     }
 }
@@ -143,9 +159,23 @@ impl ThresholdArgs {
         Ok((t * 1000.0).round() as u32)
     }
 
+    /// The detector radius, if set, or an error naming the option.
+    fn radius(&self) -> Result<Option<u16>, String> {
+        match self.detector_radius {
+            Some(r) if !(3..=MAX_DETECTOR_RADIUS).contains(&r) => Err(format!(
+                "--detector-radius {r}: must lie in 3..={MAX_DETECTOR_RADIUS}"
+            )),
+            r => Ok(r),
+        }
+    }
+
     /// Apply to the f64 reference's detector settings.
     fn apply_float(&self, cfg: &mut DetectConfig) -> Result<(), String> {
         let t = f64::from(self.thousandths()?) / 1000.0;
+        if let Some(r) = self.radius()? {
+            cfg.radius = usize::from(r);
+            cfg.nms_radius = usize::from(r);
+        }
         cfg.threshold = t;
         cfg.adaptive = cfg
             .adaptive
@@ -161,6 +191,10 @@ impl ThresholdArgs {
     /// Apply to the firmware pipeline's detector settings.
     fn apply_fixed(&self, cfg: &mut FixedDetectConfig) -> Result<(), String> {
         let t = threshold_from_thousandths(self.thousandths()?);
+        if let Some(r) = self.radius()? {
+            cfg.radius = r;
+            cfg.nms_radius = r;
+        }
         cfg.threshold = t;
         cfg.adaptive = cfg
             .adaptive
@@ -222,6 +256,7 @@ impl Engine {
             }
             Engine::Fixed => {
                 th.thousandths()?;
+                th.radius()?;
                 let (est, stats) = fixed_engine::estimate_frame_fixed_with(
                     img,
                     d_min,

@@ -277,3 +277,62 @@ fn a_lower_threshold_finds_weak_markers() {
         );
     }
 }
+
+/// `--detector-radius`: a larger circle of samples finds markers smeared by
+/// motion blur that the default misses, in both engines; values outside
+/// 3..=11 are refused with an error naming the option.
+#[test]
+fn a_larger_detector_radius_survives_motion_blur() {
+    let dir = TempDir::new("cli", "radius");
+    let file = dir.path("motion.pgm");
+    let scene = synth::render(&synth::SceneConfig {
+        markers: 8,
+        motion_blur: 8.0,
+        motion_angle: 30f64.to_radians(),
+        seed: 2,
+        ..synth::SceneConfig::default()
+    });
+    pgm::write(&file, &scene.image).unwrap();
+    let found = |engine: &str, extra: &[&str]| -> usize {
+        let mut args = vec![
+            "detect", "--json", "--engine", engine, "--d-min", "20", "--d-max", "56",
+        ];
+        args.extend_from_slice(extra);
+        args.push(s(&file));
+        let out = quadmark(&args);
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        let rec: FrameRecord = serde_json::from_str(text(&out.stdout).trim()).unwrap();
+        let hits = rec
+            .markers
+            .iter()
+            .filter(|m| {
+                scene
+                    .truth
+                    .iter()
+                    .any(|t| (t.pose.x - m.x).hypot(t.pose.y - m.y) < 2.0)
+            })
+            .count();
+        assert_eq!(hits, rec.markers.len(), "{engine}: a false positive");
+        hits
+    };
+    for engine in ["fixed", "float"] {
+        let default = found(engine, &[]);
+        let wide = found(engine, &["--detector-radius", "6"]);
+        eprintln!(
+            "{engine}: {} markers under 8 px of motion blur: {default} found at radius 4, {wide} at 6",
+            scene.truth.len()
+        );
+        assert!(wide > default, "{engine}: {wide} vs {default}");
+        assert!(wide + 1 >= scene.truth.len(), "{engine}: {wide}");
+    }
+    for bad in ["0", "2", "12", "-1"] {
+        let arg = format!("--detector-radius={bad}");
+        let out = quadmark(&["detect", &arg, s(&file)]);
+        assert!(!out.status.success(), "--detector-radius {bad} accepted");
+        assert!(
+            text(&out.stderr).contains("--detector-radius"),
+            "{}",
+            text(&out.stderr)
+        );
+    }
+}
