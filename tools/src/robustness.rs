@@ -7,7 +7,7 @@
 //! The paper's Monte Carlo ([`crate::montecarlo`]) measures accuracy on one
 //! clean marker per window; these scenes measure what a deployment sees.
 
-use quadmark_host::fixed_engine::estimate_frame_fixed;
+use quadmark_host::fixed_engine::estimate_frame_fixed_with;
 use quadmark_host::reference::estimator::{estimate_frame, Estimate, EstimatorConfig};
 use quadmark_host::reference::model::{rotation_error_deg, Params};
 use quadmark_host::synth::{render, SceneConfig};
@@ -57,6 +57,9 @@ pub struct Scenario {
     pub scene: SceneConfig,
     /// The diameters the engines look for, px.
     pub range: (f64, f64),
+    /// The detector's circle of samples, px, where not the engines' default
+    /// for `range` (the host's `--detector-radius`).
+    pub detector_radius: Option<u16>,
 }
 
 /// The standard set: a baseline (sigma 0.05, 20 clutter objects and 8
@@ -77,6 +80,7 @@ pub fn standard() -> Vec<Scenario> {
             name,
             scene,
             range: D_RANGE,
+            detector_radius: None,
         }
     };
     // Twelve markers of 16–24 px under a blur of `blur` px.
@@ -90,6 +94,7 @@ pub fn standard() -> Vec<Scenario> {
             ..base.clone()
         },
         range: D_RANGE_SMALL,
+        detector_radius: None,
     };
     vec![
         with("baseline", |_| {}),
@@ -106,6 +111,13 @@ pub fn standard() -> Vec<Scenario> {
             s.motion_blur = 8.0;
             s.motion_angle = 30f64.to_radians();
         }),
+        Scenario {
+            detector_radius: Some(6),
+            ..with("motion blur 8 px at 30 deg, detector radius 6", |s| {
+                s.motion_blur = 8.0;
+                s.motion_angle = 30f64.to_radians();
+            })
+        },
         with("foreshortening sy/sx >= 0.6", |s| s.aniso = 0.4),
         with("foreshortening sy/sx >= 0.4", |s| s.aniso = 0.6),
         with("light fall-off 0.5", |s| s.light_gradient = 0.5),
@@ -270,10 +282,24 @@ pub fn run(sc: &Scenario, engine: Engine, frames: usize) -> Result<Outcome, Tool
             });
             let (w, h) = (scene.image.width, scene.image.height);
             let t0 = Instant::now();
+            let r = sc.detector_radius;
             let est = match engine {
-                Engine::Fixed => estimate_frame_fixed(&scene.image, d_min, d_max, MAX_ESTIMATES)?.0,
+                Engine::Fixed => {
+                    estimate_frame_fixed_with(&scene.image, d_min, d_max, MAX_ESTIMATES, |c| {
+                        if let Some(r) = r {
+                            c.detect.radius = r;
+                            c.detect.nms_radius = r;
+                        }
+                    })?
+                    .0
+                }
                 Engine::Float => {
-                    estimate_frame(&scene.image, &EstimatorConfig::for_diameters(d_min, d_max))
+                    let mut cfg = EstimatorConfig::for_diameters(d_min, d_max);
+                    if let Some(r) = r {
+                        cfg.detect.radius = usize::from(r);
+                        cfg.detect.nms_radius = usize::from(r);
+                    }
+                    estimate_frame(&scene.image, &cfg)
                 }
             };
             let ms = t0.elapsed().as_secs_f64() * 1e3;
