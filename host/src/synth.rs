@@ -1,11 +1,13 @@
 //! Synthetic frames made the way MARKER.md §3 says a camera makes them:
 //! area-sampled reflectance, a per-marker contrast curve applied to reflectance
 //! plus Gaussian noise, 8-bit quantisation; plus what real scenes add (clutter,
-//! look-alike X crossings and ringless sector disks, uneven light, optical blur,
-//! markers cut by the frame border). Deterministic by seed.
+//! look-alike X crossings and ringless sector disks, uneven light, optical and
+//! motion blur, a gamma-encoded output, markers cut by the frame border, and
+//! markers tilted in perspective). Deterministic by seed.
 
 use crate::gray::Gray8;
-use crate::reference::model::{Contrast, MarkerFrame, Params, Pose, R_MASK};
+use crate::reference::model::{Contrast, MarkerFrame, Params, Pose, R_MASK, R_RING, R_SECTOR};
+use nalgebra::{Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -86,6 +88,15 @@ pub struct SceneConfig {
     pub gamma: f64,
     /// Let markers be cut by the frame border.
     pub border_cut: bool,
+    /// Largest tilt of a marker's plane out of the image plane, degrees (0:
+    /// the affine model of MARKER.md §2). Each marker is then drawn in
+    /// perspective through a pinhole camera (see [`PerspectiveMarker`]),
+    /// tilted about its own `u` or `v` axis by an angle uniform in `[0,
+    /// tilt_deg]`; `aniso` is ignored for it.
+    pub tilt_deg: f64,
+    /// Focal length of that camera, pixels (principal point at the frame
+    /// centre). 600 is a VGA camera of about 56 degrees horizontal view.
+    pub focal_px: f64,
     /// Random seed: the same seed gives the same frame, bit for bit.
     pub seed: u64,
 }
@@ -109,6 +120,8 @@ impl Default for SceneConfig {
             light_gradient: 0.0,
             gamma: 1.0,
             border_cut: false,
+            tilt_deg: 0.0,
+            focal_px: 600.0,
             seed: 1,
         }
     }
@@ -152,12 +165,37 @@ pub fn random_marker<R: Rng>(rng: &mut R, cfg: &SceneConfig, x: f64, y: f64) -> 
 pub fn render(cfg: &SceneConfig) -> Scene {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let (w, h) = (cfg.width, cfg.height);
-    let truth = place_markers(&mut rng, cfg);
+    let mut truth = place_markers(&mut rng, cfg);
     let mut refl = background(&mut rng, cfg, &truth);
     // Owner of each pixel: the marker whose contrast curve the camera applies there.
     let mut owner: Vec<Option<usize>> = vec![None; w * h];
-    for (k, p) in truth.iter().enumerate() {
-        paint_marker(&mut refl, &mut owner, w, h, &p.pose, k);
+    if cfg.tilt_deg > 0.0 {
+        // Tilts from a stream of their own: the frame is otherwise the
+        // affine scene of the same seed.
+        let mut trng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7111_7111_7111_7111);
+        for (k, p) in truth.iter_mut().enumerate() {
+            let tilt = trng.gen_range(0.0..=cfg.tilt_deg).to_radians();
+            let about_u = trng.gen_bool(0.5);
+            let tilt = if trng.gen_bool(0.5) { tilt } else { -tilt };
+            let (cx, cy) = (0.5 * (w as f64 - 1.0), 0.5 * (h as f64 - 1.0));
+            let m = PerspectiveMarker::new(
+                &Pose {
+                    sx: 0.5 * (p.pose.sx + p.pose.sy),
+                    sy: 0.5 * (p.pose.sx + p.pose.sy),
+                    ..p.pose
+                },
+                tilt,
+                about_u,
+                cfg.focal_px,
+                (cx, cy),
+            );
+            m.paint(&mut refl, &mut owner, w, h, k);
+            p.pose = m.affine_pose();
+        }
+    } else {
+        for (k, p) in truth.iter().enumerate() {
+            paint_marker(&mut refl, &mut owner, w, h, &p.pose, k);
+        }
     }
     if cfg.blur > 0.0 {
         refl = gaussian_blur(&refl, w, h, cfg.blur);
@@ -277,6 +315,137 @@ fn paint_marker(
                 let at = j as usize * w + i as usize;
                 refl[at] = c.white + (1.0 - c.mask) * refl[at];
                 owner[at] = Some(k);
+            }
+        }
+    }
+}
+
+/// A marker seen in perspective: a plane at depth `f / s` (so that it would
+/// image with semi-axes `s` untilted), turned out of the image plane by
+/// `tilt` radians about its `u` or `v` axis, through a pinhole camera of
+/// focal length `f` pixels and principal point `c`. The centre projects
+/// exactly to the pose's `(x, y)`: the truth the estimator's position is
+/// scored against (MARKER.md §2). The ring images as an ellipse whose
+/// centre is not that point, and the sector lines no longer cross at
+/// right angles: the affine model's mismatch, which this measures.
+#[derive(Debug, Clone, Copy)]
+pub struct PerspectiveMarker {
+    /// Image from marker plane: `(x w, y w, w) = H (U, V, 1)`, `(U, V)` in
+    /// units of the outer ring's radius.
+    h: Matrix3<f64>,
+    /// Its inverse.
+    h_inv: Matrix3<f64>,
+}
+
+impl PerspectiveMarker {
+    /// The marker whose untilted image is `pose` (round: `sx = sy`), tilted
+    /// by `tilt` radians about its `u` axis (`about_u`) or `v` axis.
+    pub fn new(pose: &Pose, tilt: f64, about_u: bool, f: f64, c: (f64, f64)) -> Self {
+        let z = f / pose.sx.max(1e-9);
+        let centre = Vector3::new((pose.x - c.0) / f * z, (pose.y - c.1) / f * z, z);
+        let (ct, st) = (pose.theta.cos(), pose.theta.sin());
+        let (eu, ev) = (Vector3::new(ct, st, 0.0), Vector3::new(-st, ct, 0.0));
+        let n = Vector3::new(0.0, 0.0, 1.0);
+        let (eu, ev) = if about_u {
+            (eu, ev * tilt.cos() + n * tilt.sin())
+        } else {
+            (eu * tilt.cos() - n * tilt.sin(), ev)
+        };
+        let k = Matrix3::new(f, 0.0, c.0, 0.0, f, c.1, 0.0, 0.0, 1.0);
+        let h = k * Matrix3::from_columns(&[eu, ev, centre]);
+        let h_inv = h.try_inverse().unwrap_or_else(Matrix3::identity);
+        PerspectiveMarker { h, h_inv }
+    }
+
+    /// The image of marker-plane point `(u, v)`.
+    pub fn project(&self, u: f64, v: f64) -> (f64, f64) {
+        let p = self.h * Vector3::new(u, v, 1.0);
+        (p.x / p.z, p.y / p.z)
+    }
+
+    /// The marker-plane point imaged at `(x, y)`.
+    pub fn unproject(&self, x: f64, y: f64) -> (f64, f64) {
+        let p = self.h_inv * Vector3::new(x, y, 1.0);
+        (p.x / p.z, p.y / p.z)
+    }
+
+    /// The affine pose that best stands for it: the centre's image, and from
+    /// the images `a_u`, `a_v` of the `u` and `v` unit vectors there (the
+    /// projection's derivative at the centre) `sx = |a_u|`, `sy = |a_v|`
+    /// and `theta` halfway between the direction of `a_u` and that of `a_v`
+    /// turned back by 90 degrees. Exact for the position. Off the optical
+    /// axis a tilt shears the axes' images (up to about 25 degrees at 35
+    /// degrees of tilt in a corner of a VGA frame at `f = 600`), which the
+    /// orthogonal axes of the model cannot follow: `theta`, `sx`, `sy` are
+    /// the first-order truth, and a rotation error of the order of the
+    /// shear is the model's, not the estimator's. (The ring ellipse's own
+    /// axes are no better a truth: near-round, their direction is
+    /// arbitrary, and the estimators follow the sector lines.)
+    pub fn affine_pose(&self) -> Pose {
+        let (x, y) = self.project(0.0, 0.0);
+        let e = 1e-6;
+        let d = |u: f64, v: f64| {
+            let (a, b) = self.project(u * e, v * e);
+            let (c, d) = self.project(-u * e, -v * e);
+            ((a - c) / (2.0 * e), (b - d) / (2.0 * e))
+        };
+        let (au, av) = (d(1.0, 0.0), d(0.0, 1.0));
+        let (pi, half) = (std::f64::consts::PI, std::f64::consts::FRAC_PI_2);
+        let alpha = au.1.atan2(au.0);
+        // The shear: a_v's direction less a_u's less 90 degrees, folded
+        // into [-90, 90) degrees.
+        let shear = (av.1.atan2(av.0) - alpha).rem_euclid(pi) - half;
+        Pose {
+            x,
+            y,
+            theta: (alpha + 0.5 * shear).rem_euclid(pi),
+            sx: au.0.hypot(au.1),
+            sy: av.0.hypot(av.1),
+        }
+    }
+
+    /// Paint it, supersampled 8x8 per pixel, as [`paint_marker`] paints an
+    /// affine one (the marker's share of each pixel replaces the
+    /// background's).
+    fn paint(&self, refl: &mut [f64], owner: &mut [Option<usize>], w: usize, h: usize, k: usize) {
+        const SS: usize = 8;
+        // The mask's image bounds, from its boundary circle.
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for a in 0..256 {
+            let t = a as f64 * std::f64::consts::TAU / 256.0;
+            let (x, y) = self.project(R_MASK * t.cos(), R_MASK * t.sin());
+            (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+        }
+        let clampi = |v: f64, n: usize| (v.max(0.0) as usize).min(n.saturating_sub(1));
+        let (i0, i1) = (clampi(x0 - 1.0, w), clampi(x1 + 2.0, w));
+        let (j0, j1) = (clampi(y0 - 1.0, h), clampi(y1 + 2.0, h));
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                let (mut white, mut inside) = (0usize, 0usize);
+                for sj in 0..SS {
+                    for si in 0..SS {
+                        let x = i as f64 - 0.5 + (si as f64 + 0.5) / SS as f64;
+                        let y = j as f64 - 0.5 + (sj as f64 + 0.5) / SS as f64;
+                        let (u, v) = self.unproject(x, y);
+                        let rho = u.hypot(v);
+                        if rho >= R_MASK {
+                            continue;
+                        }
+                        inside += 1;
+                        let lit = if rho < R_SECTOR {
+                            u * v > 0.0
+                        } else {
+                            rho >= R_RING
+                        };
+                        white += usize::from(lit);
+                    }
+                }
+                if inside > 0 {
+                    let n = (SS * SS) as f64;
+                    let at = j * w + i;
+                    refl[at] = white as f64 / n + (1.0 - inside as f64 / n) * refl[at];
+                    owner[at] = Some(k);
+                }
             }
         }
     }
@@ -679,5 +848,56 @@ mod tests {
             }
         }
         assert!(mids > 0);
+    }
+    #[test]
+    fn a_marker_in_perspective_is_the_affine_one_untilted_and_foreshortened_by_the_tilt() {
+        let pose = Pose {
+            x: 60.3,
+            y: 50.7,
+            theta: 0.4,
+            sx: 18.0,
+            sy: 18.0,
+        };
+        let (w, h) = (120, 100);
+        let c = (0.5 * (w as f64 - 1.0), 0.5 * (h as f64 - 1.0));
+        // Untilted: the affine model, to the 8x8 supersampling.
+        let m = PerspectiveMarker::new(&pose, 0.0, true, 600.0, c);
+        let a = m.affine_pose();
+        assert!((a.x - pose.x).abs() < 1e-9 && (a.y - pose.y).abs() < 1e-9);
+        assert!((a.sx - 18.0).abs() < 1e-6 && (a.sy - 18.0).abs() < 1e-6);
+        assert!((a.theta - 0.4).abs() < 1e-9);
+        let (mut persp, mut affine) = (vec![0.5; w * h], vec![0.5; w * h]);
+        let (mut o1, mut o2) = (vec![None; w * h], vec![None; w * h]);
+        m.paint(&mut persp, &mut o1, w, h, 0);
+        paint_marker(&mut affine, &mut o2, w, h, &pose, 0);
+        let diff: Vec<f64> = persp
+            .iter()
+            .zip(&affine)
+            .map(|(p, q)| (p - q).abs())
+            .collect();
+        let mean = diff.iter().sum::<f64>() / diff.len() as f64;
+        let max = diff.iter().copied().fold(0.0, f64::max);
+        assert!(mean < 2e-3 && max < 0.1, "mean {mean}, max {max}");
+        // Tilted 30 degrees about u: v foreshortened by cos 30 (to first
+        // order, off the optical axis by about 10 px), the centre still at
+        // the pose's point, the ring's image centred elsewhere.
+        for about_u in [true, false] {
+            let t = 30f64.to_radians();
+            let m = PerspectiveMarker::new(&pose, t, about_u, 600.0, c);
+            let a = m.affine_pose();
+            assert!((a.x - pose.x).abs() < 1e-9 && (a.y - pose.y).abs() < 1e-9);
+            let ratio = if about_u { a.sy / a.sx } else { a.sx / a.sy };
+            assert!((ratio - t.cos()).abs() < 0.01, "{ratio}");
+            // The ring's image: its extreme points along the tilted axis.
+            let (p, q) = if about_u {
+                (m.project(0.0, 1.0), m.project(0.0, -1.0))
+            } else {
+                (m.project(1.0, 0.0), m.project(-1.0, 0.0))
+            };
+            let off = (0.5 * (p.0 + q.0) - pose.x).hypot(0.5 * (p.1 + q.1) - pose.y);
+            // MARKER.md §2: 0.2-0.5 px at 20-35 degrees; here (36 px at
+            // f = 600) 0.23: f cos t sin t / (z^2 - sin^2 t), z = f / s.
+            assert!((0.1..0.6).contains(&off), "ring centre off by {off} px");
+        }
     }
 }

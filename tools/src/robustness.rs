@@ -1,8 +1,9 @@
 //! Robustness scenes: whole 640x480 frames made the way real cameras make
-//! them (noise, optical and motion blur, foreshortening, uneven light, a
-//! gamma-encoded output, markers cut by the border) with clutter and
-//! ring-less look-alikes, each estimated by the fixed-point pipeline or the
-//! f64 reference, and scored against the ground truth: markers found, missed, false positives, worst errors.
+//! them (noise, optical and motion blur, foreshortening, tilt in
+//! perspective, uneven light, a gamma-encoded output, markers cut by the
+//! border) with clutter and ring-less look-alikes, each estimated by the
+//! fixed-point pipeline or the f64 reference, and scored against the ground
+//! truth: markers found, missed, false positives, worst errors.
 //!
 //! The paper's Monte Carlo ([`crate::montecarlo`]) measures accuracy on one
 //! clean marker per window; these scenes measure what a deployment sees.
@@ -120,6 +121,12 @@ pub fn standard() -> Vec<Scenario> {
         },
         with("foreshortening sy/sx >= 0.6", |s| s.aniso = 0.4),
         with("foreshortening sy/sx >= 0.4", |s| s.aniso = 0.6),
+        with("perspective, tilt up to 35 deg (f 600 px)", |s| {
+            s.tilt_deg = 35.0
+        }),
+        with("perspective, tilt up to 55 deg (f 600 px)", |s| {
+            s.tilt_deg = 55.0
+        }),
         with("light fall-off 0.5", |s| s.light_gradient = 0.5),
         with("light fall-off 0.8", |s| s.light_gradient = 0.8),
         with("gamma 2.2 output encoding", |s| s.gamma = 2.2),

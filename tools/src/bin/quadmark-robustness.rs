@@ -67,7 +67,7 @@ fn main() -> Result<()> {
     if let Some(path) = a.out {
         let cmd = std::env::args().collect::<Vec<_>>().join(" ");
         let text = format!(
-            "# quadmark robustness scenes\n\n```\n{cmd}\n```\n\n640x480 frames, 8 markers of 24–48 px each (diameter `sx + sy`; fewer where the larger ones do not fit), engines looking for 20–56 px (16–96 px in the large-marker scene, 16–56 px in the small-marker ones); an estimate within 2 px of a marker's centre finds it, any other is a false positive. Frames run in parallel, so the times are contended.\n\n{t}"
+            "# quadmark robustness scenes\n\n```\n{cmd}\n```\n\n640x480 frames, 8 markers of 24–48 px each (diameter `sx + sy`; fewer where the larger ones do not fit), engines looking for 20–56 px (16–96 px in the large-marker scene, 16–56 px in the small-marker ones); an estimate within 2 px of a marker's centre finds it, any other is a false positive. Frames run in parallel, so the times are contended. In the perspective scenes each marker is tilted about its own `u` or `v` axis and seen through a pinhole camera (`synth::PerspectiveMarker`): the position truth is the image of the sectors' junction, exact; rotation and scale are scored against the first-order (affine) truth at the centre, whose axes a tilt off the optical axis shears by up to about 25 degrees, so those columns there measure the affine model's mismatch more than the estimators.\n\n{t}"
         );
         std::fs::write(&path, text).with_context(|| format!("{}: cannot write", path.display()))?;
     }

@@ -62,6 +62,13 @@ struct Args {
     /// Let markers be cut by the frame border.
     #[arg(long)]
     border_cut: bool,
+    /// Largest tilt of a marker out of the image plane, degrees: drawn in
+    /// perspective through a pinhole camera (0: the affine model).
+    #[arg(long, default_value_t = 0.0)]
+    tilt: f64,
+    /// Focal length of that camera, pixels.
+    #[arg(long, default_value_t = 600.0)]
+    focal: f64,
     /// Master seed; frame k uses a seed mixed from it and k.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -93,6 +100,10 @@ fn main() -> Result<()> {
         a.gamma
     );
     ensure!(
+        (0.0..80.0).contains(&a.tilt) && a.focal.is_finite() && a.focal >= 50.0,
+        "--tilt must be in [0, 80) degrees and --focal at least 50 px"
+    );
+    ensure!(
         (0.0..1.0).contains(&a.aniso),
         "--aniso must be in [0, 1), got {}",
         a.aniso
@@ -114,6 +125,8 @@ fn main() -> Result<()> {
         light_gradient: a.light_gradient,
         gamma: a.gamma,
         border_cut: a.border_cut,
+        tilt_deg: a.tilt,
+        focal_px: a.focal,
         seed: a.seed,
     };
     let recs = write_frames(&a.out, &cfg, a.frames)?;
