@@ -389,7 +389,7 @@ impl BandPixel {
 /// `ab = a + b`, `hb = floor(ab / 2)`, and the reciprocals `1/a`, `1/(2ab)`
 /// (0 when `b = 0`).
 #[derive(Debug, Clone, Copy)]
-struct Rotation {
+pub(crate) struct Rotation {
     c: i64,
     s: i64,
     a: i64,
@@ -452,7 +452,15 @@ fn flip_if(flip: bool, v: i64) -> i64 {
 impl Rotation {
     fn new(theta: Angle) -> Rotation {
         let (s, c): (Trig, Trig) = sin_cos(theta);
-        let (c, s) = (i64::from(c.to_bits()), i64::from(s.to_bits()));
+        Rotation::from_normal(i64::from(c.to_bits()), i64::from(s.to_bits()))
+    }
+
+    /// The constants of the unit normal `(c, s)` (Q.30, `c^2 + s^2 = 1` up
+    /// to rounding: `|c|, |s| <= 2^30`).
+    ///
+    /// # Work bound
+    /// Constant: two divisions.
+    pub(crate) fn from_normal(c: i64, s: i64) -> Rotation {
         let a = c.abs().max(s.abs());
         let b = c.abs().min(s.abs());
         // a >= 2^-1/2 (|c|, |s| cannot both be small): 2^60 / a < 2^31.
@@ -518,6 +526,34 @@ impl Rotation {
             ONE_Q30
         } else {
             self.cover_cut(t)
+        }
+    }
+
+    /// The coverage of the first line at distance `d` (Q.30 px, `|d| <
+    /// 2^40`) and its derivative along `d`, the length of the line's chord
+    /// through the pixel square (Q.30, per px of `d`: `2 t / (2ab)` in the
+    /// corners, `1 / a` on the ramp, 0 where the line misses the square).
+    ///
+    /// # Work bound
+    /// Constant.
+    pub(crate) fn cover_and_chord(&self, d: i64) -> (i64, i64) {
+        let t = d.wrapping_add(self.hb);
+        if t <= 0 {
+            (0, 0)
+        } else if t >= self.ab {
+            (ONE_Q30, 0)
+        } else {
+            let (a, b) = (self.a, self.b);
+            // In the corners t < b and t inv_2ab < 2^90 / (2a) < 2^60 (the
+            // same for ab - t): no wrap; the chord is at most 1 / a <= 2^30.5.
+            let chord = if t < b {
+                mul_q30(t, self.inv_2ab).wrapping_mul(2)
+            } else if t <= a {
+                self.inv_a
+            } else {
+                mul_q30(self.ab.wrapping_sub(t), self.inv_2ab).wrapping_mul(2)
+            };
+            (self.cover_cut(t), chord)
         }
     }
 

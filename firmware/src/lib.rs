@@ -33,6 +33,7 @@ pub mod error;
 pub mod format;
 pub mod grid;
 pub mod hal;
+pub mod junction;
 pub mod model;
 pub mod pipeline;
 pub mod refine;

@@ -67,7 +67,7 @@
 //! `u16` lines a slot, and one scratch line; it reads its raw rows from the ring,
 //! so nothing the ring holds is stored twice) and candidate list, the
 //! grid window and the list of accepted centres. For 640x480 frames and
-//! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 130,960 bytes
+//! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 130,976 bytes
 //! (ring 103,688; detector 21,568, of which line buffers 20,480,
 //! candidates 768 and the noise histogram of the adaptive threshold 132;
 //! grid window 4,760; accepted centres, counters and configuration 944),
@@ -79,6 +79,7 @@ use crate::detect::{line_buffer_bytes, Candidate, DetectConfig, DetectWork, Dete
 use crate::error::Error;
 use crate::format::{Coord, Length, Level, Ratio, Sample};
 use crate::grid::{grid_work, Grid, GridConfig, GridResult};
+use crate::junction::{junction, junction_work, JunctionConfig};
 use crate::refine::{refine, refine_work, Fit, RefineConfig, WorkCount};
 use crate::scale::{scale_work, search_scale, ScaleConfig, ScaleSeed};
 use heapless::Vec;
@@ -147,6 +148,9 @@ pub struct PipelineConfig {
     pub scale: ScaleConfig,
     /// Stage 3 (phase 2).
     pub refine: RefineConfig,
+    /// Stage 3b: the sector lines' crossing of an accepted fit
+    /// ([`crate::junction`]).
+    pub junction: JunctionConfig,
     /// Acceptance.
     pub accept: AcceptConfig,
     /// Most candidates estimated per frame (the work budget).
@@ -164,6 +168,7 @@ impl PipelineConfig {
             grid: GridConfig::for_diameters(d_min),
             scale: ScaleConfig::for_diameters(d_min, d_max),
             refine: RefineConfig::for_diameters(d_min, d_max),
+            junction: JunctionConfig::for_s_max(RefineConfig::for_diameters(d_min, d_max).s_max),
             accept: AcceptConfig::default(),
             max_estimates,
         }
@@ -199,6 +204,8 @@ pub struct CandidateWork {
     pub scale: (u32, u32),
     /// Refinement model evaluations and pixel visits.
     pub refine: (u32, u32),
+    /// Junction passes and pixel visits (of an accepted fit only).
+    pub junction: (u32, u32),
 }
 
 /// The worst-case work of one estimated candidate under `cfg`.
@@ -208,10 +215,12 @@ pub struct CandidateWork {
 pub fn candidate_work(cfg: &PipelineConfig) -> Result<CandidateWork, Error> {
     let s: WorkCount = scale_work(&cfg.scale)?;
     let r: WorkCount = refine_work(&cfg.refine)?;
+    let j: WorkCount = junction_work(&cfg.junction);
     Ok(CandidateWork {
         grid_evals: grid_work(&cfg.grid),
         scale: (s.model_evals, s.pixel_visits),
         refine: (r.model_evals, r.pixel_visits),
+        junction: (j.model_evals, j.pixel_visits),
     })
 }
 
@@ -249,8 +258,12 @@ pub struct FrameStats {
     pub reported: u16,
     /// Grid evaluations done.
     pub grid_evals: u32,
-    /// Model evaluations done by the scale ladder and the refinement.
+    /// Model evaluations done by the scale ladder and the refinement, and
+    /// the junction stage's passes.
     pub model_evals: u32,
+    /// Reported markers whose centre the junction stage moved to the sector
+    /// lines' crossing.
+    pub junction_moves: u16,
 }
 
 /// The pipeline for frames up to `W` samples wide, with a ring of `H` rows,
@@ -470,14 +483,26 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
             p.pose.x.abs_diff(c.x).to_bits() <= lim && p.pose.y.abs_diff(c.y).to_bits() <= lim;
         let r = &self.cfg.refine;
         let inside = |s: Length| s > r.s_min && s < r.s_max;
-        (contrast >= a.min_contrast
+        let accepted = contrast >= a.min_contrast
             && fit.r2 >= a.min_r2
             && fit.visible >= a.min_visible
             && fit.ring >= a.min_ring
             && shift_ok
             && inside(p.pose.sx)
-            && inside(p.pose.sy))
-        .then_some(fit)
+            && inside(p.pose.sy);
+        if !accepted {
+            return None;
+        }
+        let before = fit.work.model_evals;
+        let (fit, outcome) = junction(&self.ring, &fit, &self.cfg.junction);
+        self.stats.model_evals = self
+            .stats
+            .model_evals
+            .saturating_add(fit.work.model_evals.wrapping_sub(before));
+        if outcome.moved_centre {
+            self.stats.junction_moves = self.stats.junction_moves.saturating_add(1);
+        }
+        Some(fit)
     }
 
     /// Whether `(x, y)` lies within `share` of the smaller semi-axis of a
@@ -535,7 +560,7 @@ mod tests {
         assert!(P::new(cfg).is_ok());
         // Ring 103,680, detector line buffers 640 * (4 * 7 + 4) = 20,480.
         assert_eq!(P::detector_ram(), 20_480);
-        assert_eq!(P::RAM_BYTES, 130_960);
+        assert_eq!(P::RAM_BYTES, 130_976);
         const { assert!(P::RAM_BYTES <= 131_072) };
     }
 }

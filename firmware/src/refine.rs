@@ -332,7 +332,7 @@ pub struct WorkCount {
 }
 
 impl WorkCount {
-    fn add(&mut self, evals: u32, box_pixels: u32) {
+    pub(crate) fn add(&mut self, evals: u32, box_pixels: u32) {
         self.model_evals = self.model_evals.saturating_add(evals);
         self.pixel_visits = self
             .pixel_visits
@@ -705,7 +705,7 @@ fn sq_level(r: i64) -> i64 {
 }
 
 /// `(a b + 2^13) >> 14`: two raw [`Level`] values to raw [`crate::format::NormAcc`].
-fn prod_acc(a: i64, b: i64) -> i64 {
+pub(crate) fn prod_acc(a: i64, b: i64) -> i64 {
     a.saturating_mul(b).saturating_add(1 << 13) >> 14
 }
 
@@ -1379,37 +1379,47 @@ fn set_pass<W: Window>(
 
 /// `M = D^-1 A D^-1` and `b = -D^-1 g` in raw [`crate::format::NormMat`], and
 /// `D = sqrt(diag A)` with 30 fraction bits (0 for a parameter the pixels do
-/// not see: its row and column are zero and its diagonal one).
+/// not see: its row and column are zero and its diagonal one), for `K`
+/// parameters (the refinement's 9, the junction's 4).
 #[derive(Debug, Clone, Copy)]
-struct Scaled {
-    m: Mat9,
-    b: Vec9,
-    d: Vec9,
+pub(crate) struct Scaled<const K: usize = N> {
+    m: [[i64; K]; K],
+    b: [i64; K],
+    d: [i64; K],
 }
 
-fn get2(m: &Mat9, p: usize, q: usize) -> i64 {
+fn get2<const K: usize>(m: &[[i64; K]; K], p: usize, q: usize) -> i64 {
     m.get(p).and_then(|r| r.get(q)).copied().unwrap_or(0)
 }
 
-fn set2(m: &mut Mat9, p: usize, q: usize, v: i64) {
+fn set2<const K: usize>(m: &mut [[i64; K]; K], p: usize, q: usize, v: i64) {
     if let Some(x) = m.get_mut(p).and_then(|r| r.get_mut(q)) {
         *x = v;
     }
 }
 
 fn scale_normal(nrm: &Normal) -> Scaled {
-    let mut d = [0i64; N];
+    scale_system(&nrm.a, &nrm.g)
+}
+
+/// [`Scaled`] of the normal equations `a` (`J^T J`, symmetric) and `g`
+/// (`J^T r`), raw [`crate::format::NormAcc`].
+///
+/// # Work bound
+/// `K` square roots and `K^2` divisions.
+pub(crate) fn scale_system<const K: usize>(a: &[[i64; K]; K], g: &[i64; K]) -> Scaled<K> {
+    let mut d = [0i64; K];
     for (k, dk) in d.iter_mut().enumerate() {
-        let akk = get2(&nrm.a, k, k);
+        let akk = get2(a, k, k);
         if akk > 0 {
             *dk = sat64(isqrt_u128((akk as u128) << 30) as i128);
         }
     }
-    let mut m = [[0i64; N]; N];
-    let mut b = [0i64; N];
-    for p in 0..N {
+    let mut m = [[0i64; K]; K];
+    let mut b = [0i64; K];
+    for p in 0..K {
         let dp = d.get(p).copied().unwrap_or(0);
-        for q in 0..N {
+        for q in 0..K {
             let dq = d.get(q).copied().unwrap_or(0);
             let v = if dp == 0 || dq == 0 {
                 if p == q {
@@ -1421,7 +1431,7 @@ fn scale_normal(nrm: &Normal) -> Scaled {
                 NORM_ONE
             } else {
                 sat64(div_round(
-                    i128::from(get2(&nrm.a, p, q)).saturating_mul(1 << 70),
+                    i128::from(get2(a, p, q)).saturating_mul(1 << 70),
                     i128::from(dp).saturating_mul(i128::from(dq)),
                 ))
             };
@@ -1432,7 +1442,7 @@ fn scale_normal(nrm: &Normal) -> Scaled {
                 0
             } else {
                 sat64(div_round(
-                    i128::from(nrm.g.get(p).copied().unwrap_or(0)).saturating_neg() << 40,
+                    i128::from(g.get(p).copied().unwrap_or(0)).saturating_neg() << 40,
                     i128::from(dp),
                 ))
             };
@@ -1443,9 +1453,9 @@ fn scale_normal(nrm: &Normal) -> Scaled {
 
 /// LDL^T factors of `M + lambda I`: unit lower `l`, diagonal `dg`.
 #[derive(Debug, Clone, Copy)]
-struct Ldl {
-    l: Mat9,
-    dg: Vec9,
+struct Ldl<const K: usize> {
+    l: [[i64; K]; K],
+    dg: [i64; K],
 }
 
 /// `(a b) >> 40` in `i128`.
@@ -1457,15 +1467,15 @@ fn q40(a: i64, b: i64) -> i128 {
 /// (found after the whole factorisation).
 ///
 /// # Work bound
-/// `N^3 / 6` multiply-adds and `N^2 / 2` divisions, loops of constant bound
-/// `N`, whatever the matrix.
-fn ldl_factor(m: &Mat9, lambda: i64) -> Option<Ldl> {
-    let mut l = [[0i64; N]; N];
-    let mut dg = [0i64; N];
+/// `K^3 / 6` multiply-adds and `K^2 / 2` divisions, loops of constant bound
+/// `K`, whatever the matrix.
+fn ldl_factor<const K: usize>(m: &[[i64; K]; K], lambda: i64) -> Option<Ldl<K>> {
+    let mut l = [[0i64; K]; K];
+    let mut dg = [0i64; K];
     let mut failed = false;
-    for j in 0..N {
+    for j in 0..K {
         let mut s = i128::from(get2(m, j, j)).saturating_add(i128::from(lambda));
-        for k in 0..N {
+        for k in 0..K {
             if k < j {
                 let ljk = get2(&l, j, k);
                 s = s.saturating_sub(q40(sat64(q40(ljk, ljk)), dg.get(k).copied().unwrap_or(0)));
@@ -1482,12 +1492,12 @@ fn ldl_factor(m: &Mat9, lambda: i64) -> Option<Ldl> {
             *x = dj;
         }
         set2(&mut l, j, j, NORM_ONE);
-        for i in 0..N {
+        for i in 0..K {
             if i <= j {
                 continue;
             }
             let mut s = i128::from(get2(m, i, j));
-            for k in 0..N {
+            for k in 0..K {
                 if k < j {
                     let t = sat64(q40(get2(&l, i, k), get2(&l, j, k)));
                     s = s.saturating_sub(q40(t, dg.get(k).copied().unwrap_or(0)));
@@ -1507,12 +1517,12 @@ fn ldl_factor(m: &Mat9, lambda: i64) -> Option<Ldl> {
 /// Solve `L D L^T x = rhs`.
 ///
 /// # Work bound
-/// `N^2` multiply-adds and `N` divisions.
-fn ldl_solve(f: &Ldl, rhs: &Vec9) -> Vec9 {
+/// `K^2` multiply-adds and `K` divisions.
+fn ldl_solve<const K: usize>(f: &Ldl<K>, rhs: &[i64; K]) -> [i64; K] {
     let mut z = *rhs;
-    for i in 0..N {
+    for i in 0..K {
         let mut s = i128::from(z.get(i).copied().unwrap_or(0));
-        for k in 0..N {
+        for k in 0..K {
             if k < i {
                 s = s.saturating_sub(q40(get2(&f.l, i, k), z.get(k).copied().unwrap_or(0)));
             }
@@ -1524,9 +1534,9 @@ fn ldl_solve(f: &Ldl, rhs: &Vec9) -> Vec9 {
     for (zi, di) in z.iter_mut().zip(&f.dg) {
         *zi = sat64(div_round(i128::from(*zi) << 40, i128::from(*di)));
     }
-    for i in (0..N).rev() {
+    for i in (0..K).rev() {
         let mut s = i128::from(z.get(i).copied().unwrap_or(0));
-        for k in 0..N {
+        for k in 0..K {
             if k > i {
                 s = s.saturating_sub(q40(get2(&f.l, k, i), z.get(k).copied().unwrap_or(0)));
             }
@@ -1540,17 +1550,31 @@ fn ldl_solve(f: &Ldl, rhs: &Vec9) -> Vec9 {
 
 /// The damped Gauss–Newton step in raw LSB, capped by [`STEP_CAP`].
 fn gn_step(sc: &Scaled, lambda: i64) -> Option<Vec9> {
+    system_step(sc, lambda, &UNIT_SHIFT, &STEP_CAP)
+}
+
+/// The damped Gauss–Newton step of a scaled system in raw LSB: parameter
+/// `k`'s Jacobian unit is `2^unit[k]` LSB, its step capped at `cap[k]`.
+///
+/// # Work bound
+/// One factorisation and one solve.
+pub(crate) fn system_step<const K: usize>(
+    sc: &Scaled<K>,
+    lambda: i64,
+    unit: &[u32; K],
+    cap: &[i64; K],
+) -> Option<[i64; K]> {
     let f = ldl_factor(&sc.m, lambda)?;
     let y = ldl_solve(&f, &sc.b);
-    let mut step = [0i64; N];
+    let mut step = [0i64; K];
     for (k, s) in step.iter_mut().enumerate() {
         let d = sc.d.get(k).copied().unwrap_or(0);
         if d == 0 {
             continue;
         }
         // delta = y / d units; a unit is 2^UNIT_SHIFT LSB: y 2^(U - 10) / d.
-        let u = UNIT_SHIFT.get(k).copied().unwrap_or(0);
-        let cap = STEP_CAP.get(k).copied().unwrap_or(0);
+        let u = unit.get(k).copied().unwrap_or(0);
+        let cap = cap.get(k).copied().unwrap_or(0);
         *s = sat64(div_round(
             i128::from(y.get(k).copied().unwrap_or(0)) << u,
             i128::from(d) << 10,
@@ -1569,11 +1593,24 @@ fn gn_step(sc: &Scaled, lambda: i64) -> Option<Vec9> {
 /// # Work bound
 /// One factorisation and `N` solves.
 fn covariance(sc: &Scaled, s2: i64) -> Option<Mat9> {
+    system_covariance(sc, s2, N_POSE)
+}
+
+/// [`covariance`] of a scaled system whose first `seen` parameters must be
+/// seen.
+///
+/// # Work bound
+/// One factorisation and `K` solves.
+pub(crate) fn system_covariance<const K: usize>(
+    sc: &Scaled<K>,
+    s2: i64,
+    seen: usize,
+) -> Option<[[i64; K]; K]> {
     let f = ldl_factor(&sc.m, RIDGE)?;
-    let mut v = [[0i64; N]; N];
-    for q in 0..N {
+    let mut v = [[0i64; K]; K];
+    for q in 0..K {
         let dq = sc.d.get(q).copied().unwrap_or(0);
-        let mut e = [0i64; N];
+        let mut e = [0i64; K];
         if let Some(x) = e.get_mut(q) {
             *x = NORM_ONE;
         }
@@ -1594,7 +1631,7 @@ fn covariance(sc: &Scaled, s2: i64) -> Option<Mat9> {
         }
     }
     // The pose must be seen.
-    sc.d.iter().take(N_POSE).all(|d| *d != 0).then_some(v)
+    sc.d.iter().take(seen).all(|d| *d != 0).then_some(v)
 }
 
 /// Standard errors in raw LSB from a covariance of [`covariance`], clamped to

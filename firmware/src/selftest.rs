@@ -99,7 +99,7 @@ pub fn pipeline_digest() -> Result<(u32, u32), Error> {
 }
 
 /// [`pipeline_digest`] as computed on x86-64 (pinned by a test).
-pub const PIPELINE_DIGEST: u32 = 0x16ed_d4a0;
+pub const PIPELINE_DIGEST: u32 = 0x92c7_3678;
 
 #[cfg(test)]
 mod tests {

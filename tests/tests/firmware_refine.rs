@@ -4,6 +4,7 @@
 //! bound on the seed paper's protocol.
 
 use quadmark_firmware::format::{Coord, FineAngle, Length};
+use quadmark_firmware::junction::{junction, junction_work, JunctionConfig};
 use quadmark_firmware::model::{MarkerFrame as FxFrame, Pose as FxPose};
 use quadmark_host::reference::model::{MarkerFrame, Pose};
 use rand::{Rng, SeedableRng};
@@ -268,7 +269,8 @@ fn protocol_image(
     Some((truth, img, pix, cand.x, cand.y))
 }
 
-/// The firmware chain from a detector candidate: grid, scale search, refine.
+/// The firmware chain from a detector candidate: grid, scale search, refine,
+/// junction.
 fn firmware_chain(img: &Gray8, x0: f64, y0: f64, cfg: &RefineConfig) -> Option<Fit> {
     firmware_chain_timed(img, x0, y0, cfg).map(|(f, _)| f)
 }
@@ -289,6 +291,9 @@ fn firmware_chain_timed(
     let start = search_scale(&Frame(img), &ScaleSeed::from(&g), &scale_config()).ok()?;
     let t2 = Instant::now();
     let fit = refine(&Frame(img), &start.params, cfg).ok()?;
+    // The junction stage, as the pipeline runs it on an accepted fit.
+    let jcfg = JunctionConfig::for_s_max(cfg.s_max);
+    let (fit, _) = junction(&Frame(img), &fit, &jcfg);
     let t3 = Instant::now();
     Some((
         fit,
@@ -530,9 +535,19 @@ fn firmware_refinement_reaches_the_bound_at_sigma_0_02() {
 fn work_is_the_configured_count_on_very_different_images() {
     let cfg = firmware_config();
     let want = refine_work(&cfg).unwrap();
-    // A noisy marker, and a flat grey frame with the marker's start.
+    // A noisy marker (the chain's refinement and junction stage), and a
+    // flat grey frame with the marker's start (the refinement alone).
     let t = run_trial(0.2, 3, 0, &cfg).expect("a trial");
-    assert_eq!(t.firmware.work, want);
+    let jw = junction_work(&JunctionConfig::for_s_max(cfg.s_max));
+    assert!(jw.model_evals == 4 && jw.pixel_visits > 0, "{jw:?}");
+    assert_eq!(
+        t.firmware.work.model_evals,
+        want.model_evals + jw.model_evals
+    );
+    assert_eq!(
+        t.firmware.work.pixel_visits,
+        want.pixel_visits + jw.pixel_visits
+    );
     let sw = scale_work(&scale_config()).unwrap();
     let (_, img, _, x0, y0) = protocol_image(0.02, 3, 1).expect("an image");
     let seed = ScaleSeed {

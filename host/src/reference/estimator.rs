@@ -5,6 +5,7 @@
 use super::crlb::{self, PoseStd};
 use super::detect::{self, DetectConfig};
 use super::grid::{self, GridConfig};
+use super::junction::{self, JunctionConfig};
 use super::model::{MarkerFrame, Params, R_MASK, R_RING, R_SECTOR};
 use super::refine::{self, RefineConfig};
 use crate::gray::Gray8;
@@ -22,6 +23,8 @@ pub struct EstimatorConfig {
     pub grid: GridConfig,
     /// Phase 2: refinement.
     pub refine: RefineConfig,
+    /// The sector lines' crossing of an accepted fit ([`junction`]).
+    pub junction: JunctionConfig,
     /// Acceptance: what makes a fit a marker.
     pub accept: AcceptConfig,
 }
@@ -41,6 +44,8 @@ impl EstimatorConfig {
             detect: DetectConfig::for_diameters(d_min, d_max),
             grid: GridConfig::for_diameters(d_min, d_max),
             refine: RefineConfig::default(),
+            // The firmware's refinement box: semi-axes up to 0.6 d_max.
+            junction: JunctionConfig::for_s_max(0.6 * d_max),
             accept: AcceptConfig::default(),
         }
     }
@@ -180,8 +185,9 @@ pub fn estimate_at(
     if !(p.sx > s_lo && p.sx < s_hi && p.sy > s_lo && p.sy < s_hi) {
         return None;
     }
+    let (params, std, _) = junction::junction(&img, &fit.params, std, &cfg.junction);
     Some(Estimate {
-        params: fit.params,
+        params,
         l2: fit.l2,
         std,
         n_pixels: fit.n_pixels,

@@ -11,5 +11,6 @@ pub mod detect;
 pub mod estimator;
 pub mod geometry;
 pub mod grid;
+pub mod junction;
 pub mod model;
 pub mod refine;

@@ -1,0 +1,492 @@
+//! Stage 3b, junction: the sectors' crossing fitted on its own, in fixed
+//! point; the counterpart of `quadmark_host::reference::junction`.
+//!
+//! MARKER.md §2 defines the position as the image of the junction of the
+//! four sectors. The refinement's affine model draws the ring, the sector
+//! disk and the sector lines around one centre; a real camera sees a tilted
+//! marker in perspective, where the ring's ellipse is centred away from the
+//! junction's image (0.2–0.5 px at 20–35 degrees of tilt) and the sector
+//! lines no longer cross at right angles. The affine fit then follows the
+//! ring, which holds most of the edge pixels: in the robustness scenes its
+//! position error grows from 0.007 px to 0.09 px (tilt up to 35 degrees) and
+//! 0.13 px (55 degrees), and its angle from 0.05 to 2–5 degrees.
+//!
+//! Straight lines stay straight in perspective, so the junction's image is
+//! the crossing of the two sector lines. This stage fits that crossing on
+//! the pixels of a disk around the refined centre that lies well inside the
+//! sector disk (radius [`JunctionConfig::radius`] of the smaller semi-axis,
+//! minus a pixel's half diagonal, so that no pixel square meets the sector
+//! circle): four parameters, the crossing `(x, y)`, the bisector `theta` of
+//! the two lines and their shear `psi` (the first line's normal at `theta -
+//! psi / 2`, the second's a quarter turn from `theta + psi / 2`); the
+//! contrast curve stays the refinement's. A pixel's white share is `w = 1 -
+//! a - b + 2ab`, with `a`, `b` the exact half-plane coverages of the two lines
+//! (the grid's model, [`crate::grid`]), and its model value `C(w)`.
+//!
+//! Damped Gauss–Newton from the refined pose (`psi = 0`), a fixed number of
+//! trials, each accepted only where it lowers the cost. The lines carry less
+//! information about the position than the whole marker (about a fifth:
+//! their standard error is 2–3 times the refinement's), so the crossing
+//! replaces the refined centre only where the two differ significantly: a
+//! Hausman test, `H = dc^T (V_lines - V_affine)^-1 dc` above
+//! [`JunctionConfig::chi2_pos`] (13.8, the 0.1 % point of chi-squared with
+//! two degrees of freedom), each variance floored at a fifth of the lines'
+//! own. The variance of the difference is an approximation (the two fits
+//! share pixels, and the refinement's `std` is its own estimate), so on the
+//! paper protocol more markers move than that: the position's mean error
+//! goes from 1.07 to 1.14 times the CRLB at sigma 0.2 (1.02 to 1.06 at
+//! 0.02), against 0.09 to 0.02 px under perspective. The bisector replaces the angle on its own test
+//! ([`JunctionConfig::chi2_theta`], one degree of freedom). Where a value
+//! moves, its reported `std` is the lines' own. The noise of the
+//! lines' covariance is the mean squared residual of the fit pixels that
+//! an edge crosses (where the curve is linear: the flat pixels' noise is
+//! clipped by the contrast curve and would understate it).
+//!
+//! # Arithmetic
+//! Offsets from the crossing are [`Coord`] bits; their projections on the
+//! line normals ([`Trig`], Q2.30) are rounded half up to Q.30 px, the
+//! coverages and chords ([`crate::grid`]'s `Rotation::cover_and_chord`)
+//! Q.30, the curve's value and slope raw [`crate::format::Level`].
+//! Jacobian units: `2^7` [`Coord`] LSB (`2^-9` px) for `x`, `y`, `2^17`
+//! [`FineAngle`] LSB (`pi 2^-15` rad) for `theta` and `psi`. The normal
+//! equations are sums of [`prod_acc`](crate::refine) products (raw
+//! [`crate::format::NormAcc`]) and are solved by the refinement's scaled
+//! LDL^T ([`crate::refine`]), saturating throughout.
+//!
+//! # Work bound
+//! [`junction_work`]: `iters + 1` passes over a box of side `2 half + 1`
+//! whatever the pixels, `half` fixed by the configuration.
+
+use crate::capture::{RowReader, Window};
+use crate::format::{sin_cos_fine, Coord, Degrees, FineAngle, Length, Trig};
+use crate::grid::Rotation;
+use crate::model::{isqrt_u128, sat64, shr_round, Curve, ONE_Q30};
+use crate::refine::{prod_acc, scale_system, system_covariance, system_step, Fit, WorkCount};
+
+/// Parameters of the junction fit.
+const K: usize = 4;
+/// Jacobian units, log2 of raw LSB: `x`, `y` ([`Coord`]), `theta`, `psi`
+/// ([`FineAngle`]).
+const UNIT: [u32; K] = [7, 7, 17, 17];
+/// Largest step per trial, raw LSB: 1 px, 0.1 rad (2^32 LSB = pi rad).
+const CAP: [i64; K] = [1 << 16, 1 << 16, 136_719_316, 136_719_316];
+/// Largest shear, [`FineAngle`] LSB: 30 degrees.
+const PSI_MAX: i64 = 715_827_883;
+/// Fewest edge pixels for a result.
+const MIN_EDGE: u32 = 16;
+/// Damping: start, after an accepted step (times 5/16), after a rejected
+/// one (times 10), raw [`crate::format::NormMat`] (`2^40` is one).
+const LAMBDA_START: i64 = 1 << 30;
+const LAMBDA_MIN: i64 = 1 << 20;
+const LAMBDA_MAX: i64 = 1 << 56;
+/// `pi 2^-15` (the angle unit in radians) with 45 fraction bits:
+/// `round(pi 2^30)`.
+const ANGLE_UNIT_Q45: i64 = 3_373_259_426;
+
+/// Settings of the junction stage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct JunctionConfig {
+    /// Gauss–Newton trials (0: the stage is off and changes nothing).
+    pub iters: u8,
+    /// Radius of the fit disk as a share of the smaller semi-axis (0.55: the
+    /// sector circle at 0.70 stays more than a pixel's half diagonal away
+    /// down to 16 px markers).
+    pub radius: Length,
+    /// Half side of the pixel box, px: `ceil(radius s_max) + 1`; the box
+    /// bounds the work, the disk is clipped to it.
+    pub half: u16,
+    /// Hausman threshold of the position (two degrees of freedom).
+    pub chi2_pos: Length,
+    /// Hausman threshold of the angle (one degree of freedom).
+    pub chi2_theta: Length,
+    /// Largest move of the centre from the refined one, px (a perspective
+    /// offset stays below a pixel for markers up to 100 px at a tilt of 60
+    /// degrees and f = 600 px).
+    pub max_move: Length,
+}
+
+impl JunctionConfig {
+    /// Defaults for markers whose semi-axes reach `s_max` px (the
+    /// refinement's box): 3 trials, disk 0.55, thresholds 13.8 and 10.8
+    /// (0.1 % each), moves up to 1.5 px.
+    ///
+    /// # Work bound
+    /// Constant.
+    pub fn for_s_max(s_max: Length) -> Self {
+        let radius = Length::lit("0.55");
+        let half = s_max
+            .saturating_mul(radius)
+            .ceil()
+            .to_num::<i32>()
+            .saturating_add(1)
+            .clamp(1, 200);
+        JunctionConfig {
+            iters: 3,
+            radius,
+            half: u16::try_from(half).unwrap_or(1),
+            chi2_pos: Length::lit("13.8"),
+            chi2_theta: Length::lit("10.8"),
+            max_move: Length::lit("1.5"),
+        }
+    }
+}
+
+/// The exact work of [`junction`] for one accepted fit: `iters + 1` passes
+/// over `(2 half + 1)^2` pixels (0 when the stage is off).
+///
+/// # Work bound
+/// Constant.
+pub fn junction_work(cfg: &JunctionConfig) -> WorkCount {
+    let mut w = WorkCount::default();
+    if cfg.iters > 0 {
+        let side = u32::from(cfg.half).saturating_mul(2).saturating_add(1);
+        w.add(
+            u32::from(cfg.iters).saturating_add(1),
+            side.saturating_mul(side),
+        );
+    }
+    w
+}
+
+/// What the junction stage did to a fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct JunctionOutcome {
+    /// The centre is the lines' crossing.
+    pub moved_centre: bool,
+    /// The angle is the lines' bisector.
+    pub moved_theta: bool,
+    /// Hausman statistics of the position and the angle, 8 fraction bits
+    /// (saturated at `u32::MAX`; 0 where the fit did not run or failed).
+    pub h_pos: u32,
+    /// See `h_pos`.
+    pub h_theta: u32,
+}
+
+/// One pass's sums.
+#[derive(Debug, Clone, Copy)]
+struct Sums {
+    a: [[i64; K]; K],
+    g: [i64; K],
+    /// Sum of squared residuals over the disk, raw [`crate::format::SumSq`].
+    ss: i64,
+    /// The same over the edge pixels, and their count.
+    ss_edge: i64,
+    n_edge: u32,
+}
+
+/// `a b` of Q.30 values rounded half up to Q.30, saturating.
+fn mul30(a: i64, b: i64) -> i64 {
+    sat64(shr_round(i128::from(a).saturating_mul(i128::from(b)), 30))
+}
+
+/// The two line normals at `v` (Q.30): the first at `theta - psi / 2`, the
+/// second a quarter turn from `theta + psi / 2`.
+fn normals(v: &[i64; K]) -> ((i64, i64), (i64, i64)) {
+    let [_, _, theta, psi] = *v;
+    let half = psi / 2;
+    let t = |a: i64| -> (i64, i64) {
+        let (s, c): (Trig, Trig) = sin_cos_fine(FineAngle((a & 0xffff_ffff) as u32));
+        (i64::from(c.to_bits()), i64::from(s.to_bits()))
+    };
+    let unit = |x: i64| x.clamp(-ONE_Q30, ONE_Q30);
+    let na = t(theta.wrapping_sub(half));
+    // The turn by psi from the first normal, with the sign of psi (|psi| <
+    // 90 degrees: its FineAngle lies in the first half turn).
+    let (cp, sp) = t(psi.abs());
+    let sp = if psi < 0 { sp.saturating_neg() } else { sp };
+    let m = (
+        unit(mul30(na.0, cp).saturating_sub(mul30(na.1, sp))),
+        unit(mul30(na.1, cp).saturating_add(mul30(na.0, sp))),
+    );
+    (na, (m.1.saturating_neg(), m.0))
+}
+
+/// The pass at `v` over the disk of `r2` (Q16.16 px squared, Q.32) around
+/// `(cx, cy)` ([`Coord`] bits) within the box of `half` around `(bx, by)`.
+#[allow(clippy::too_many_arguments)]
+fn pass<W: Window>(
+    win: &W,
+    v: &[i64; K],
+    curve: &Curve,
+    centre: (i64, i64),
+    r2: i64,
+    origin: (i32, i32),
+    half: i32,
+) -> Sums {
+    let mut s = Sums {
+        a: [[0; K]; K],
+        g: [0; K],
+        ss: 0,
+        ss_edge: 0,
+        n_edge: 0,
+    };
+    let [vx, vy, _, _] = *v;
+    let (na, nb) = normals(v);
+    let (ra, rb) = (
+        Rotation::from_normal(na.0, na.1),
+        Rotation::from_normal(nb.0, nb.1),
+    );
+    // Q.30 px per Jacobian unit of x, y (2^-9 px): minus the normal, >> 9.
+    let unit_xy = |n: i64| shr_round(i128::from(n).saturating_neg(), 9) as i64;
+    let (ax, ay, bx, by) = (unit_xy(na.0), unit_xy(na.1), unit_xy(nb.0), unit_xy(nb.1));
+    for dj in half.saturating_neg()..=half {
+        let j = origin.1.saturating_add(dj);
+        let row = RowReader::new(win, j);
+        let dy = (i64::from(j) << 16).saturating_sub(vy);
+        let dyc = (i64::from(j) << 16).saturating_sub(centre.1);
+        for di in half.saturating_neg()..=half {
+            let i = origin.0.saturating_add(di);
+            let dxc = (i64::from(i) << 16).saturating_sub(centre.0);
+            if dxc
+                .saturating_mul(dxc)
+                .saturating_add(dyc.saturating_mul(dyc))
+                >= r2
+            {
+                continue;
+            }
+            let Some(o) = row.get(i) else {
+                continue;
+            };
+            let dx = (i64::from(i) << 16).saturating_sub(vx);
+            // Distances (Q.30 px) to the two lines and along them.
+            let q30 = |c: i64, s: i64, x: i64, y: i64| {
+                sat64(shr_round(
+                    i128::from(c)
+                        .saturating_mul(i128::from(x))
+                        .saturating_add(i128::from(s).saturating_mul(i128::from(y))),
+                    16,
+                ))
+            };
+            let (da, ta) = (
+                q30(na.0, na.1, dx, dy),
+                q30(na.0, na.1, dy, dx.saturating_neg()),
+            );
+            let (db, tb) = (
+                q30(nb.0, nb.1, dx, dy),
+                q30(nb.0, nb.1, dy, dx.saturating_neg()),
+            );
+            let (ca, cha) = ra.cover_and_chord(da);
+            let (cb, chb) = rb.cover_and_chord(db);
+            let w = ONE_Q30
+                .saturating_sub(ca)
+                .saturating_sub(cb)
+                .saturating_add(mul30(ca, cb).saturating_mul(2));
+            let w = w.clamp(0, ONE_Q30);
+            let r = curve.apply_raw(w).saturating_sub(i64::from(o) << 22);
+            let sq = r.saturating_mul(r).saturating_add(1 << 21) >> 22;
+            s.ss = s.ss.saturating_add(sq);
+            let slope = curve.slope_at(w);
+            if (cha == 0 && chb == 0) || slope == 0 {
+                continue;
+            }
+            s.ss_edge = s.ss_edge.saturating_add(sq);
+            s.n_edge = s.n_edge.saturating_add(1);
+            // dw/dd of each line (Q.30): (2b - 1) chord_a, (2a - 1) chord_b.
+            let ga = mul30(cb.saturating_mul(2).saturating_sub(ONE_Q30), cha);
+            let gb = mul30(ca.saturating_mul(2).saturating_sub(ONE_Q30), chb);
+            // Distance derivatives per unit (Q.30 px): x, y from the normals;
+            // theta turns both lines (t along each), psi turns them apart.
+            let ang = |t: i64| {
+                sat64(shr_round(
+                    i128::from(t).saturating_mul(i128::from(ANGLE_UNIT_Q45)),
+                    45,
+                ))
+            };
+            let (ua, ub) = (ang(ta), ang(tb));
+            let e = [
+                mul30(ga, ax).saturating_add(mul30(gb, bx)),
+                mul30(ga, ay).saturating_add(mul30(gb, by)),
+                mul30(ga, ua).saturating_add(mul30(gb, ub)),
+                mul30(gb, ub).saturating_sub(mul30(ga, ua)) / 2,
+            ];
+            let jr = e.map(|x| {
+                sat64(shr_round(
+                    i128::from(slope).saturating_mul(i128::from(x)),
+                    30,
+                ))
+            });
+            for (p, (jp, (gp, ap))) in jr
+                .iter()
+                .zip(s.g.iter_mut().zip(s.a.iter_mut()))
+                .enumerate()
+            {
+                *gp = gp.saturating_add(prod_acc(*jp, r));
+                for (x, jq) in ap.iter_mut().zip(&jr).skip(p) {
+                    *x = x.saturating_add(prod_acc(*jp, *jq));
+                }
+            }
+        }
+    }
+    for p in 0..K {
+        for q in 0..p {
+            let x = s.a.get(q).and_then(|r| r.get(p)).copied().unwrap_or(0);
+            if let Some(y) = s.a.get_mut(p).and_then(|r| r.get_mut(q)) {
+                *y = x;
+            }
+        }
+    }
+    s
+}
+
+/// Saturating `i128` to `u32` statistic with 8 fraction bits of `num /
+/// den`; `u32::MAX` for `den <= 0` with `num > 0`.
+fn stat8(num: i128, den: i128) -> u32 {
+    if den <= 0 {
+        return if num > 0 { u32::MAX } else { 0 };
+    }
+    let q = num.saturating_mul(256).checked_div(den).unwrap_or(0);
+    u32::try_from(q.max(0)).unwrap_or(u32::MAX)
+}
+
+/// Fit the sector lines' crossing of `fit` on `win` and move its centre and
+/// angle where the test of the module docs says so; the outcome says what
+/// moved. `fit` comes back unchanged when the stage is off, the fit has no
+/// `std`, fewer than 16 edge pixels lie in the disk, or the crossing lands
+/// more than `max_move` from the centre or at the shear's limit.
+///
+/// # Work bound
+/// [`junction_work`] (the passes run whatever the pixels), two scaled
+/// LDL^T solves per trial and one covariance.
+pub fn junction<W: Window>(win: &W, fit: &Fit, cfg: &JunctionConfig) -> (Fit, JunctionOutcome) {
+    let mut out = *fit;
+    let none = JunctionOutcome::default();
+    if cfg.iters == 0 {
+        return (out, none);
+    }
+    // The work is counted whole, whatever follows (the passes below run
+    // whenever the curve is valid, which an accepted fit's always is).
+    let jw = junction_work(cfg);
+    out.work.model_evals = out.work.model_evals.saturating_add(jw.model_evals);
+    out.work.pixel_visits = out.work.pixel_visits.saturating_add(jw.pixel_visits);
+    let Ok(curve) = Curve::new(&fit.params.contrast) else {
+        return (out, none);
+    };
+    let p = &fit.params.pose;
+    let centre = (i64::from(p.x.to_bits()), i64::from(p.y.to_bits()));
+    // The disk: radius share times the smaller semi-axis, less a half
+    // diagonal (0.7072 px), in Q.16; squared Q.32.
+    let rad = i64::from(p.sx.min(p.sy).saturating_mul(cfg.radius).to_bits())
+        .saturating_sub(46_347)
+        .max(0);
+    let r2 = rad.saturating_mul(rad);
+    let round = |c: Coord| c.saturating_add(Coord::lit("0.5")).floor().to_num::<i32>();
+    let origin = (round(p.x), round(p.y));
+    let half = i32::from(cfg.half);
+    let mut v = [centre.0, centre.1, i64::from(p.theta.0), 0];
+    let mut cur = pass(win, &v, &curve, centre, r2, origin, half);
+    let mut lambda = LAMBDA_START;
+    let lim = i64::from(cfg.max_move.to_bits());
+    for _ in 0..cfg.iters {
+        let sc = scale_system(&cur.a, &cur.g);
+        let step = system_step(&sc, lambda, &UNIT, &CAP);
+        let mut trial = v;
+        if let Some(st) = step {
+            for (t, d) in trial.iter_mut().zip(st) {
+                *t = t.saturating_add(d);
+            }
+            let [x, y, th, ps] = trial;
+            trial = [
+                x.clamp(centre.0.saturating_sub(lim), centre.0.saturating_add(lim)),
+                y.clamp(centre.1.saturating_sub(lim), centre.1.saturating_add(lim)),
+                th & 0xffff_ffff,
+                ps.clamp(-PSI_MAX, PSI_MAX),
+            ];
+        }
+        let t = pass(win, &trial, &curve, centre, r2, origin, half);
+        if step.is_some() && t.ss < cur.ss {
+            v = trial;
+            cur = t;
+            lambda = (lambda.saturating_mul(5) >> 4).max(LAMBDA_MIN);
+        } else {
+            lambda = lambda.saturating_mul(10).min(LAMBDA_MAX);
+        }
+    }
+    let [x_l, y_l, theta_l, psi_l] = v;
+    let dx = x_l.saturating_sub(centre.0);
+    let dy = y_l.saturating_sub(centre.1);
+    let at_limit = dx.abs() >= lim || dy.abs() >= lim || psi_l.abs() >= PSI_MAX;
+    let Some(std_a) = fit.std else {
+        return (out, none);
+    };
+    if cur.n_edge < MIN_EDGE || at_limit {
+        return (out, none);
+    }
+    let s2 = cur
+        .ss_edge
+        .checked_div(i64::from(cur.n_edge.saturating_sub(K as u32)))
+        .unwrap_or(0);
+    let Some(cov) = system_covariance(&scale_system(&cur.a, &cur.g), s2, K) else {
+        return (out, none);
+    };
+    // In Jacobian units squared with 32 fraction bits: the lines' variances,
+    // the affine ones (std in 2^-9 px or pi 2^-15 rad units, 16 fraction
+    // bits) and the differences.
+    let sq = |x: i64| i128::from(x).saturating_mul(i128::from(x));
+    let va = (
+        sq(i64::from(std_a.x.to_bits()) << 9),
+        sq(i64::from(std_a.y.to_bits()) << 9),
+        // Degrees Q16.16 to units Q.16: times 2^15 / 180.
+        sq(sat64(
+            i128::from(std_a.theta_deg.to_bits()).saturating_mul(1 << 15) / 180,
+        )),
+    );
+    let vl =
+        |p: usize, q: usize| i128::from(cov.get(p).and_then(|r| r.get(q)).copied().unwrap_or(0));
+    let floor = |l: i128, a: i128| l.saturating_sub(a).max(l / 5);
+    let (d00, d11) = (floor(vl(0, 0), va.0), floor(vl(1, 1), va.1));
+    let d01 = vl(0, 1);
+    let (ux, uy) = (i128::from(dx) << 9, i128::from(dy) << 9);
+    let det = d00
+        .saturating_mul(d11)
+        .saturating_sub(d01.saturating_mul(d01));
+    let (num, den) = if det > 0 {
+        (
+            d11.saturating_mul(ux.saturating_mul(ux))
+                .saturating_sub(d01.saturating_mul(2).saturating_mul(ux.saturating_mul(uy)))
+                .saturating_add(d00.saturating_mul(uy.saturating_mul(uy))),
+            det,
+        )
+    } else {
+        // Diagonal only.
+        (
+            d11.saturating_mul(ux.saturating_mul(ux))
+                .saturating_add(d00.saturating_mul(uy.saturating_mul(uy))),
+            d00.saturating_mul(d11),
+        )
+    };
+    // The 2^16 of the units' fraction bits: (ux^2 / 2^32) / (d / 2^32).
+    let h_pos = stat8(num, den);
+    let dth = i64::from((theta_l as u32).wrapping_sub(p.theta.0) as i32);
+    let ut = i128::from(dth) >> 1;
+    let h_theta = stat8(ut.saturating_mul(ut), floor(vl(2, 2), va.2));
+    let thr = |c: Length| u32::try_from(i64::from(c.to_bits()) >> 8).unwrap_or(u32::MAX);
+    let outcome = JunctionOutcome {
+        moved_centre: h_pos > thr(cfg.chi2_pos),
+        moved_theta: h_theta > thr(cfg.chi2_theta),
+        h_pos,
+        h_theta,
+    };
+    let root = |var: i128| isqrt_u128(var.max(0) as u128) as i128;
+    let mut std = std_a;
+    if outcome.moved_centre {
+        out.params.pose.x = Coord::from_bits(bits32(x_l));
+        out.params.pose.y = Coord::from_bits(bits32(y_l));
+        let px = |var: i128| Length::from_bits(bits32(sat64(shr_round(root(var), 9))));
+        std.x = px(vl(0, 0));
+        std.y = px(vl(1, 1));
+    }
+    if outcome.moved_theta {
+        out.params.pose.theta = FineAngle((theta_l & 0xffff_ffff) as u32);
+        std.theta_deg = Degrees::from_bits(bits32(sat64(shr_round(
+            root(vl(2, 2)).saturating_mul(180),
+            15,
+        ))));
+    }
+    out.std = Some(std);
+    (out, outcome)
+}
+
+fn bits32(v: i64) -> i32 {
+    v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+}

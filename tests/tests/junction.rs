@@ -1,0 +1,135 @@
+//! The junction stage (`quadmark_firmware::junction` and its f64
+//! counterpart): on markers tilted in perspective it moves the centre to the
+//! sector lines' crossing, the junction's image MARKER.md §2 asks for; on
+//! markers that fit the affine model it moves nothing; the two engines agree.
+
+use quadmark_host::fixed_engine::estimate_frame_fixed_with;
+use quadmark_host::reference::estimator::{estimate_frame, Estimate, EstimatorConfig};
+use quadmark_host::reference::model::Params;
+use quadmark_host::synth::{render, Scene, SceneConfig};
+
+const D: (f64, f64) = (20.0, 56.0);
+
+fn scene(tilt_deg: f64, seed: u64) -> Scene {
+    render(&SceneConfig {
+        tilt_deg,
+        focal_px: 600.0,
+        sigma: 0.02,
+        seed,
+        ..SceneConfig::default()
+    })
+}
+
+/// Position errors of the estimates matched to a truth (within 2 px).
+fn errors(est: &[Estimate], truth: &[Params]) -> Vec<f64> {
+    est.iter()
+        .filter_map(|e| {
+            let p = &e.params.pose;
+            truth
+                .iter()
+                .map(|t| (t.pose.x - p.x).hypot(t.pose.y - p.y))
+                .find(|d| *d < 2.0)
+        })
+        .collect()
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+fn fixed(img: &quadmark_host::gray::Gray8, on: bool) -> (Vec<Estimate>, u16) {
+    let (est, st) = estimate_frame_fixed_with(img, D.0, D.1, 64, |c| {
+        if !on {
+            c.junction.iters = 0;
+        }
+    })
+    .expect("a 640x480 frame");
+    (est, st.junction_moves)
+}
+
+fn float(img: &quadmark_host::gray::Gray8, on: bool) -> Vec<Estimate> {
+    let mut cfg = EstimatorConfig::for_diameters(D.0, D.1);
+    if !on {
+        cfg.junction.iters = 0;
+    }
+    estimate_frame(img, &cfg)
+}
+
+/// Tilted up to 40 degrees at f = 600 px (the ring's ellipse centre lies up
+/// to half a pixel from the junction's image): with the stage, both engines
+/// place the centre within a few hundredths of a pixel of the junction on
+/// average, at least three times closer than the affine fit alone, and most
+/// centres move.
+#[test]
+fn tilted_markers_are_placed_at_the_junction() {
+    let (mut on_fx, mut off_fx, mut on_fl, mut off_fl) = (vec![], vec![], vec![], vec![]);
+    let (mut moves, mut found) = (0u32, 0usize);
+    for seed in 0..3 {
+        let s = scene(40.0, seed);
+        let (e, m) = fixed(&s.image, true);
+        moves += u32::from(m);
+        found += e.len();
+        on_fx.extend(errors(&e, &s.truth));
+        off_fx.extend(errors(&fixed(&s.image, false).0, &s.truth));
+        on_fl.extend(errors(&float(&s.image, true), &s.truth));
+        off_fl.extend(errors(&float(&s.image, false), &s.truth));
+    }
+    let (a, b, c, d) = (mean(&on_fx), mean(&off_fx), mean(&on_fl), mean(&off_fl));
+    eprintln!(
+        "tilt 40: fixed {a:.4} px with the stage, {b:.4} without; float {c:.4} / {d:.4}; \
+         {moves} of {found} centres moved"
+    );
+    assert!(on_fx.len() >= 20 && on_fl.len() >= 20);
+    assert!(a < 0.04 && c < 0.04, "{a} {c}");
+    assert!(3.0 * a < b && 3.0 * c < d, "{a} {b} {c} {d}");
+    assert!(2 * moves as usize > found, "{moves} of {found}");
+}
+
+/// Untilted markers fit the affine model: the test moves none of them, so
+/// the estimates are those of the refinement, bit for bit in the firmware.
+#[test]
+fn affine_markers_are_left_alone() {
+    for seed in 0..3 {
+        let s = scene(0.0, seed);
+        let (on, moves) = fixed(&s.image, true);
+        let (off, _) = fixed(&s.image, false);
+        assert_eq!(moves, 0, "seed {seed}");
+        assert_eq!(on.len(), off.len());
+        for (a, b) in on.iter().zip(&off) {
+            assert_eq!(a.params.pose.x, b.params.pose.x);
+            assert_eq!(a.params.pose.y, b.params.pose.y);
+        }
+        let (fa, fb) = (float(&s.image, true), float(&s.image, false));
+        assert_eq!(errors(&fa, &s.truth), errors(&fb, &s.truth), "seed {seed}");
+    }
+}
+
+/// The engines' crossings agree: on the tilted frames, where both report a
+/// marker, their centres lie within 0.05 px (a centre that moved in one
+/// engine only, its test near the threshold, is at most the affine offset
+/// away: within 0.5 px).
+#[test]
+fn fixed_and_float_crossings_agree() {
+    let (mut close, mut n) = (0usize, 0usize);
+    for seed in 0..3 {
+        let s = scene(40.0, seed);
+        let fx = fixed(&s.image, true).0;
+        let fl = float(&s.image, true);
+        for a in &fx {
+            let Some(d) = fl
+                .iter()
+                .map(|b| {
+                    (a.params.pose.x - b.params.pose.x).hypot(a.params.pose.y - b.params.pose.y)
+                })
+                .find(|d| *d < 2.0)
+            else {
+                continue;
+            };
+            n += 1;
+            assert!(d < 0.5, "{d}");
+            close += usize::from(d < 0.05);
+        }
+    }
+    eprintln!("{close} of {n} centres within 0.05 px");
+    assert!(n >= 20 && 10 * close >= 9 * n, "{close} of {n}");
+}
