@@ -119,8 +119,8 @@ impl Format for Marker {
     fn format(&self, f: Formatter) {
         write!(
             f,
-            "Marker {{ candidate: {}, fit: {}, emitted_at_row: {=u16} }}",
-            self.candidate, self.fit, self.emitted_at_row
+            "Marker {{ candidate: {}, fit: {}, junction: {}, emitted_at_row: {=u16} }}",
+            self.candidate, self.fit, self.junction, self.emitted_at_row
         )
     }
 }

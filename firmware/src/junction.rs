@@ -31,12 +31,18 @@
 //! Hausman test, `H = dc^T (V_lines - V_affine)^-1 dc` above
 //! [`JunctionConfig::chi2_pos`] (13.8, the 0.1 % point of chi-squared with
 //! two degrees of freedom), each variance floored at a fifth of the lines'
-//! own. The variance of the difference is an approximation (the two fits
-//! share pixels, and the refinement's `std` is its own estimate), so on the
-//! paper protocol more markers move than that: the position's mean error
-//! goes from 1.07 to 1.14 times the CRLB at sigma 0.2 (1.02 to 1.06 at
-//! 0.02), against 0.09 to 0.02 px under perspective. The bisector replaces the angle on its own test
-//! ([`JunctionConfig::chi2_theta`], one degree of freedom). Where a value
+//! own. The bisector replaces the angle on its own test
+//! ([`JunctionConfig::chi2_theta`], one degree of freedom). Either move also
+//! needs the lines' own pixels to reject the refined pose: a likelihood
+//! ratio, the drop of their squared residuals from the refined pose to the
+//! crossing over the noise, above [`JunctionConfig::chi2_lr`] (18.5, the
+//! 0.1 % point for four degrees of freedom). The Hausman statistics alone
+//! run heavier-tailed than chi-squared on markers that fit the affine model
+//! (the variance of the difference is an approximation: on the paper
+//! protocol at sigma 0.2, 0.7 % of the centres and 3.3 % of the angles
+//! moved, some to a worse estimate); the likelihood ratio follows
+//! chi-squared closely there (p99 11.2 against 13.3) and none of those
+//! moves passes it, while under perspective it lies far above. Where a value
 //! moves, its reported `std` is the lines' own. The noise of the
 //! lines' covariance is the mean squared residual of the fit pixels that
 //! an edge crosses (where the curve is linear: the flat pixels' noise is
@@ -99,6 +105,10 @@ pub struct JunctionConfig {
     pub chi2_pos: Length,
     /// Hausman threshold of the angle (one degree of freedom).
     pub chi2_theta: Length,
+    /// Likelihood-ratio threshold on the lines' own pixels: how much better
+    /// the crossing explains them than the refined pose does (four degrees
+    /// of freedom), required for either move.
+    pub chi2_lr: Length,
     /// Largest move of the centre from the refined one, px (a perspective
     /// offset stays below a pixel for markers up to 100 px at a tilt of 60
     /// degrees and f = 600 px).
@@ -107,8 +117,8 @@ pub struct JunctionConfig {
 
 impl JunctionConfig {
     /// Defaults for markers whose semi-axes reach `s_max` px (the
-    /// refinement's box): 3 trials, disk 0.55, thresholds 13.8 and 10.8
-    /// (0.1 % each), moves up to 1.5 px.
+    /// refinement's box): 3 trials, disk 0.55, thresholds 13.8, 10.8 and
+    /// 18.5 (0.1 % each), moves up to 1.5 px.
     ///
     /// # Work bound
     /// Constant.
@@ -126,6 +136,7 @@ impl JunctionConfig {
             half: u16::try_from(half).unwrap_or(1),
             chi2_pos: Length::lit("13.8"),
             chi2_theta: Length::lit("10.8"),
+            chi2_lr: Length::lit("18.5"),
             max_move: Length::lit("1.5"),
         }
     }
@@ -161,6 +172,8 @@ pub struct JunctionOutcome {
     pub h_pos: u32,
     /// See `h_pos`.
     pub h_theta: u32,
+    /// The likelihood-ratio statistic, 8 fraction bits.
+    pub lr: u32,
 }
 
 /// One pass's sums.
@@ -375,6 +388,7 @@ pub fn junction<W: Window>(win: &W, fit: &Fit, cfg: &JunctionConfig) -> (Fit, Ju
     let half = i32::from(cfg.half);
     let mut v = [centre.0, centre.1, i64::from(p.theta.0), 0];
     let mut cur = pass(win, &v, &curve, centre, r2, origin, half);
+    let ss_start = cur.ss;
     let mut lambda = LAMBDA_START;
     let lim = i64::from(cfg.max_move.to_bits());
     for _ in 0..cfg.iters {
@@ -459,13 +473,15 @@ pub fn junction<W: Window>(win: &W, fit: &Fit, cfg: &JunctionConfig) -> (Fit, Ju
     let h_pos = stat8(num, den);
     let dth = i64::from((theta_l as u32).wrapping_sub(p.theta.0) as i32);
     let ut = i128::from(dth) >> 1;
+    let lr = stat8(i128::from(ss_start.saturating_sub(cur.ss)), i128::from(s2));
     let h_theta = stat8(ut.saturating_mul(ut), floor(vl(2, 2), va.2));
     let thr = |c: Length| u32::try_from(i64::from(c.to_bits()) >> 8).unwrap_or(u32::MAX);
     let outcome = JunctionOutcome {
-        moved_centre: h_pos > thr(cfg.chi2_pos),
-        moved_theta: h_theta > thr(cfg.chi2_theta),
+        moved_centre: h_pos > thr(cfg.chi2_pos) && lr > thr(cfg.chi2_lr),
+        moved_theta: h_theta > thr(cfg.chi2_theta) && lr > thr(cfg.chi2_lr),
         h_pos,
         h_theta,
+        lr,
     };
     let root = |var: i128| isqrt_u128(var.max(0) as u128) as i128;
     let mut std = std_a;

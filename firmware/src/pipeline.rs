@@ -67,7 +67,7 @@
 //! `u16` lines a slot, and one scratch line; it reads its raw rows from the ring,
 //! so nothing the ring holds is stored twice) and candidate list, the
 //! grid window and the list of accepted centres. For 640x480 frames and
-//! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 130,976 bytes
+//! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 130,984 bytes
 //! (ring 103,688; detector 21,568, of which line buffers 20,480,
 //! candidates 768 and the noise histogram of the adaptive threshold 132;
 //! grid window 4,760; accepted centres, counters and configuration 944),
@@ -79,7 +79,7 @@ use crate::detect::{line_buffer_bytes, Candidate, DetectConfig, DetectWork, Dete
 use crate::error::Error;
 use crate::format::{Coord, Length, Level, Ratio, Sample};
 use crate::grid::{grid_work, Grid, GridConfig, GridResult};
-use crate::junction::{junction, junction_work, JunctionConfig};
+use crate::junction::{junction, junction_work, JunctionConfig, JunctionOutcome};
 use crate::refine::{refine, refine_work, Fit, RefineConfig, WorkCount};
 use crate::scale::{scale_work, search_scale, ScaleConfig, ScaleSeed};
 use heapless::Vec;
@@ -229,8 +229,11 @@ pub fn candidate_work(cfg: &PipelineConfig) -> Result<CandidateWork, Error> {
 pub struct Marker {
     /// The candidate it grew from.
     pub candidate: Candidate,
-    /// The fit: pose, contrast, `l2`, `r2`, `std`, work.
+    /// The fit: pose, contrast, `l2`, `r2`, `std`, work (the junction
+    /// stage's moves applied).
     pub fit: Fit,
+    /// What the junction stage did: its tests' statistics and what moved.
+    pub junction: JunctionOutcome,
     /// Frame rows pushed when it was emitted (its latency in rows).
     pub emitted_at_row: u16,
 }
@@ -442,7 +445,7 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
             }
             self.stats.estimated = self.stats.estimated.saturating_add(1);
             match self.estimate(c, &g) {
-                Some(fit) => self.report(c, fit, emit),
+                Some((fit, outcome)) => self.report(c, fit, outcome, emit),
                 None => self.stats.rejected = self.stats.rejected.saturating_add(1),
             }
         }
@@ -463,7 +466,7 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
 
     /// Scale ladder, refinement and acceptance of a candidate that passed
     /// the grid screen with `g`.
-    fn estimate(&mut self, c: &Candidate, g: &GridResult) -> Option<Fit> {
+    fn estimate(&mut self, c: &Candidate, g: &GridResult) -> Option<(Fit, JunctionOutcome)> {
         let start = search_scale(&self.ring, &ScaleSeed::from(g), &self.cfg.scale);
         if let Ok(s) = &start {
             self.stats.model_evals = self.stats.model_evals.saturating_add(s.work.model_evals);
@@ -502,7 +505,7 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         if outcome.moved_centre {
             self.stats.junction_moves = self.stats.junction_moves.saturating_add(1);
         }
-        Some(fit)
+        Some((fit, outcome))
     }
 
     /// Whether `(x, y)` lies within `share` of the smaller semi-axis of a
@@ -519,7 +522,13 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
 
     /// Emit `fit` unless it repeats a marker already reported (a centre
     /// within 0.7 of the smaller semi-axis of either).
-    fn report<F: FnMut(&Marker)>(&mut self, c: &Candidate, fit: Fit, emit: &mut F) {
+    fn report<F: FnMut(&Marker)>(
+        &mut self,
+        c: &Candidate,
+        fit: Fit,
+        junction: JunctionOutcome,
+        emit: &mut F,
+    ) {
         let p = &fit.params.pose;
         let s = p.sx.min(p.sy);
         let r = s.saturating_mul(SECTOR_SHARE);
@@ -532,6 +541,7 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         emit(&Marker {
             candidate: *c,
             fit,
+            junction,
             emitted_at_row: self.stats.rows,
         });
     }
@@ -560,7 +570,7 @@ mod tests {
         assert!(P::new(cfg).is_ok());
         // Ring 103,680, detector line buffers 640 * (4 * 7 + 4) = 20,480.
         assert_eq!(P::detector_ram(), 20_480);
-        assert_eq!(P::RAM_BYTES, 130_976);
+        assert_eq!(P::RAM_BYTES, 130_984);
         const { assert!(P::RAM_BYTES <= 131_072) };
     }
 }

@@ -51,7 +51,7 @@ pub type SelftestPipeline = Pipeline<96, 136, 9, 8, 200>;
 
 /// Run the pipeline on [`VECTOR`] (diameters 24–48 px) and digest every
 /// reported marker's raw bits (pose, contrast, `l2`, `r2`, ring contrast,
-/// emission row).
+/// the junction stage's three statistics, emission row).
 /// Returns the digest and the number of markers.
 ///
 /// # Errors
@@ -88,6 +88,9 @@ pub fn pipeline_digest() -> Result<(u32, u32), Error> {
                 f.l2.to_bits(),
                 f.r2.to_bits() as u32,
                 f.ring.to_bits() as u32,
+                m.junction.h_pos,
+                m.junction.h_theta,
+                m.junction.lr,
                 u32::from(m.emitted_at_row),
             ] {
                 h = fnv(h, w);
@@ -99,7 +102,7 @@ pub fn pipeline_digest() -> Result<(u32, u32), Error> {
 }
 
 /// [`pipeline_digest`] as computed on x86-64 (pinned by a test).
-pub const PIPELINE_DIGEST: u32 = 0x92c7_3678;
+pub const PIPELINE_DIGEST: u32 = 0xde21_2a07;
 
 #[cfg(test)]
 mod tests {

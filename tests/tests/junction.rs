@@ -11,10 +11,14 @@ use quadmark_host::synth::{render, Scene, SceneConfig};
 const D: (f64, f64) = (20.0, 56.0);
 
 fn scene(tilt_deg: f64, seed: u64) -> Scene {
+    scene_at(tilt_deg, seed, 0.02)
+}
+
+fn scene_at(tilt_deg: f64, seed: u64, sigma: f64) -> Scene {
     render(&SceneConfig {
         tilt_deg,
         focal_px: 600.0,
-        sigma: 0.02,
+        sigma,
         seed,
         ..SceneConfig::default()
     })
@@ -85,12 +89,22 @@ fn tilted_markers_are_placed_at_the_junction() {
     assert!(2 * moves as usize > found, "{moves} of {found}");
 }
 
-/// Untilted markers fit the affine model: the test moves none of them, so
-/// the estimates are those of the refinement, bit for bit in the firmware.
+/// Untilted markers fit the affine model: the tests move none of them, at
+/// low noise and at the paper's sigma 0.2 (where the Hausman statistic alone
+/// moved about 1 % of the centres and 3 % of the angles, most to a worse
+/// estimate), so the estimates are those of the refinement, bit for bit in
+/// the firmware.
 #[test]
 fn affine_markers_are_left_alone() {
-    for seed in 0..3 {
-        let s = scene(0.0, seed);
+    for (seed, sigma) in [
+        (0, 0.02),
+        (1, 0.02),
+        (2, 0.02),
+        (3, 0.2),
+        (4, 0.2),
+        (5, 0.2),
+    ] {
+        let s = scene_at(0.0, seed, sigma);
         let (on, moves) = fixed(&s.image, true);
         let (off, _) = fixed(&s.image, false);
         assert_eq!(moves, 0, "seed {seed}");
@@ -98,6 +112,7 @@ fn affine_markers_are_left_alone() {
         for (a, b) in on.iter().zip(&off) {
             assert_eq!(a.params.pose.x, b.params.pose.x);
             assert_eq!(a.params.pose.y, b.params.pose.y);
+            assert_eq!(a.params.pose.theta, b.params.pose.theta);
         }
         let (fa, fb) = (float(&s.image, true), float(&s.image, false));
         assert_eq!(errors(&fa, &s.truth), errors(&fb, &s.truth), "seed {seed}");

@@ -9,7 +9,7 @@
 //! (`C(1 - a - b + 2ab)` with exact half-plane coverages), the same four
 //! parameters (`x`, `y`, the lines' bisector `theta` and shear `psi`), the
 //! same damped Gauss–Newton on the Jacobi-scaled normal equations, and the
-//! same Hausman tests; only the arithmetic differs.
+//! same Hausman and likelihood-ratio tests; only the arithmetic differs.
 
 use super::crlb::PoseStd;
 use super::grid::halfplane_coverage;
@@ -30,6 +30,9 @@ pub struct JunctionConfig {
     pub chi2_pos: f64,
     /// See `chi2_pos`.
     pub chi2_theta: f64,
+    /// Likelihood-ratio threshold on the lines' pixels (four degrees of
+    /// freedom), required for either move.
+    pub chi2_lr: f64,
     /// Largest move of the centre, px.
     pub max_move: f64,
 }
@@ -43,6 +46,7 @@ impl JunctionConfig {
             half: ((s_max * 0.55).ceil() as i64 + 1).clamp(1, 200),
             chi2_pos: 13.8,
             chi2_theta: 10.8,
+            chi2_lr: 18.5,
             max_move: 1.5,
         }
     }
@@ -59,6 +63,8 @@ pub struct JunctionOutcome {
     pub h_pos: f64,
     /// See `h_pos`.
     pub h_theta: f64,
+    /// The likelihood-ratio statistic.
+    pub lr: f64,
 }
 
 const PSI_MAX: f64 = std::f64::consts::PI / 6.0;
@@ -187,6 +193,7 @@ pub fn junction(
     let c = &params.contrast;
     let mut v = [p.x, p.y, p.theta, 0.0];
     let mut cur = pass(&pixels, &v, c);
+    let ss_start = cur.ss;
     let mut lambda = 2f64.powi(-10);
     for _ in 0..cfg.iters {
         let st = step(&cur, lambda);
@@ -239,11 +246,13 @@ pub fn junction(
     let dth = (v[2] - p.theta + 0.5 * pi).rem_euclid(pi) - 0.5 * pi;
     let sa = std_a.theta_deg.to_radians();
     let h_theta = dth * dth / floor(cov[(2, 2)], sa * sa);
+    let lr = (ss_start - cur.ss) / s2;
     let outcome = JunctionOutcome {
-        moved_centre: h_pos > cfg.chi2_pos,
-        moved_theta: h_theta > cfg.chi2_theta,
+        moved_centre: h_pos > cfg.chi2_pos && lr > cfg.chi2_lr,
+        moved_theta: h_theta > cfg.chi2_theta && lr > cfg.chi2_lr,
         h_pos,
         h_theta,
+        lr,
     };
     let mut out = *params;
     let mut std = std_a;
