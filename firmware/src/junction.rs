@@ -263,24 +263,30 @@ fn pass<W: Window>(
             };
             let dx = (i64::from(i) << 16).saturating_sub(vx);
             // Distances (Q.30 px) to the two lines and along them.
+            // `(c x + s y) 2^-16` rounded half up: |c|, |s| <= 2^30 and the
+            // offsets lie within the box (at most 202 px, 2^23.7 LSB), so the
+            // products and their sum stay below 2^55: no saturation, and the
+            // same value as in `i128`.
             let q30 = |c: i64, s: i64, x: i64, y: i64| {
-                sat64(shr_round(
-                    i128::from(c)
-                        .saturating_mul(i128::from(x))
-                        .saturating_add(i128::from(s).saturating_mul(i128::from(y))),
-                    16,
-                ))
+                c.saturating_mul(x)
+                    .saturating_add(s.saturating_mul(y))
+                    .saturating_add(1 << 15)
+                    >> 16
             };
-            let (da, ta) = (
-                q30(na.0, na.1, dx, dy),
-                q30(na.0, na.1, dy, dx.saturating_neg()),
-            );
-            let (db, tb) = (
-                q30(nb.0, nb.1, dx, dy),
-                q30(nb.0, nb.1, dy, dx.saturating_neg()),
-            );
+            let da = q30(na.0, na.1, dx, dy);
+            let db = q30(nb.0, nb.1, dx, dy);
             let (ca, cha) = ra.cover_and_chord(da);
             let (cb, chb) = rb.cover_and_chord(db);
+            if cha == 0 && chb == 0 {
+                // Clear of both lines: coverages 0 or 1, white share 1 where
+                // they agree (the formula below gives the same), no
+                // derivative.
+                let w = if ca == cb { ONE_Q30 } else { 0 };
+                let r = curve.apply_raw(w).saturating_sub(i64::from(o) << 22);
+                s.ss =
+                    s.ss.saturating_add(r.saturating_mul(r).saturating_add(1 << 21) >> 22);
+                continue;
+            }
             let w = ONE_Q30
                 .saturating_sub(ca)
                 .saturating_sub(cb)
@@ -290,9 +296,11 @@ fn pass<W: Window>(
             let sq = r.saturating_mul(r).saturating_add(1 << 21) >> 22;
             s.ss = s.ss.saturating_add(sq);
             let slope = curve.slope_at(w);
-            if (cha == 0 && chb == 0) || slope == 0 {
+            if slope == 0 {
                 continue;
             }
+            let ta = q30(na.0, na.1, dy, dx.saturating_neg());
+            let tb = q30(nb.0, nb.1, dy, dx.saturating_neg());
             s.ss_edge = s.ss_edge.saturating_add(sq);
             s.n_edge = s.n_edge.saturating_add(1);
             // dw/dd of each line (Q.30): (2b - 1) chord_a, (2a - 1) chord_b.
