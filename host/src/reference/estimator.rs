@@ -2,6 +2,7 @@
 //! grid search (phase 1), the scale search, and the interleaved gradient and
 //! evolutionary refinement (phase 2), then acceptance and de-duplication.
 
+use super::blur::{self, BlurConfig};
 use super::crlb::{self, PoseStd};
 use super::detect::{self, DetectConfig};
 use super::grid::{self, GridConfig};
@@ -23,6 +24,8 @@ pub struct EstimatorConfig {
     pub grid: GridConfig,
     /// Phase 2: refinement.
     pub refine: RefineConfig,
+    /// The blurred model's refit of an accepted fit ([`blur`]).
+    pub blur: BlurConfig,
     /// The sector lines' crossing of an accepted fit ([`junction`]).
     pub junction: JunctionConfig,
     /// Acceptance: what makes a fit a marker.
@@ -45,6 +48,7 @@ impl EstimatorConfig {
             grid: GridConfig::for_diameters(d_min, d_max),
             refine: RefineConfig::default(),
             // The firmware's refinement box: semi-axes up to 0.6 d_max.
+            blur: BlurConfig::default(),
             junction: JunctionConfig::for_s_max(0.6 * d_max),
             accept: AcceptConfig::default(),
         }
@@ -185,7 +189,16 @@ pub fn estimate_at(
     if !(p.sx > s_lo && p.sx < s_hi && p.sy > s_lo && p.sy < s_hi) {
         return None;
     }
-    let (params, std, _) = junction::junction(&img, &fit.params, std, &cfg.junction);
+    // The junction first: where the sector lines' crossing moves the centre
+    // or the angle, the marker is seen in perspective and the blur stage,
+    // whose footprint would absorb that misfit, stays off.
+    let (params, std, moved) = junction::junction(&img, &fit.params, std, &cfg.junction, None);
+    let (params, std) = if moved.moved_centre || moved.moved_theta {
+        (params, std)
+    } else {
+        let (p, s, _) = blur::deblur(&img, &params, std, &cfg.blur);
+        (p, s)
+    };
     Some(Estimate {
         params,
         l2: fit.l2,

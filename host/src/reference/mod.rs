@@ -6,6 +6,7 @@
 //! on the [`model`]; [`crlb`] gives the physical limit and the reported `std`;
 //! [`estimator`] ties them together for a frame.
 
+pub mod blur;
 pub mod crlb;
 pub mod detect;
 pub mod estimator;

@@ -1,0 +1,521 @@
+//! The blur stage in f64: the refined fit redone with the optics' blur in the
+//! model, the counterpart of `quadmark_firmware::blur` (whose module docs
+//! carry the reasoning and the error budget).
+//!
+//! MARKER.md's image model is area sampling: an edge is at most one pixel
+//! wide, and the contrast curve can only steepen it. A real lens blurs; a
+//! blurred edge fitted with the area-sampled model biases position, angle
+//! and above all scale (the ring fills in). This stage models a pixel as the
+//! marker seen through an isotropic Gaussian footprint of standard deviation
+//! `w` (px), the pixel square and the lens' point-spread function together
+//! (`w^2 = 1/12 + sigma_lens^2`; the square's own second moment is `1/12`
+//! in every direction), and fits `w` as a tenth parameter:
+//!
+//! - the half-planes `u > 0`, `v > 0` are straight lines at image distances
+//!   `a`, `b` (the local axes map to perpendicular image directions), so
+//!   their blurred shares are `Phi(a / w)`, `Phi(b / w)`, and the sectors'
+//!   white share `s = 1 - pu - pv + 2 pu pv` is exact for this footprint;
+//! - a disk `rho < r` (an ellipse in the image) is linearised at the circle
+//!   point on the pixel's radial line: its share is `Phi(z)`, `z = (r - rho -
+//!   w^2 h / 2) / (w k)`, `k` the local radius' gradient there (local units
+//!   per px) and `h` its Hessian's trace (the curvature that moves a blurred
+//!   edge inwards);
+//! - the white share is `m = a_0.7 s + 1 - a_1.0`; the product with `s` is
+//!   first-order exact at the four places where an axis meets the circle,
+//!   as the two edges are perpendicular there.
+//!
+//! The stage is a damped Gauss–Newton on the ten parameters from the refined
+//! fit (`w` from 0.7 px), on the refined fit's pixels, and it replaces the
+//! fit only when a likelihood-ratio test says the blurred model explains
+//! those pixels better than the exact area-sampled one: `(SS_exact -
+//! SS_blur) / s^2 > chi2_lr`. A sharp image keeps the exact model's fit.
+
+use super::crlb::PoseStd;
+use super::model::{idx, MarkerFrame, Params, Pose, R_RING, R_SECTOR};
+use super::refine::{fit_set, FitSet, ImageView};
+use nalgebra::{SMatrix, SVector};
+
+/// Number of parameters: the nine of MARKER.md §4 and the footprint width.
+pub const N: usize = idx::N + 1;
+/// Index of the footprint width `w`, px.
+pub const W: usize = idx::N;
+/// The footprint of an unblurred pixel, `sqrt(1/12)` px: the smallest `w`.
+pub const W_MIN: f64 = 0.288_675_134_594_812_9;
+
+type Mat = SMatrix<f64, N, N>;
+type Vector = SVector<f64, N>;
+
+/// Settings (the firmware's `BlurConfig` defaults).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BlurConfig {
+    /// Gauss–Newton trials (0: off).
+    pub iters: usize,
+    /// Start of the footprint width, px.
+    pub w_start: f64,
+    /// Largest footprint width, px.
+    pub w_max: f64,
+    /// Likelihood-ratio threshold (one degree of freedom).
+    pub chi2_lr: f64,
+}
+
+impl Default for BlurConfig {
+    fn default() -> Self {
+        BlurConfig {
+            iters: 6,
+            w_start: 0.7,
+            w_max: 4.0,
+            chi2_lr: 25.0,
+        }
+    }
+}
+
+/// What the stage did.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BlurOutcome {
+    /// The blurred model's fit replaced the exact one.
+    pub accepted: bool,
+    /// The fitted footprint width `w`, px (`0` when the stage did not run).
+    pub w: f64,
+    /// The lens' blur `sqrt(w^2 - 1/12)`, px.
+    pub sigma_lens: f64,
+    /// The likelihood-ratio statistic.
+    pub lr: f64,
+}
+
+/// Standard normal density.
+pub fn phi(z: f64) -> f64 {
+    (-0.5 * z * z).exp() / (2.0 * std::f64::consts::PI).sqrt()
+}
+
+/// Standard normal distribution function.
+pub fn cdf(z: f64) -> f64 {
+    0.5 * libm::erfc(-z / std::f64::consts::SQRT_2)
+}
+
+/// Per-step caps: x, y (px), theta (rad), sx, sy (px), contrast, w (px).
+const CAP: [f64; N] = [0.5, 0.5, 0.05, 0.5, 0.5, 0.1, 0.1, 0.1, 0.1, 0.5];
+
+/// Blurred white share and its derivatives with respect to
+/// `[x, y, theta, sx, sy]` and `w`, at pixel centre `(px, py)`.
+pub fn white_blurred(pose: &Pose, w: f64, px: f64, py: f64) -> (f64, [f64; 5], f64) {
+    let (sn, cs) = pose.theta.sin_cos();
+    let (dx, dy) = (px - pose.x, py - pose.y);
+    // Image distances along the local axes' image directions.
+    let a = cs * dx + sn * dy;
+    let b = -sn * dx + cs * dy;
+    let (sx, sy) = (pose.sx, pose.sy);
+    let (u, v) = (a / sx, b / sy);
+    // d(a, b) / d(x, y, theta).
+    let da = [-cs, -sn, b];
+    let db = [sn, -cs, -a];
+    let (pu, pv) = (cdf(a / w), cdf(b / w));
+    let (fu, fv) = (phi(a / w) / w, phi(b / w) / w);
+    let s = 1.0 - pu - pv + 2.0 * pu * pv;
+    let (su, sv) = (2.0 * pv - 1.0, 2.0 * pu - 1.0);
+    // d s / d pose, d w.
+    let mut ds = [0.0; 5];
+    for k in 0..3 {
+        ds[k] = su * fu * da[k] + sv * fv * db[k];
+    }
+    let ds_w = -(su * fu * a + sv * fv * b) / w;
+    // The disks.
+    let rho2 = u * u + v * v;
+    let rho = rho2.sqrt();
+    let (c, cu, cv) = if rho2 > 0.0 {
+        let r4 = rho2 * rho2;
+        (u * u / rho2, 2.0 * u * v * v / r4, -2.0 * u * u * v / r4)
+    } else {
+        (1.0, 0.0, 0.0)
+    };
+    let (rho_u, rho_v) = if rho > 0.0 {
+        (u / rho, v / rho)
+    } else {
+        (0.0, 0.0)
+    };
+    let ww = 1.0 / (sx * sx) - 1.0 / (sy * sy);
+    let k2 = 1.0 / (sy * sy) + c * ww;
+    let k = k2.sqrt();
+    let (k2_sx, k2_sy) = (-2.0 * c / (sx * sx * sx), -2.0 * (1.0 - c) / (sy * sy * sy));
+    // d(u, v) / d(x, y, theta, sx, sy).
+    let du = [da[0] / sx, da[1] / sx, da[2] / sx, -u / sx, 0.0];
+    let dv = [db[0] / sy, db[1] / sy, db[2] / sy, 0.0, -v / sy];
+    let disk = |r: f64| {
+        let hh = (1.0 / (sx * sx) - c * ww) / r;
+        let (h_c, h_sx, h_sy) = (
+            -ww / r,
+            -2.0 * (1.0 - c) / (r * sx * sx * sx),
+            -2.0 * c / (r * sy * sy * sy),
+        );
+        let num = r - rho - 0.5 * w * w * hh;
+        let z = num / (w * k);
+        let f = phi(z);
+        // dz/dxi = N_xi / (w k) - z k_xi / k, k_xi = (k2)_xi / (2k).
+        let z_u = (-rho_u - 0.5 * w * w * h_c * cu) / (w * k) - z * (ww * cu) / (2.0 * k2);
+        let z_v = (-rho_v - 0.5 * w * w * h_c * cv) / (w * k) - z * (ww * cv) / (2.0 * k2);
+        let z_sx = (-0.5 * w * w * h_sx) / (w * k) - z * k2_sx / (2.0 * k2);
+        let z_sy = (-0.5 * w * w * h_sy) / (w * k) - z * k2_sy / (2.0 * k2);
+        let z_w = -hh / k - z / w;
+        let mut dz = [0.0; 5];
+        for m in 0..5 {
+            dz[m] = z_u * du[m] + z_v * dv[m];
+        }
+        dz[3] += z_sx;
+        dz[4] += z_sy;
+        (cdf(z), dz.map(|d| f * d), f * z_w)
+    };
+    let (a7, d7, d7w) = disk(R_SECTOR);
+    let (a10, d10, d10w) = disk(R_RING);
+    let m = a7 * s + 1.0 - a10;
+    let mut dm = [0.0; 5];
+    for k in 0..5 {
+        dm[k] = d7[k] * s + a7 * ds[k] - d10[k];
+    }
+    let dm_w = d7w * s + a7 * ds_w - d10w;
+    (m, dm, dm_w)
+}
+
+fn params_of(v: &[f64; N]) -> (Params, f64) {
+    let mut a = [0.0; idx::N];
+    a.copy_from_slice(&v[..idx::N]);
+    (Params::from_array(&a), v[W])
+}
+
+/// Normal equations, gradient and cost of `v` over `set`.
+fn pass(v: &[f64; N], set: &FitSet) -> (Mat, Vector, f64) {
+    let (params, w) = params_of(v);
+    let c = &params.contrast;
+    let mut a = Mat::zeros();
+    let mut g = Vector::zeros();
+    let mut ss = 0.0;
+    for &(i, j, o) in &set.pixels {
+        let (m, dm, dm_w) = white_blurred(&params.pose, w, i as f64, j as f64);
+        let r = c.apply(m) - o;
+        ss += r * r;
+        let slope = c.dapply_dt(m);
+        let mut e = Vector::zeros();
+        for k in 0..5 {
+            e[k] = slope * dm[k];
+        }
+        let cg = c.gradient(m);
+        for k in 0..4 {
+            e[idx::XB + k] = cg[k];
+        }
+        e[W] = slope * dm_w;
+        a += e * e.transpose();
+        g += e * r;
+    }
+    (a, g, ss)
+}
+
+fn cost(v: &[f64; N], set: &FitSet) -> f64 {
+    let (params, w) = params_of(v);
+    set.pixels
+        .iter()
+        .map(|&(i, j, o)| {
+            let (m, _, _) = white_blurred(&params.pose, w, i as f64, j as f64);
+            let r = params.contrast.apply(m) - o;
+            r * r
+        })
+        .sum()
+}
+
+fn step(a: &Mat, g: &Vector, lambda: f64) -> Option<Vector> {
+    let d = Vector::from_fn(|k, _| a[(k, k)].max(0.0).sqrt());
+    if d.iter().any(|x| *x == 0.0) {
+        return None;
+    }
+    let m = Mat::from_fn(|p, q| a[(p, q)] / (d[p] * d[q])) + Mat::identity() * lambda;
+    let y = m.cholesky()?.solve(&(-g.component_div(&d)));
+    Some(Vector::from_fn(|k, _| (y[k] / d[k]).clamp(-CAP[k], CAP[k])))
+}
+
+fn project(v: &mut [f64; N], start: &Params, w_max: f64) {
+    let p = &start.pose;
+    v[0] = v[0].clamp(p.x - 1.5, p.x + 1.5);
+    v[1] = v[1].clamp(p.y - 1.5, p.y + 1.5);
+    v[3] = v[3].clamp(0.7 * p.sx, 1.3 * p.sx);
+    v[4] = v[4].clamp(0.7 * p.sy, 1.3 * p.sy);
+    v[idx::XB] = v[idx::XB].clamp(0.0, 0.45);
+    v[idx::YB] = v[idx::YB].clamp(0.0, 1.0);
+    v[idx::XW] = v[idx::XW].clamp(0.55, 1.0);
+    v[idx::YW] = v[idx::YW].clamp(0.0, 1.0);
+    v[W] = v[W].clamp(W_MIN, w_max);
+}
+
+/// Refit `params` (the accepted, refined fit) with the blurred model and
+/// replace it where the likelihood-ratio test says so; returns the
+/// parameters, their `std` and what the stage did. Unchanged where the stage
+/// is off or the fit has too few pixels.
+pub fn deblur(
+    img: &ImageView,
+    params: &Params,
+    std: Option<PoseStd>,
+    cfg: &BlurConfig,
+) -> (Params, Option<PoseStd>, BlurOutcome) {
+    let none = (*params, std, BlurOutcome::default());
+    if cfg.iters == 0 {
+        return none;
+    }
+    let set = fit_set(img, &params.pose);
+    let n = set.pixels.len();
+    if n <= 2 * N {
+        return none;
+    }
+    let f = MarkerFrame::new(&params.pose);
+    let ss_exact: f64 = set
+        .pixels
+        .iter()
+        .map(|&(i, j, o)| {
+            let r = params.contrast.apply(f.coverage(i as f64, j as f64).white) - o;
+            r * r
+        })
+        .sum();
+    let mut v = [0.0; N];
+    v[..idx::N].copy_from_slice(&params.to_array());
+    v[W] = cfg.w_start;
+    let (mut a, mut g, mut ss) = pass(&v, &set);
+    let mut lambda = 2f64.powi(-10);
+    for _ in 0..cfg.iters {
+        let st = step(&a, &g, lambda);
+        let mut trial = v;
+        if let Some(st) = st {
+            for (t, d) in trial.iter_mut().zip(st.iter()) {
+                *t += d;
+            }
+            project(&mut trial, params, cfg.w_max);
+        }
+        let c1 = cost(&trial, &set);
+        if st.is_some() && c1 < ss {
+            v = trial;
+            (a, g, ss) = pass(&v, &set);
+            lambda = (lambda * 5.0 / 16.0).max(2f64.powi(-20));
+        } else {
+            lambda = (lambda * 10.0).min(2f64.powi(16));
+        }
+    }
+    let s2 = ss / (n - N) as f64;
+    let lr = if s2 > 0.0 { (ss_exact - ss) / s2 } else { 0.0 };
+    let w = v[W];
+    let outcome = BlurOutcome {
+        accepted: lr > cfg.chi2_lr,
+        w,
+        sigma_lens: (w * w - W_MIN * W_MIN).max(0.0).sqrt(),
+        lr,
+    };
+    if !outcome.accepted {
+        return (*params, std, outcome);
+    }
+    let (mut out, _) = params_of(&v);
+    out.pose.theta = out.pose.theta.rem_euclid(std::f64::consts::PI);
+    let std = pose_std(&a, s2).or(std);
+    (out, std, outcome)
+}
+
+/// The pose `std` from the ten-parameter information: the Schur complement
+/// of the nuisance block (contrast and `w`), pseudo-inverted as in
+/// `refine::pose_covariance`.
+fn pose_std(info: &Mat, s2: f64) -> Option<PoseStd> {
+    const P: usize = idx::N_POSE;
+    const Q: usize = N - idx::N_POSE;
+    let a = info.fixed_view::<P, P>(0, 0).into_owned();
+    let b = info.fixed_view::<P, Q>(0, P).into_owned();
+    let d = info.fixed_view::<Q, Q>(P, P).into_owned();
+    let dmax = d.diagonal().max();
+    let dp = d.pseudo_inverse(1e-9 * dmax.max(1e-300)).ok()?;
+    let cov = (a - b * dp * b.transpose()).try_inverse()? * s2;
+    let var_d = cov[(3, 3)] + cov[(4, 4)] + 2.0 * cov[(3, 4)];
+    let s = PoseStd {
+        x: cov[(0, 0)].sqrt(),
+        y: cov[(1, 1)].sqrt(),
+        theta_deg: cov[(2, 2)].sqrt().to_degrees(),
+        d: var_d.max(0.0).sqrt(),
+    };
+    [s.x, s.y, s.theta_deg, s.d]
+        .iter()
+        .all(|x| x.is_finite())
+        .then_some(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose() -> Pose {
+        Pose {
+            x: 30.3,
+            y: 29.6,
+            theta: 0.7,
+            sx: 14.0,
+            sy: 10.5,
+        }
+    }
+
+    #[test]
+    fn derivatives_match_finite_differences() {
+        let p0 = pose();
+        let w = 1.3;
+        let h = [1e-6, 1e-6, 1e-7, 1e-6, 1e-6];
+        for j in (12..48).step_by(3) {
+            for i in (12..48).step_by(2) {
+                let (fi, fj) = (i as f64, j as f64);
+                let (_, dm, dm_w) = white_blurred(&p0, w, fi, fj);
+                let arr = p0.to_array_pose();
+                for k in 0..5 {
+                    let (mut up, mut dn) = (arr, arr);
+                    up[k] += h[k];
+                    dn[k] -= h[k];
+                    let fd = (white_blurred(&Pose::from_array_pose(&up), w, fi, fj).0
+                        - white_blurred(&Pose::from_array_pose(&dn), w, fi, fj).0)
+                        / (2.0 * h[k]);
+                    assert!(
+                        (fd - dm[k]).abs() < 1e-6,
+                        "k {k} at ({i},{j}): {fd} vs {}",
+                        dm[k]
+                    );
+                }
+                let fd = (white_blurred(&p0, w + 1e-6, fi, fj).0
+                    - white_blurred(&p0, w - 1e-6, fi, fj).0)
+                    / 2e-6;
+                assert!((fd - dm_w).abs() < 1e-6, "w at ({i},{j}): {fd} vs {dm_w}");
+            }
+        }
+    }
+
+    /// White reflectance at a point (MARKER.md §1; white beyond the ring).
+    fn white_at(f: &MarkerFrame, x: f64, y: f64) -> f64 {
+        let q = f.to_local(x, y);
+        let rho2 = q.norm2();
+        let inner = R_SECTOR * R_SECTOR;
+        if rho2 < inner {
+            f64::from(q.x * q.y > 0.0)
+        } else if rho2 < R_RING * R_RING {
+            0.0
+        } else {
+            1.0
+        }
+    }
+
+    #[test]
+    fn blurred_share_matches_a_continuous_blur() {
+        // Reference: the marker integrated over the pixel square convolved
+        // with a continuous Gaussian of the lens' sigma (the separable
+        // footprint Phi((t + 1/2) / s) - Phi((t - 1/2) / s) per axis, on a
+        // 0.05 px grid). Pixels within 1.1 outer radii of the centre.
+        for (p0, sigma, tol) in [
+            (
+                Pose {
+                    x: 32.25,
+                    y: 31.6,
+                    theta: 0.4,
+                    sx: 13.0,
+                    sy: 13.0,
+                },
+                0.7,
+                0.012,
+            ),
+            (
+                Pose {
+                    x: 32.25,
+                    y: 31.6,
+                    theta: 0.4,
+                    sx: 13.0,
+                    sy: 13.0,
+                },
+                1.5,
+                0.012,
+            ),
+            (
+                Pose {
+                    x: 31.7,
+                    y: 32.1,
+                    theta: 1.1,
+                    sx: 15.0,
+                    sy: 9.0,
+                },
+                1.0,
+                0.015,
+            ),
+        ] {
+            let f = MarkerFrame::new(&p0);
+            let step: f64 = 0.05;
+            let reach = 0.5 + 4.0 * sigma;
+            let n = (2.0 * reach / step).ceil() as i64;
+            let taps: Vec<(f64, f64)> = (0..=n)
+                .map(|k| {
+                    let t = -reach + k as f64 * step;
+                    (t, (cdf((t + 0.5) / sigma) - cdf((t - 0.5) / sigma)) * step)
+                })
+                .collect();
+            let norm: f64 = taps.iter().map(|t| t.1).sum();
+            let w = (sigma * sigma + W_MIN * W_MIN).sqrt();
+            let (mut worst, mut s2, mut count): (f64, f64, f64) = (0.0, 0.0, 0.0);
+            for j in (16..48).step_by(2) {
+                for i in (16..48).step_by(2) {
+                    let (fi, fj) = (i as f64, j as f64);
+                    if (fi - p0.x).hypot(fj - p0.y) > 1.1 * p0.sx.max(p0.sy) {
+                        continue;
+                    }
+                    let mut acc = 0.0;
+                    for &(ty, wy) in &taps {
+                        for &(tx, wx) in &taps {
+                            acc += wx * wy * white_at(&f, fi + tx, fj + ty);
+                        }
+                    }
+                    let truth = acc / (norm * norm);
+                    let (m, _, _) = white_blurred(&p0, w, fi, fj);
+                    let e = m - truth;
+                    worst = worst.max(e.abs());
+                    s2 += e * e;
+                    count += 1.0;
+                }
+            }
+            let rms = (s2 / count).sqrt();
+            eprintln!("sigma {sigma} sx {}: worst {worst:.4} rms {rms:.5}", p0.sx);
+            assert!(worst < tol, "sigma {sigma}: worst {worst}");
+            assert!(rms < 0.3 * tol, "sigma {sigma}: rms {rms}");
+        }
+    }
+
+    #[test]
+    fn recovers_the_lens_blur_and_the_pose() {
+        // An area-sampled marker blurred by a sampled Gaussian of 1.2 px,
+        // no noise; the stage starts from the true pose with the exact
+        // model's fit and finds the lens' sigma and keeps the pose.
+        let truth = Params {
+            pose: Pose {
+                x: 40.37,
+                y: 39.71,
+                theta: 0.9,
+                sx: 15.0,
+                sy: 12.0,
+            },
+            contrast: crate::reference::model::Contrast {
+                xb: 0.05,
+                yb: 0.1,
+                xw: 0.95,
+                yw: 0.9,
+            },
+        };
+        let f = MarkerFrame::new(&truth.pose);
+        let (wd, ht) = (80usize, 80usize);
+        let sharp: Vec<f64> = (0..wd * ht)
+            .map(|k| f.coverage((k % wd) as f64, (k / wd) as f64).white)
+            .collect();
+        let pix: Vec<f64> = crate::synth::gaussian_blur(&sharp, wd, ht, 1.2)
+            .iter()
+            .map(|&m| truth.contrast.apply(m))
+            .collect();
+        let img = ImageView {
+            pix: &pix,
+            width: wd,
+            height: ht,
+        };
+        let (p, _, out) = deblur(&img, &truth, None, &BlurConfig::default());
+        eprintln!("{out:?}\n{:?}", p.pose);
+        assert!(out.accepted);
+        assert!((out.sigma_lens - 1.2).abs() < 0.06, "{}", out.sigma_lens);
+        let q = p.pose;
+        assert!((q.x - truth.pose.x).hypot(q.y - truth.pose.y) < 0.005);
+        assert!((q.sx - truth.pose.sx).abs() < 0.02 && (q.sy - truth.pose.sy).abs() < 0.02);
+    }
+}
