@@ -2,6 +2,7 @@
 //! not implement it themselves: each fixed-point field prints as its raw
 //! bits with its format named (decode on the host with the format's scale).
 
+use crate::blur::BlurOutcome;
 use crate::detect::Candidate;
 use crate::grid::{GridConfig, GridResult};
 use crate::model::{Contrast, Params, Pose};
@@ -119,8 +120,20 @@ impl Format for Marker {
     fn format(&self, f: Formatter) {
         write!(
             f,
-            "Marker {{ candidate: {}, fit: {}, junction: {}, emitted_at_row: {=u16} }}",
-            self.candidate, self.fit, self.junction, self.emitted_at_row
+            "Marker {{ candidate: {}, fit: {}, junction: {}, blur: {}, emitted_at_row: {=u16} }}",
+            self.candidate, self.fit, self.junction, self.blur, self.emitted_at_row
+        )
+    }
+}
+
+impl Format for BlurOutcome {
+    fn format(&self, f: Formatter) {
+        write!(
+            f,
+            "BlurOutcome {{ accepted: {=bool}, w: {=i32} (Q16.16), lr: {=u32} (Q24.8) }}",
+            self.accepted,
+            self.w.to_bits(),
+            self.lr
         )
     }
 }

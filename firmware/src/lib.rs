@@ -25,6 +25,7 @@
     )
 )]
 
+pub mod blur;
 pub mod capture;
 #[cfg(feature = "defmt")]
 mod defmt_impls;
@@ -35,6 +36,7 @@ pub mod grid;
 pub mod hal;
 pub mod junction;
 pub mod model;
+pub mod normal_table;
 pub mod pipeline;
 pub mod refine;
 pub mod rng;

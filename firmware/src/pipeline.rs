@@ -74,6 +74,7 @@
 //! at most 128 KiB (tested: 112 bytes to spare); it was 143,584 with the
 //! detector's own raw rows, box-sum rows and a second scratch line.
 
+use crate::blur::{blur_work, deblur, BlurConfig, BlurOutcome};
 use crate::capture::RowRing;
 use crate::detect::{line_buffer_bytes, Candidate, DetectConfig, DetectWork, Detector};
 use crate::error::Error;
@@ -151,6 +152,9 @@ pub struct PipelineConfig {
     /// Stage 3b: the sector lines' crossing of an accepted fit
     /// ([`crate::junction`]).
     pub junction: JunctionConfig,
+    /// Stage 3c: the blurred model's refit of an accepted fit
+    /// ([`crate::blur`]).
+    pub blur: BlurConfig,
     /// Acceptance.
     pub accept: AcceptConfig,
     /// Most candidates estimated per frame (the work budget).
@@ -169,6 +173,7 @@ impl PipelineConfig {
             scale: ScaleConfig::for_diameters(d_min, d_max),
             refine: RefineConfig::for_diameters(d_min, d_max),
             junction: JunctionConfig::for_s_max(RefineConfig::for_diameters(d_min, d_max).s_max),
+            blur: BlurConfig::for_s_max(RefineConfig::for_diameters(d_min, d_max).s_max),
             accept: AcceptConfig::default(),
             max_estimates,
         }
@@ -206,6 +211,9 @@ pub struct CandidateWork {
     pub refine: (u32, u32),
     /// Junction passes and pixel visits (of an accepted fit only).
     pub junction: (u32, u32),
+    /// Blur-stage model evaluations and pixel visits (of an accepted fit
+    /// only).
+    pub blur: (u32, u32),
 }
 
 /// The worst-case work of one estimated candidate under `cfg`.
@@ -216,11 +224,13 @@ pub fn candidate_work(cfg: &PipelineConfig) -> Result<CandidateWork, Error> {
     let s: WorkCount = scale_work(&cfg.scale)?;
     let r: WorkCount = refine_work(&cfg.refine)?;
     let j: WorkCount = junction_work(&cfg.junction);
+    let b: WorkCount = blur_work(&cfg.blur);
     Ok(CandidateWork {
         grid_evals: grid_work(&cfg.grid),
         scale: (s.model_evals, s.pixel_visits),
         refine: (r.model_evals, r.pixel_visits),
         junction: (j.model_evals, j.pixel_visits),
+        blur: (b.model_evals, b.pixel_visits),
     })
 }
 
@@ -234,6 +244,8 @@ pub struct Marker {
     pub fit: Fit,
     /// What the junction stage did: its tests' statistics and what moved.
     pub junction: JunctionOutcome,
+    /// What the blur stage did: the footprint it fitted and its test.
+    pub blur: BlurOutcome,
     /// Frame rows pushed when it was emitted (its latency in rows).
     pub emitted_at_row: u16,
 }
@@ -267,6 +279,8 @@ pub struct FrameStats {
     /// Reported markers whose centre the junction stage moved to the sector
     /// lines' crossing.
     pub junction_moves: u16,
+    /// Reported markers whose fit the blur stage replaced.
+    pub blur_fits: u16,
 }
 
 /// The pipeline for frames up to `W` samples wide, with a ring of `H` rows,
@@ -445,7 +459,7 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
             }
             self.stats.estimated = self.stats.estimated.saturating_add(1);
             match self.estimate(c, &g) {
-                Some((fit, outcome)) => self.report(c, fit, outcome, emit),
+                Some((fit, outcome, blur)) => self.report(c, fit, outcome, blur, emit),
                 None => self.stats.rejected = self.stats.rejected.saturating_add(1),
             }
         }
@@ -466,7 +480,11 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
 
     /// Scale ladder, refinement and acceptance of a candidate that passed
     /// the grid screen with `g`.
-    fn estimate(&mut self, c: &Candidate, g: &GridResult) -> Option<(Fit, JunctionOutcome)> {
+    fn estimate(
+        &mut self,
+        c: &Candidate,
+        g: &GridResult,
+    ) -> Option<(Fit, JunctionOutcome, BlurOutcome)> {
         let start = search_scale(&self.ring, &ScaleSeed::from(g), &self.cfg.scale);
         if let Ok(s) = &start {
             self.stats.model_evals = self.stats.model_evals.saturating_add(s.work.model_evals);
@@ -497,15 +515,43 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
             return None;
         }
         let before = fit.work.model_evals;
-        let (fit, outcome) = junction(&self.ring, &fit, &self.cfg.junction);
+        // Both stages run on every accepted fit (constant work); the blurred
+        // refit counts only where the junction moved nothing (a perspective
+        // misfit would otherwise pass for blur).
+        let (jfit, outcome) = junction(&self.ring, &fit, &self.cfg.junction);
+        let (bfit, blur) = deblur(&self.ring, &fit, &self.cfg.blur);
+        let extra = bfit.work.model_evals.wrapping_sub(before);
+        let moved = outcome.moved_centre || outcome.moved_theta;
+        let (mut out, blur) = if moved {
+            (
+                jfit,
+                BlurOutcome {
+                    accepted: false,
+                    ..blur
+                },
+            )
+        } else if blur.accepted {
+            (bfit, blur)
+        } else {
+            (jfit, blur)
+        };
+        out.work = jfit.work;
+        out.work.model_evals = out.work.model_evals.saturating_add(extra);
+        out.work.pixel_visits = out
+            .work
+            .pixel_visits
+            .saturating_add(bfit.work.pixel_visits.wrapping_sub(fit.work.pixel_visits));
         self.stats.model_evals = self
             .stats
             .model_evals
-            .saturating_add(fit.work.model_evals.wrapping_sub(before));
+            .saturating_add(out.work.model_evals.wrapping_sub(before));
         if outcome.moved_centre {
             self.stats.junction_moves = self.stats.junction_moves.saturating_add(1);
         }
-        Some((fit, outcome))
+        if blur.accepted {
+            self.stats.blur_fits = self.stats.blur_fits.saturating_add(1);
+        }
+        Some((out, outcome, blur))
     }
 
     /// Whether `(x, y)` lies within `share` of the smaller semi-axis of a
@@ -527,6 +573,7 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         c: &Candidate,
         fit: Fit,
         junction: JunctionOutcome,
+        blur: BlurOutcome,
         emit: &mut F,
     ) {
         let p = &fit.params.pose;
@@ -542,6 +589,7 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
             candidate: *c,
             fit,
             junction,
+            blur,
             emitted_at_row: self.stats.rows,
         });
     }
@@ -570,7 +618,7 @@ mod tests {
         assert!(P::new(cfg).is_ok());
         // Ring 103,680, detector line buffers 640 * (4 * 7 + 4) = 20,480.
         assert_eq!(P::detector_ram(), 20_480);
-        assert_eq!(P::RAM_BYTES, 130_984);
+        assert_eq!(P::RAM_BYTES, 131_000);
         const { assert!(P::RAM_BYTES <= 131_072) };
     }
 }

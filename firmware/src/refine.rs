@@ -109,7 +109,7 @@ pub mod idx {
 use idx::{N, N_POSE};
 
 /// A parameter vector in raw LSB units (see the module docs).
-type Vec9 = [i64; N];
+pub(crate) type Vec9 = [i64; N];
 /// A 9 x 9 matrix.
 type Mat9 = [[i64; N]; N];
 
@@ -421,7 +421,7 @@ pub struct Fit {
 // Parameter vectors, bounds, the box and the fit set.
 // ---------------------------------------------------------------------------
 
-fn to_vec(p: &Params) -> Vec9 {
+pub(crate) fn to_vec(p: &Params) -> Vec9 {
     let (q, c) = (&p.pose, &p.contrast);
     [
         i64::from(q.x.to_bits()),
@@ -451,7 +451,7 @@ fn pose_of(v: &Vec9) -> Pose {
     }
 }
 
-fn params_of(v: &Vec9) -> Params {
+pub(crate) fn params_of(v: &Vec9) -> Params {
     let g = |k: usize| v.get(k).copied().unwrap_or(0);
     Params {
         pose: pose_of(v),
@@ -711,7 +711,7 @@ pub(crate) fn prod_acc(a: i64, b: i64) -> i64 {
 
 /// [`prod_acc`] for `|a|, |b| < 2^31`: the product and the bias below `2^62`
 /// cannot wrap, so this is the same value without the saturation checks.
-fn prod_acc_small(a: i64, b: i64) -> i64 {
+pub(crate) fn prod_acc_small(a: i64, b: i64) -> i64 {
     // Both fit i32 (the precondition): the casts keep every bit and the
     // product is one 32 x 32 -> 64 multiplication (`smull` on a Cortex-M4,
     // where an i64 x i64 one takes three).

@@ -51,7 +51,8 @@ pub type SelftestPipeline = Pipeline<96, 136, 9, 8, 200>;
 
 /// Run the pipeline on [`VECTOR`] (diameters 24–48 px) and digest every
 /// reported marker's raw bits (pose, contrast, `l2`, `r2`, ring contrast,
-/// the junction stage's three statistics, emission row).
+/// the junction stage's three statistics, the blur stage's footprint and
+/// statistic, emission row).
 /// Returns the digest and the number of markers.
 ///
 /// # Errors
@@ -91,6 +92,8 @@ pub fn pipeline_digest() -> Result<(u32, u32), Error> {
                 m.junction.h_pos,
                 m.junction.h_theta,
                 m.junction.lr,
+                m.blur.w.to_bits() as u32,
+                m.blur.lr,
                 u32::from(m.emitted_at_row),
             ] {
                 h = fnv(h, w);
@@ -102,7 +105,7 @@ pub fn pipeline_digest() -> Result<(u32, u32), Error> {
 }
 
 /// [`pipeline_digest`] as computed on x86-64 (pinned by a test).
-pub const PIPELINE_DIGEST: u32 = 0xde21_2a07;
+pub const PIPELINE_DIGEST: u32 = 0x2e57_1215;
 
 #[cfg(test)]
 mod tests {

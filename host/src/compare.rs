@@ -276,6 +276,7 @@ mod tests {
             contrast: [0.0, 0.0, 1.0, 1.0],
             l2: 1.0,
             std: None,
+            blur_px: None,
         }
     }
 

@@ -91,12 +91,17 @@ pub fn fit_to_estimate(f: &Fit) -> Estimate {
         }),
         n_pixels: f.n_pixels as usize,
         r2: f.r2.to_num(),
+        blur_px: None,
     }
 }
 
-/// A firmware marker in host units.
+/// A firmware marker in host units (with the lens' blur where the blur
+/// stage replaced its fit).
 pub fn to_estimate(m: &Marker) -> Estimate {
-    fit_to_estimate(&m.fit)
+    Estimate {
+        blur_px: m.blur.accepted.then(|| m.blur.sigma_lens().to_num()),
+        ..fit_to_estimate(&m.fit)
+    }
 }
 
 /// Run the firmware pipeline on `img`, markers of diameter `d_min..=d_max`

@@ -38,6 +38,10 @@ pub struct MarkerRecord {
     /// One-sigma uncertainty from the Fisher information of the final fit.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub std: Option<StdRecord>,
+    /// The lens' blur (Gaussian sigma, pixels) where the blur stage fitted
+    /// the marker with it; absent on a sharp marker.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub blur_px: Option<f64>,
 }
 
 /// One-sigma errors, in the units of the estimates (MARKER.md §5).

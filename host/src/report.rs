@@ -25,6 +25,7 @@ pub fn marker_record(e: &Estimate) -> MarkerRecord {
         contrast: [c.xb, c.yb, c.xw, c.yw],
         l2: e.l2,
         std: e.std.as_ref().and_then(std_record),
+        blur_px: e.blur_px.filter(|b| b.is_finite()),
     }
 }
 
@@ -227,6 +228,7 @@ mod tests {
             }),
             n_pixels: 100,
             r2: 0.9,
+            blur_px: Some(1.25),
         };
         let r = marker_record(&e);
         assert_eq!((r.x, r.y, r.sx, r.sy, r.l2), (10.25, 20.5, 15.0, 14.0, 1.5));
@@ -243,6 +245,7 @@ mod tests {
             "{json}"
         );
         assert!(json.contains(r#""std":{"x":0.01"#), "{json}");
+        assert!(json.contains(r#""blur_px":1.25"#), "{json}");
     }
 
     #[test]

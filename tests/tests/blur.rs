@@ -1,8 +1,16 @@
-//! The f64 reference's blur stage (`quadmark_host::reference::blur`): on
-//! markers seen through a blurring lens it refits the pose with the lens'
-//! footprint in the model and removes most of the area-sampled model's
-//! blur error; on sharp markers it keeps the exact fit, bit for bit.
+//! The blur stage (`quadmark_firmware::blur` and its f64 counterpart
+//! `quadmark_host::reference::blur`): on markers seen through a blurring
+//! lens it refits the pose with the lens' footprint in the model and
+//! removes most of the area-sampled model's blur error; on sharp markers it
+//! keeps the exact fit, bit for bit; the two engines agree; the firmware
+//! counts the stage's whole work on every accepted fit.
 
+use quadmark_firmware::blur::{blur_work, BlurConfig};
+use quadmark_firmware::format::Length;
+use quadmark_firmware::junction::{junction_work, JunctionConfig};
+use quadmark_firmware::pipeline::{Marker, Pipeline, PipelineConfig};
+use quadmark_firmware::refine::{refine_work, RefineConfig};
+use quadmark_host::fixed_engine::estimate_frame_fixed_with;
 use quadmark_host::reference::estimator::{estimate_frame, Estimate, EstimatorConfig};
 use quadmark_host::reference::model::Params;
 use quadmark_host::synth::{render, SceneConfig};
@@ -42,6 +50,19 @@ fn run(cfg: &SceneConfig, on: bool) -> (Vec<Estimate>, Vec<(f64, f64)>) {
     let est = estimate_frame(&scene.image, &ec);
     let err = errors(&est, &scene.truth);
     (est, err)
+}
+
+/// The firmware engine on the same scene: estimates, errors, stage fits.
+fn run_fixed(cfg: &SceneConfig, on: bool) -> (Vec<Estimate>, Vec<(f64, f64)>, u16) {
+    let scene = render(cfg);
+    let (est, st) = estimate_frame_fixed_with(&scene.image, D.0, D.1, 64, |c| {
+        if !on {
+            c.blur.iters = 0;
+        }
+    })
+    .expect("a 640x480 frame");
+    let err = errors(&est, &scene.truth);
+    (est, err, st.blur_fits)
 }
 
 /// A Gaussian lens blur of 1.5 px at sigma 0.02: with the stage the mean
@@ -96,4 +117,149 @@ fn sharp_markers_keep_the_exact_fit() {
         assert!(!e_on.is_empty());
         assert_eq!(e_on, e_off, "seed {seed}, sigma {sigma}");
     }
+}
+
+/// The firmware's stage on the blurred frames: the same gains as the f64
+/// one (measured: position 0.0414 -> 0.0052 px, diameter 0.56 -> 0.04 %),
+/// every marker fitted with the blur, and the two engines' poses within a
+/// few thousandths of a pixel and the lens' blur within 2 %.
+#[test]
+fn the_firmware_stage_matches_the_reference() {
+    let (mut on, mut off, mut dpos, mut dblur) = (vec![], vec![], vec![], vec![]);
+    for seed in 0..2 {
+        let cfg = SceneConfig {
+            blur: 1.5,
+            sigma: 0.02,
+            seed,
+            ..SceneConfig::default()
+        };
+        let (e_on, err_on, fits) = run_fixed(&cfg, true);
+        let (_, err_off, none) = run_fixed(&cfg, false);
+        assert_eq!(none, 0);
+        assert_eq!(usize::from(fits), e_on.len(), "every marker is blurred");
+        on.extend(err_on);
+        off.extend(err_off);
+        let (e_fl, _) = run(&cfg, true);
+        for f in &e_on {
+            let p = &f.params.pose;
+            let r = e_fl
+                .iter()
+                .find(|r| (r.params.pose.x - p.x).hypot(r.params.pose.y - p.y) < 1.0)
+                .expect("the float engine found it");
+            dpos.push((r.params.pose.x - p.x).hypot(r.params.pose.y - p.y));
+            let (bf, br) = (f.blur_px.expect("fixed"), r.blur_px.expect("float"));
+            dblur.push((bf - br).abs() / br);
+        }
+    }
+    let pos = |v: &[(f64, f64)]| mean(&v.iter().map(|e| e.0).collect::<Vec<_>>());
+    let scale = |v: &[(f64, f64)]| mean(&v.iter().map(|e| e.1).collect::<Vec<_>>());
+    let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "fixed, blur 1.5: position {:.4} -> {:.4} px, diameter {:.4} -> {:.4} %; \
+         vs float: max |dc| {:.4} px, max blur {:.4}",
+        pos(&off),
+        pos(&on),
+        100.0 * scale(&off),
+        100.0 * scale(&on),
+        max(&dpos),
+        max(&dblur)
+    );
+    assert!(on.len() >= 14);
+    assert!(pos(&on) < 0.3 * pos(&off));
+    assert!(scale(&on) < 0.15 * scale(&off));
+    assert!(max(&dpos) < 0.01, "{dpos:?}");
+    assert!(max(&dblur) < 0.02, "{dblur:?}");
+}
+
+/// Sharp frames: the firmware's gate keeps every fit bit for bit.
+#[test]
+fn the_firmware_keeps_sharp_fits() {
+    for (seed, sigma) in [(0, 0.02), (2, 0.2)] {
+        let cfg = SceneConfig {
+            sigma,
+            seed,
+            ..SceneConfig::default()
+        };
+        let (e_on, _, fits) = run_fixed(&cfg, true);
+        let (e_off, _, _) = run_fixed(&cfg, false);
+        assert!(!e_on.is_empty());
+        assert_eq!(fits, 0);
+        assert_eq!(e_on, e_off, "seed {seed}, sigma {sigma}");
+    }
+}
+
+/// Every accepted fit counts the refinement's, the junction's and the blur
+/// stage's whole work, on a sharp marker (which the gate stops after its
+/// first pass) as on a blurred one (which runs every trial); every blurred
+/// marker is refitted with the blur or moved by the junction stage, no
+/// sharp one is refitted.
+#[test]
+fn accepted_fits_count_the_whole_work() {
+    let (d0, d1) = (Length::from_num(24), Length::from_num(48));
+    let cfg = PipelineConfig::new(320, 240, d0, d1, 16);
+    let r = RefineConfig::for_diameters(d0, d1);
+    let want = refine_work(&r).unwrap();
+    let (j, b) = (
+        junction_work(&JunctionConfig::for_s_max(r.s_max)),
+        blur_work(&BlurConfig::for_s_max(r.s_max)),
+    );
+    assert_eq!(b.model_evals, 7);
+    let evals = want.model_evals + j.model_evals + b.model_evals;
+    let visits = want.pixel_visits + j.pixel_visits + b.pixel_visits;
+    let mut accepted = [0usize; 2];
+    for blur in [0.0, 1.5] {
+        let scene = render(&SceneConfig {
+            width: 320,
+            height: 240,
+            markers: 3,
+            blur,
+            sigma: 0.02,
+            seed: 4,
+            ..SceneConfig::default()
+        });
+        let mut p: Box<Pipeline<320, 136, 9, 64, 200>> = Box::new(Pipeline::new(cfg).unwrap());
+        let mut out: Vec<Marker> = Vec::new();
+        for row in scene.image.data.chunks_exact(320) {
+            p.push_row(row, |m| out.push(*m)).unwrap();
+        }
+        assert_eq!(out.len(), scene.truth.len(), "blur {blur}");
+        for m in &out {
+            assert_eq!(m.fit.work.model_evals, evals, "blur {blur}");
+            assert_eq!(m.fit.work.pixel_visits, visits, "blur {blur}");
+            // A fit the junction moved keeps the junction's result.
+            let moved = m.junction.moved_centre || m.junction.moved_theta;
+            accepted[usize::from(blur > 0.0)] += usize::from(m.blur.accepted || moved);
+            assert!(!(m.blur.accepted && moved));
+        }
+    }
+    assert_eq!(accepted, [0, 3]);
+}
+
+/// The firmware's normal distribution (`normal_table`): at its 769 nodes
+/// and between them, within `1e-7` of `libm`'s, exactly 0 / 1 / 0 beyond
+/// `|z| = 6`.
+#[test]
+fn the_normal_table_matches_libm() {
+    use quadmark_firmware::normal_table::normal_q30;
+    let q = 2f64.powi(30);
+    let mut worst: (f64, f64) = (0.0, 0.0);
+    for k in -384 * 8..=384 * 8 {
+        // Nodes every 8th step, the rest between them (1/512 apart).
+        let z = f64::from(k) / 512.0;
+        let (c, p) = normal_q30((z * q).round() as i64);
+        let zr = ((z * q).round()) / q;
+        let cdf = 0.5 * libm::erfc(-zr / std::f64::consts::SQRT_2);
+        let pdf = (-0.5 * zr * zr).exp() / (2.0 * std::f64::consts::PI).sqrt();
+        worst.0 = worst.0.max((c as f64 / q - cdf).abs());
+        worst.1 = worst.1.max((p as f64 / q - pdf).abs());
+    }
+    eprintln!(
+        "normal table: worst cdf {:.2e}, pdf {:.2e}",
+        worst.0, worst.1
+    );
+    assert!(worst.0 < 1e-7 && worst.1 < 1e-7, "{worst:?}");
+    assert_eq!(normal_q30(-(6 << 30)), (0, 0));
+    assert_eq!(normal_q30(6 << 30), (1 << 30, 0));
+    assert_eq!(normal_q30(i64::MIN), (0, 0));
+    assert_eq!(normal_q30(i64::MAX), (1 << 30, 0));
 }

@@ -1332,6 +1332,7 @@ mod tests {
             std: None,
             n_pixels: 100,
             r2: 0.9,
+            blur_px: None,
         }
     }
 

@@ -31,8 +31,8 @@
 //! SS_blur) / s^2 > chi2_lr`. A sharp image keeps the exact model's fit.
 
 use super::crlb::PoseStd;
-use super::model::{idx, MarkerFrame, Params, Pose, R_RING, R_SECTOR};
-use super::refine::{fit_set, FitSet, ImageView};
+use super::model::{idx, MarkerFrame, Params, Pose, R_MASK, R_RING, R_SECTOR};
+use super::refine::{FitSet, ImageView};
 use nalgebra::{SMatrix, SVector};
 
 /// Number of parameters: the nine of MARKER.md §4 and the footprint width.
@@ -61,7 +61,7 @@ pub struct BlurConfig {
 impl Default for BlurConfig {
     fn default() -> Self {
         BlurConfig {
-            iters: 6,
+            iters: 4,
             w_start: 0.7,
             w_max: 4.0,
             chi2_lr: 25.0,
@@ -93,7 +93,7 @@ pub fn cdf(z: f64) -> f64 {
 }
 
 /// Per-step caps: x, y (px), theta (rad), sx, sy (px), contrast, w (px).
-const CAP: [f64; N] = [0.5, 0.5, 0.05, 0.5, 0.5, 0.1, 0.1, 0.1, 0.1, 0.5];
+const CAP: [f64; N] = [0.5, 0.5, 0.05, 0.5, 0.5, 0.1, 0.1, 0.1, 0.1, 1.0];
 
 /// Blurred white share and its derivatives with respect to
 /// `[x, y, theta, sx, sy]` and `w`, at pixel centre `(px, py)`.
@@ -172,6 +172,29 @@ pub fn white_blurred(pose: &Pose, w: f64, px: f64, py: f64) -> (f64, [f64; 5], f
     }
     let dm_w = d7w * s + a7 * ds_w - d10w;
     (m, dm, dm_w)
+}
+
+/// The stage's pixels: centres at local radius below `1.3 - sqrt(1/2) /
+/// min(sx, sy)` (their squares inside the mask), in the frame.
+pub fn blur_set(img: &ImageView, pose: &Pose) -> FitSet {
+    let f = MarkerFrame::new(pose);
+    let lim = R_MASK - std::f64::consts::FRAC_1_SQRT_2 / pose.sx.min(pose.sy);
+    let (hx, hy) = pose.half_extent(R_MASK);
+    let (i0, i1) = ((pose.x - hx).floor() as i64, (pose.x + hx).ceil() as i64);
+    let (j0, j1) = ((pose.y - hy).floor() as i64, (pose.y + hy).ceil() as i64);
+    let mut set = FitSet::default();
+    for j in j0..=j1 {
+        for i in i0..=i1 {
+            if f.to_local(i as f64, j as f64).norm2() >= lim * lim {
+                continue;
+            }
+            set.total += 1;
+            if let Some(o) = img.get(i, j) {
+                set.pixels.push((i, j, o));
+            }
+        }
+    }
+    set
 }
 
 fn params_of(v: &[f64; N]) -> (Params, f64) {
@@ -256,7 +279,7 @@ pub fn deblur(
     if cfg.iters == 0 {
         return none;
     }
-    let set = fit_set(img, &params.pose);
+    let set = blur_set(img, &params.pose);
     let n = set.pixels.len();
     if n <= 2 * N {
         return none;
@@ -273,6 +296,15 @@ pub fn deblur(
     let mut v = [0.0; N];
     v[..idx::N].copy_from_slice(&params.to_array());
     v[W] = cfg.w_start;
+    // The gate: a blurred model at its start no better than the exact one
+    // means a sharp marker (the lens' blur below about 0.4 px).
+    if cost(&v, &set) >= ss_exact {
+        let outcome = BlurOutcome {
+            w: cfg.w_start,
+            ..BlurOutcome::default()
+        };
+        return (*params, std, outcome);
+    }
     let (mut a, mut g, mut ss) = pass(&v, &set);
     let mut lambda = 2f64.powi(-10);
     for _ in 0..cfg.iters {
@@ -285,6 +317,10 @@ pub fn deblur(
             project(&mut trial, params, cfg.w_max);
         }
         let c1 = cost(&trial, &set);
+        if std::env::var_os("QM_DBG").is_some() {
+            let s2 = ss / (n - N) as f64;
+            eprint!(" [{:.1} {:.2}]", (ss_exact - ss) / s2, v[W]);
+        }
         if st.is_some() && c1 < ss {
             v = trial;
             (a, g, ss) = pass(&v, &set);
@@ -294,6 +330,9 @@ pub fn deblur(
         }
     }
     let s2 = ss / (n - N) as f64;
+    if std::env::var_os("QM_DBG").is_some() {
+        eprintln!(" => {:.1} {:.2}", (ss_exact - ss) / s2, v[W]);
+    }
     let lr = if s2 > 0.0 { (ss_exact - ss) / s2 } else { 0.0 };
     let w = v[W];
     let outcome = BlurOutcome {

@@ -93,6 +93,9 @@ pub struct Estimate {
     pub n_pixels: usize,
     /// Share of the variance of the fit pixels the model explains.
     pub r2: f64,
+    /// The lens' blur (Gaussian sigma, px) where the blur stage replaced
+    /// the fit ([`blur`]); `None` for a sharp marker.
+    pub blur_px: Option<f64>,
 }
 
 /// The parameters after one optimisation step, for step-by-step statistics.
@@ -192,12 +195,12 @@ pub fn estimate_at(
     // The junction first: where the sector lines' crossing moves the centre
     // or the angle, the marker is seen in perspective and the blur stage,
     // whose footprint would absorb that misfit, stays off.
-    let (params, std, moved) = junction::junction(&img, &fit.params, std, &cfg.junction, None);
-    let (params, std) = if moved.moved_centre || moved.moved_theta {
-        (params, std)
+    let (params, std, moved) = junction::junction(&img, &fit.params, std, &cfg.junction);
+    let (params, std, blur_px) = if moved.moved_centre || moved.moved_theta {
+        (params, std, None)
     } else {
-        let (p, s, _) = blur::deblur(&img, &params, std, &cfg.blur);
-        (p, s)
+        let (p, s, b) = blur::deblur(&img, &params, std, &cfg.blur);
+        (p, s, b.accepted.then_some(b.sigma_lens))
     };
     Some(Estimate {
         params,
@@ -205,6 +208,7 @@ pub fn estimate_at(
         std,
         n_pixels: fit.n_pixels,
         r2: fit.r2,
+        blur_px,
     })
 }
 

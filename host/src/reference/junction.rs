@@ -95,18 +95,8 @@ fn chord(d: f64, nx: f64, ny: f64) -> f64 {
     }
 }
 
-/// Coverage of a half-plane at signed distance `d` with normal `(nx, ny)`
-/// and its derivative along `d`: exact area sampling, or the blur stage's
-/// Gaussian footprint of width `w` px.
-fn cover(d: f64, nx: f64, ny: f64, w: Option<f64>) -> (f64, f64) {
-    match w {
-        Some(w) => (super::blur::cdf(d / w), super::blur::phi(d / w) / w),
-        None => (halfplane_coverage(d, nx, ny), chord(d, nx, ny)),
-    }
-}
-
 /// The Jacobian and cost of one pass; parameters `[x, y, theta, psi]`.
-fn pass(pixels: &[(f64, f64, f64)], v: &[f64; 4], c: &Contrast, w: Option<f64>) -> Sums {
+fn pass(pixels: &[(f64, f64, f64)], v: &[f64; 4], c: &Contrast) -> Sums {
     let [x, y, theta, psi] = *v;
     let (ta, tb) = (theta - 0.5 * psi, theta + 0.5 * psi);
     let na = (ta.cos(), ta.sin());
@@ -127,8 +117,11 @@ fn pass(pixels: &[(f64, f64, f64)], v: &[f64; 4], c: &Contrast, w: Option<f64>) 
         let (dx, dy) = (i - x, j - y);
         let (da, la) = (na.0 * dx + na.1 * dy, -na.1 * dx + na.0 * dy);
         let (db, lb) = (nb.0 * dx + nb.1 * dy, -nb.1 * dx + nb.0 * dy);
-        let (ca, cha) = cover(da, na.0, na.1, w);
-        let (cb, chb) = cover(db, nb.0, nb.1, w);
+        let (ca, cb) = (
+            halfplane_coverage(da, na.0, na.1),
+            halfplane_coverage(db, nb.0, nb.1),
+        );
+        let (cha, chb) = (chord(da, na.0, na.1), chord(db, nb.0, nb.1));
         let w = (1.0 - ca - cb + 2.0 * ca * cb).clamp(0.0, 1.0);
         let r = c.apply(w) - o;
         s.ss += r * r;
@@ -168,15 +161,12 @@ fn step(s: &Sums, lambda: f64) -> Option<Vector4<f64>> {
 /// the centre and the angle where the tests say so; returns the parameters,
 /// the `std` and what moved. Unchanged where the stage is off, `std` is
 /// missing, fewer than 16 edge pixels lie in the disk, or the crossing
-/// lands at `max_move` or at the shear's limit of 30 degrees. `blur_w`:
-/// the blur stage's footprint width where it replaced the fit (the lines
-/// are then blurred alike).
+/// lands at `max_move` or at the shear's limit of 30 degrees.
 pub fn junction(
     img: &ImageView,
     params: &Params,
     std: Option<PoseStd>,
     cfg: &JunctionConfig,
-    blur_w: Option<f64>,
 ) -> (Params, Option<PoseStd>, JunctionOutcome) {
     let none = (*params, std, JunctionOutcome::default());
     let Some(std_a) = std else {
@@ -186,12 +176,7 @@ pub fn junction(
         return none;
     }
     let p = &params.pose;
-    // Clear of the sector circle by a pixel's half diagonal, or under blur
-    // by 2.5 footprint widths.
-    let margin = blur_w.map_or(std::f64::consts::FRAC_1_SQRT_2, |w| {
-        (2.5 * w).max(std::f64::consts::FRAC_1_SQRT_2)
-    });
-    let rad = (p.sx.min(p.sy) * cfg.radius - margin).max(0.0);
+    let rad = (p.sx.min(p.sy) * cfg.radius - std::f64::consts::FRAC_1_SQRT_2).max(0.0);
     let (oi, oj) = ((p.x + 0.5).floor() as i64, (p.y + 0.5).floor() as i64);
     let mut pixels = Vec::new();
     for j in oj - cfg.half..=oj + cfg.half {
@@ -207,7 +192,7 @@ pub fn junction(
     }
     let c = &params.contrast;
     let mut v = [p.x, p.y, p.theta, 0.0];
-    let mut cur = pass(&pixels, &v, c, blur_w);
+    let mut cur = pass(&pixels, &v, c);
     let ss_start = cur.ss;
     let mut lambda = 2f64.powi(-10);
     for _ in 0..cfg.iters {
@@ -221,7 +206,7 @@ pub fn junction(
             trial[1] = trial[1].clamp(p.y - cfg.max_move, p.y + cfg.max_move);
             trial[3] = trial[3].clamp(-PSI_MAX, PSI_MAX);
         }
-        let t = pass(&pixels, &trial, c, blur_w);
+        let t = pass(&pixels, &trial, c);
         if st.is_some() && t.ss < cur.ss {
             v = trial;
             cur = t;

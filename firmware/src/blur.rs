@@ -1,0 +1,894 @@
+//! Stage 3c, blur: the accepted fit refitted with the optics' blur in the
+//! model, in fixed point; the counterpart of `quadmark_host::reference::blur`.
+//!
+//! MARKER.md §3 draws a pixel as the marker's area average over its
+//! square: an edge is at most a pixel wide, and the contrast curve can only
+//! steepen it. A lens blurs. Fitted with the area-sampled model, a blurred
+//! marker's edges are misplaced by a sub-pixel amount that depends on the
+//! sampling phase, and the ring (0.3 radii wide) fills in: in the
+//! robustness scenes a Gaussian blur of 1 / 2 / 3 px gave mean position
+//! errors of 0.028 / 0.073 / 0.090 px and diameter errors up to 0.8 / 2.9 /
+//! 6.6 % (against 0.007 px and 0.14 % unblurred).
+//!
+//! This stage models a pixel as the marker seen through an isotropic
+//! Gaussian footprint of standard deviation `w` px: the pixel square and the
+//! lens together (the square's second moment is `1/12` along every
+//! direction, so `w^2 = 1/12 + sigma_lens^2`; the footprint's shape differs
+//! from the square's convolution with the lens by its kurtosis, a few
+//! thousandths of full scale at `sigma_lens >= 0.7`). `w` is fitted as a
+//! tenth parameter. The white share of a pixel centred at local `(u, v)`:
+//!
+//! - the half-planes `u > 0`, `v > 0` are straight lines at image
+//!   distances `a`, `b` from the centre (the local axes map to
+//!   perpendicular image directions), blurred shares `pu = Phi(a / w)`,
+//!   `pv = Phi(b / w)`; the sectors' white share `s = 1 - pu - pv + 2 pu
+//!   pv` is then exact for this footprint;
+//! - a disk `rho < r` (an ellipse in the image) is linearised at the
+//!   circle point on the pixel's radial line: share `Phi(z)`, `z = (r -
+//!   rho - w^2 h / 2) / (w k)`, with `k^2 = 1/sy^2 + c (1/sx^2 - 1/sy^2)`
+//!   the squared gradient of the local radius there (`c = u^2 / rho^2`)
+//!   and `h = (1/sx^2 - c (1/sx^2 - 1/sy^2)) / r` its Hessian's trace (the
+//!   curvature that moves a blurred edge inwards);
+//! - `m = a_0.7 s + 1 - a_1.0`; the product with `s` is first-order exact
+//!   at the four places where an axis meets the sector circle (the edges
+//!   are perpendicular there). Beyond the ring the quiet zone is taken as
+//!   white.
+//!
+//! Against the marker integrated over the pixel and convolved with a
+//! continuous Gaussian, the f64 form of this model errs by at most 0.005
+//! / 0.009 / 0.012 of full scale (rms 0.001 / 0.002 / 0.002) for a lens of
+//! 0.7 / 1.5 px on a 26 px marker and 1.0 px on a 30 x 18 px one.
+//!
+//! The fit runs on the pixels whose centre lies at local radius below
+//! `1.3 - 0.7072 / min(sx, sy)` of the accepted fit (their squares inside
+//! the mask), fixed for the stage: damped Gauss–Newton on the ten
+//! parameters from the accepted fit and `w` = [`BlurConfig::w_start`], a
+//! fixed number of trials, each kept only where it lowers the cost. The
+//! stage replaces the fit only where a likelihood-ratio test says the
+//! blurred model explains those pixels better than the exact area-sampled
+//! one, `(SS_exact - SS_blur) / s^2 > chi2_lr` (25), `s^2` the blurred
+//! fit's residual variance; a sharp marker keeps its fit, bit for bit. The
+//! pipeline runs it only where the junction stage moved nothing: a marker
+//! seen in perspective misfits the affine model in a way a wider footprint
+//! partly absorbs (the test then passes without any blur, 50–400 on the
+//! tilted markers of the robustness scenes), and its junction's correction
+//! matters more. The reported `std` of a replaced fit is the ten-parameter
+//! fit's own (the contrast and `w` marginalised); `l2` and `r2` stay the
+//! exact model's.
+//!
+//! # Arithmetic
+//! Offsets from the centre are [`Coord`] bits; their projections on the
+//! axes ([`Trig`], Q2.30) are rounded to Q.30 px; every quantity of the
+//! model, its local coordinates, its inverse lengths and its derivatives
+//! are Q.30 in their units (px, local radii, px^-1, px^-2), products rounded
+//! half up through `i128` and saturated; `Phi`, `phi` by
+//! [`crate::normal_table`]; inverse square roots by four Newton steps,
+//! divisions by
+//! `i64` ones. Jacobian units: `2^7` LSB of [`Coord`] / [`Length`] (`2^-9`
+//! px) for `x`, `y`, `sx`, `sy` and `w`, `2^17` [`FineAngle`] LSB for
+//! `theta`, the refinement's for the contrast. The normal equations are sums
+//! of `prod_acc` products solved by the refinement's scaled LDL^T.
+//!
+//! # Work bound
+//! [`blur_work`]: `iters + 1` passes over a box of side `2 half + 1` and one
+//! exact-model evaluation of it, whatever the pixels; `half` is fixed by
+//! the configuration.
+
+use crate::capture::{RowReader, Window};
+use crate::format::{sin_cos_fine, Coord, Degrees, FineAngle, Length, Trig};
+use crate::model::{
+    isqrt_u128, isqrt_u64, mul_shr, sat64, shr_round, Curve, MarkerFrame, ONE_Q30, R_MASK_Q30,
+    R_RING_Q30, R_SECTOR_Q30,
+};
+use crate::normal_table::{normal, Z_MAX};
+use crate::refine::{
+    idx, params_of, prod_acc, prod_acc_small, scale_system, system_covariance, system_step, to_vec,
+    Fit, WorkCount,
+};
+
+/// Parameters of the blurred fit: the nine of the refinement and `w`.
+const K: usize = 10;
+/// `K` as a pixel count, and the fewest fit pixels for a result (`2 K`).
+const K_U32: u32 = 10;
+const MIN_PIXELS: u32 = 20;
+/// Index of the footprint width `w` ([`Length`] bits).
+const W_IDX: usize = 9;
+/// Jacobian units, log2 of raw LSB.
+const UNIT: [u32; K] = [7, 7, 17, 7, 7, 22, 22, 22, 22, 7];
+/// Largest step per trial, raw LSB: 0.5 px, 0.05 rad (2^32 LSB = pi rad),
+/// 0.5 px, 0.1 of coverage, 25 grey levels, 1 px.
+const CAP: [i64; K] = [
+    1 << 15,
+    1 << 15,
+    68_356_536,
+    1 << 15,
+    1 << 15,
+    107_374_182,
+    25 << 22,
+    107_374_182,
+    25 << 22,
+    1 << 16,
+];
+/// The footprint of an unblurred pixel, `sqrt(1/12)` px, [`Length`] bits:
+/// the smallest `w`.
+pub const W_MIN_BITS: i32 = 18_919;
+/// Damping: start, floor, ceiling (raw [`crate::format::NormMat`]).
+const LAMBDA_START: i64 = 1 << 30;
+const LAMBDA_MIN: i64 = 1 << 20;
+const LAMBDA_MAX: i64 = 1 << 56;
+/// `pi 2^-15` (the angle unit in radians) with 45 fraction bits.
+const ANGLE_UNIT_Q45: i64 = 3_373_259_426;
+/// `1 / 0.7` in Q.30, rounded.
+const INV_R_SECTOR_Q30: i64 = 1_533_916_891;
+/// A pixel's half diagonal, px, Q.30: `round(2^30 sqrt(1/2))`.
+const HALF_DIAG_Q30: i64 = 759_250_125;
+/// The smallest squared local radius the derivatives divide by, Q.30
+/// (`2^-20`: a radius of `2^-10`).
+const RHO2_MIN: i64 = 1 << 10;
+/// 17 and 3 in Q.30: the inverse square root's guess and Newton step.
+const GUESS_A: i64 = 17 << 30;
+const THREE_Q30: i64 = 3 << 30;
+/// Box constraints on the contrast (the refinement's), raw.
+const XB_MAX: i64 = 483_183_821;
+const XW_MIN: i64 = 590_558_003;
+const Y_MAX: i64 = 255 << 22;
+
+/// Settings of the blur stage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BlurConfig {
+    /// Gauss–Newton trials (0: the stage is off and changes nothing).
+    pub iters: u8,
+    /// Start of the footprint width, px.
+    pub w_start: Length,
+    /// Largest footprint width, px.
+    pub w_max: Length,
+    /// Likelihood-ratio threshold (one degree of freedom; 25 is far beyond
+    /// the 0.1 % point, 10.8: the blurred model is an approximation and
+    /// must win clearly).
+    pub chi2_lr: Length,
+    /// Half side of the pixel box, px: `ceil(1.3 s_max) + 1`.
+    pub half: u16,
+}
+
+impl BlurConfig {
+    /// Defaults for markers whose semi-axes reach `s_max` px: 4 trials from
+    /// `w` = 0.7 px, `w` up to 4 px, threshold 25.
+    ///
+    /// # Work bound
+    /// Constant.
+    pub fn for_s_max(s_max: Length) -> Self {
+        let half = s_max
+            .saturating_mul(Length::lit("1.3"))
+            .ceil()
+            .to_num::<i32>()
+            .saturating_add(1)
+            .clamp(1, 200);
+        BlurConfig {
+            iters: 4,
+            w_start: Length::lit("0.7"),
+            w_max: Length::lit("4"),
+            chi2_lr: Length::lit("25"),
+            half: u16::try_from(half).unwrap_or(1),
+        }
+    }
+}
+
+/// The worst-case work of [`deblur`] for one fit, counted whole on every
+/// fit: the gate (the blurred model at its start and the exact model, one
+/// evaluation each), the start's Jacobian and `iters` trials, each over
+/// `(2 half + 1)^2` pixels: `iters + 3` evaluations (0 when the stage is
+/// off). A fit the gate finds sharp stops after it, in less time than
+/// stated.
+///
+/// # Work bound
+/// Constant.
+pub fn blur_work(cfg: &BlurConfig) -> WorkCount {
+    let mut w = WorkCount::default();
+    if cfg.iters > 0 {
+        let side = u32::from(cfg.half).saturating_mul(2).saturating_add(1);
+        w.add(
+            u32::from(cfg.iters).saturating_add(3),
+            side.saturating_mul(side),
+        );
+    }
+    w
+}
+
+/// What the blur stage did to a fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct BlurOutcome {
+    /// The blurred model's fit replaced the exact one.
+    pub accepted: bool,
+    /// The fitted footprint width `w`, px (0 where the stage did not run).
+    pub w: Length,
+    /// The likelihood-ratio statistic, 8 fraction bits (saturated at
+    /// `u32::MAX`; 0 where the stage did not run or the exact model won).
+    pub lr: u32,
+}
+
+impl BlurOutcome {
+    /// The lens' blur `sqrt(w^2 - 1/12)`, px (0 where `w` is at its floor).
+    ///
+    /// # Work bound
+    /// One square root.
+    pub fn sigma_lens(&self) -> Length {
+        let w = i64::from(self.w.to_bits());
+        let m = i64::from(W_MIN_BITS);
+        let d = w
+            .saturating_mul(w)
+            .saturating_sub(m.saturating_mul(m))
+            .max(0);
+        Length::from_bits(i32::try_from(isqrt_u64(d.unsigned_abs())).unwrap_or(i32::MAX))
+    }
+}
+
+/// `a b` of Q.30 values rounded half up to Q.30, saturating ([`mul_shr`]:
+/// `i64` where the product fits).
+fn m30(a: i64, b: i64) -> i64 {
+    mul_shr(a, b, 30)
+}
+
+/// `2^60 / d` rounded toward zero for `d > 0` (a Q.30 inverse of a Q.30
+/// value), `i64::MAX` for `d <= 0`.
+fn inv30(d: i64) -> i64 {
+    if d <= 0 {
+        return i64::MAX;
+    }
+    (1i64 << 60).checked_div(d).unwrap_or(i64::MAX)
+}
+
+/// `1 / sqrt(x)` for a Q.30 `x > 0`, Q.30 (`i64::MAX` at `x <= 0`): `x`
+/// normalised by an even shift `2e` into `m` in `[1, 4)`, the linear guess
+/// `y = (17 - 4 m) / 12` (within 10 % of `1 / sqrt(m)`), four Newton steps
+/// `y (3 - m y^2) / 2` (relative error below `1e-8`, the rounding's), then
+/// `y 2^-e`.
+///
+/// # Work bound
+/// Constant: a leading-zero count and 12 multiplications.
+fn inv_sqrt30(x: i64) -> i64 {
+    if x <= 0 {
+        return i64::MAX;
+    }
+    // Raw m must have bit length 31 or 32 (value in [1, 4)).
+    let len = 64i64.saturating_sub(i64::from(x.leading_zeros()));
+    let mut sh = len.saturating_sub(31);
+    if sh & 1 != 0 {
+        sh = sh.saturating_add(1);
+    }
+    let m = if sh >= 0 {
+        x >> sh.clamp(0, 62)
+    } else {
+        x << sh.saturating_neg().clamp(0, 62)
+    };
+    let mut y = GUESS_A.saturating_sub(m.saturating_mul(4)) / 12;
+    for _ in 0..4 {
+        let t = THREE_Q30.saturating_sub(m30(m, m30(y, y)));
+        y = m30(y, t) / 2;
+    }
+    let half = sh / 2;
+    if half >= 0 {
+        y >> half.clamp(0, 62)
+    } else {
+        y.saturating_mul(1i64 << half.saturating_neg().clamp(0, 62))
+    }
+}
+
+/// The geometry of a pass: the current pose's frame, derived once.
+struct Geom {
+    x: i64,
+    y: i64,
+    cos: i64,
+    sin: i64,
+    inv_sx: i64,
+    inv_sy: i64,
+    inv_sx2: i64,
+    inv_sy2: i64,
+    /// `1/sx^2 - 1/sy^2`.
+    ww: i64,
+    inv_w: i64,
+    /// `w^2 / 2`.
+    half_w2: i64,
+    /// Squared local radii (Q.30) within which a disk's share is 1 and
+    /// beyond which it is 0 (its `|z| >= 6`): sector disk, ring.
+    sat: [(i64, i64); 2],
+}
+
+/// Raw [`Length`] bits to Q.30 px.
+fn len30(bits: i64) -> i64 {
+    bits.saturating_mul(1 << 14)
+}
+
+impl Geom {
+    fn new(v: &[i64; K]) -> Self {
+        let g = |k: usize| v.get(k).copied().unwrap_or(0);
+        let (s, c): (Trig, Trig) = sin_cos_fine(FineAngle((g(idx::THETA) & 0xffff_ffff) as u32));
+        let (sx, sy, w) = (len30(g(idx::SX)), len30(g(idx::SY)), len30(g(W_IDX)));
+        let (inv_sx, inv_sy, inv_w) = (inv30(sx), inv30(sy), inv30(w));
+        let (inv_sx2, inv_sy2) = (m30(inv_sx, inv_sx), m30(inv_sy, inv_sy));
+        let half_w2 = m30(w, w) / 2;
+        // |z| >= 6 wherever |r - rho| >= 6 w / s_min + w^2 / (2 s_min^2 r)
+        // (w k <= w / s_min, h <= 1 / (s_min^2 r)).
+        let inv_smin = inv_sx.max(inv_sy);
+        let reach = m30(Z_MAX, m30(w, inv_smin));
+        let curv = m30(half_w2, m30(inv_smin, inv_smin));
+        let sat = [R_SECTOR_Q30, R_RING_Q30].map(|r| {
+            let d = reach.saturating_add(m30(curv, inv30(r)));
+            let lo = r.saturating_sub(d).max(0);
+            let hi = r.saturating_add(d);
+            (m30(lo, lo), m30(hi, hi))
+        });
+        Geom {
+            x: g(idx::X),
+            y: g(idx::Y),
+            cos: i64::from(c.to_bits()),
+            sin: i64::from(s.to_bits()),
+            inv_sx,
+            inv_sy,
+            inv_sx2,
+            inv_sy2,
+            ww: inv_sx2.saturating_sub(inv_sy2),
+            inv_w,
+            half_w2,
+            sat,
+        }
+    }
+
+    /// `(c x + s y) 2^-16` rounded half up: Q.30 px from [`Coord`] offsets.
+    /// `|c|, |s| <= 2^30`, offsets within the box (at most 202 px, 2^23.7
+    /// LSB): below `2^55`, no saturation.
+    fn q30(c: i64, s: i64, x: i64, y: i64) -> i64 {
+        c.saturating_mul(x)
+            .saturating_add(s.saturating_mul(y))
+            .saturating_add(1 << 15)
+            >> 16
+    }
+}
+
+/// The blurred white share at `(i, j)` and its derivatives per Jacobian
+/// unit of `[x, y, theta, sx, sy]` and `w`, all Q.30; `None` for the
+/// derivatives where the pixel is clear of every blurred edge (`|z| >= 6`
+/// everywhere: share 0 or 1 exactly). The terms of a line or a disk whose
+/// `|z| >= 6` are skipped (their share is exact, their derivative zero).
+fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64)>) {
+    let dx = (i64::from(i) << 16).saturating_sub(g.x);
+    let dy = (i64::from(j) << 16).saturating_sub(g.y);
+    let a = Geom::q30(g.cos, g.sin, dx, dy);
+    let b = Geom::q30(g.cos, g.sin, dy, dx.saturating_neg());
+    let (za, zb) = (m30(a, g.inv_w), m30(b, g.inv_w));
+    let (u, v) = (m30(a, g.inv_sx), m30(b, g.inv_sy));
+    let rho2 = m30(u, u).saturating_add(m30(v, v));
+    let lines_flat = za.abs() >= Z_MAX && zb.abs() >= Z_MAX;
+    let flat = |k: usize| {
+        let (lo, hi) = g.sat.get(k).copied().unwrap_or((0, 0));
+        if rho2 <= lo {
+            Some(ONE_Q30)
+        } else if rho2 >= hi {
+            Some(0)
+        } else {
+            None
+        }
+    };
+    let (pu, fu) = normal(za);
+    let (pv, fv) = normal(zb);
+    let s = ONE_Q30
+        .saturating_sub(pu)
+        .saturating_sub(pv)
+        .saturating_add(m30(pu, pv).saturating_mul(2));
+    let (flat7, flat10) = (flat(0), flat(1));
+    if let (true, Some(a7), Some(a10)) = (lines_flat, flat7, flat10) {
+        return (m30(a7, s).saturating_add(ONE_Q30).saturating_sub(a10), None);
+    }
+    let lines_flat = lines_flat || !grad;
+    // The lines: d(a, b)/d(x, y, theta), and ds per px / rad and per px of w.
+    let da = [g.cos.saturating_neg(), g.sin.saturating_neg(), b];
+    let db = [g.sin, g.cos.saturating_neg(), a.saturating_neg()];
+    let mut ds = [0i64; 5];
+    let mut ds_w = 0;
+    if !lines_flat {
+        let su = pv.saturating_mul(2).saturating_sub(ONE_Q30);
+        let sv = pu.saturating_mul(2).saturating_sub(ONE_Q30);
+        let (gu, gv) = (m30(su, m30(fu, g.inv_w)), m30(sv, m30(fv, g.inv_w)));
+        for (d, (x, y)) in ds.iter_mut().zip(da.iter().zip(&db)) {
+            *d = m30(gu, *x).saturating_add(m30(gv, *y));
+        }
+        ds_w = m30(gu, za).saturating_add(m30(gv, zb)).saturating_neg();
+    }
+    // The disks: shares, and derivatives only where a disk's edge is near.
+    let (mut a7, mut a10) = (flat7.unwrap_or(0), flat10.unwrap_or(0));
+    let (mut d7, mut d10) = ([0i64; 5], [0i64; 5]);
+    let (mut d7w, mut d10w) = (0i64, 0i64);
+    if flat7.is_none() || flat10.is_none() {
+        let inv_rho = inv_sqrt30(rho2.max(RHO2_MIN));
+        let rho = m30(rho2, inv_rho);
+        let (uh, vh) = (m30(u, inv_rho), m30(v, inv_rho));
+        let c = m30(uh, uh);
+        let cww = m30(c, g.ww);
+        let k2 = g.inv_sy2.saturating_add(cww).max(1);
+        let inv_k = inv_sqrt30(k2);
+        let inv_wk = m30(inv_k, g.inv_w);
+        let h0 = g.inv_sx2.saturating_sub(cww);
+        let zf = |r: i64, inv_r: i64| {
+            let hh = m30(h0, inv_r);
+            let num = r.saturating_sub(rho).saturating_sub(m30(g.half_w2, hh));
+            (hh, m30(num, inv_wk))
+        };
+        let near = [
+            flat7.is_none().then_some((R_SECTOR_Q30, INV_R_SECTOR_Q30)),
+            flat10.is_none().then_some((R_RING_Q30, ONE_Q30)),
+        ]
+        .map(|rr| {
+            rr.map(|(r, inv_r)| {
+                let (hh, z) = zf(r, inv_r);
+                let (p, f) = normal(z);
+                (inv_r, hh, z, p, f)
+            })
+        });
+        {
+            let [n7, n10] = near;
+            if let Some((_, _, _, p, _)) = n7 {
+                a7 = p;
+            }
+            if let Some((_, _, _, p, _)) = n10 {
+                a10 = p;
+            }
+            let any = [n7, n10]
+                .iter()
+                .any(|n| n.is_some_and(|(_, _, _, _, f)| f != 0));
+            if any && grad {
+                let cu = m30(m30(uh, m30(vh, vh)), inv_rho).saturating_mul(2);
+                let cv = m30(m30(c, vh), inv_rho).saturating_mul(-2);
+                let inv_k2 = m30(inv_k, inv_k);
+                let inv_sx3 = m30(g.inv_sx2, g.inv_sx);
+                let inv_sy3 = m30(g.inv_sy2, g.inv_sy);
+                let one_c = ONE_Q30.saturating_sub(c);
+                let k2_sx = m30(c, inv_sx3).saturating_mul(-2);
+                let k2_sy = m30(one_c, inv_sy3).saturating_mul(-2);
+                let h0_sx = m30(one_c, inv_sx3).saturating_mul(-2);
+                let h0_sy = m30(c, inv_sy3).saturating_mul(-2);
+                // d(u, v)/d(x, y, theta, sx, sy).
+                let du = [
+                    m30(da[0], g.inv_sx),
+                    m30(da[1], g.inv_sx),
+                    m30(da[2], g.inv_sx),
+                    m30(u, g.inv_sx).saturating_neg(),
+                    0,
+                ];
+                let dv = [
+                    m30(db[0], g.inv_sy),
+                    m30(db[1], g.inv_sy),
+                    m30(db[2], g.inv_sy),
+                    0,
+                    m30(v, g.inv_sy).saturating_neg(),
+                ];
+                // Per unit of z: k's and h's variations shared by the disks.
+                let kk_u = m30(m30(g.ww, cu), inv_k2);
+                let kk_v = m30(m30(g.ww, cv), inv_k2);
+                let kk_sx = m30(k2_sx, inv_k2);
+                let kk_sy = m30(k2_sy, inv_k2);
+                let grad = |(inv_r, hh, z, _, f): (i64, i64, i64, i64, i64)| -> ([i64; 5], i64) {
+                    if f == 0 {
+                        return ([0; 5], 0);
+                    }
+                    let wr = m30(g.ww, inv_r);
+                    let half_z = z / 2;
+                    let z_u = m30(
+                        uh.saturating_neg()
+                            .saturating_add(m30(g.half_w2, m30(wr, cu))),
+                        inv_wk,
+                    )
+                    .saturating_sub(m30(half_z, kk_u));
+                    let z_v = m30(
+                        vh.saturating_neg()
+                            .saturating_add(m30(g.half_w2, m30(wr, cv))),
+                        inv_wk,
+                    )
+                    .saturating_sub(m30(half_z, kk_v));
+                    let z_sx = m30(m30(g.half_w2, m30(h0_sx, inv_r)).saturating_neg(), inv_wk)
+                        .saturating_sub(m30(half_z, kk_sx));
+                    let z_sy = m30(m30(g.half_w2, m30(h0_sy, inv_r)).saturating_neg(), inv_wk)
+                        .saturating_sub(m30(half_z, kk_sy));
+                    let z_w = m30(hh, inv_k)
+                        .saturating_add(m30(z, g.inv_w))
+                        .saturating_neg();
+                    let mut dz = [0i64; 5];
+                    for (d, (x, y)) in dz.iter_mut().zip(du.iter().zip(&dv)) {
+                        *d = m30(z_u, *x).saturating_add(m30(z_v, *y));
+                    }
+                    if let Some(d) = dz.get_mut(3) {
+                        *d = d.saturating_add(z_sx);
+                    }
+                    if let Some(d) = dz.get_mut(4) {
+                        *d = d.saturating_add(z_sy);
+                    }
+                    (dz.map(|d| m30(f, d)), m30(f, z_w))
+                };
+                if let Some(n) = n7 {
+                    (d7, d7w) = grad(n);
+                }
+                if let Some(n) = n10 {
+                    (d10, d10w) = grad(n);
+                }
+            }
+        }
+    }
+    let m = m30(a7, s).saturating_add(ONE_Q30).saturating_sub(a10);
+    if !grad {
+        return (m, None);
+    }
+    let mut dm = [0i64; 5];
+    for (k, d) in dm.iter_mut().enumerate() {
+        let at = |x: &[i64; 5]| x.get(k).copied().unwrap_or(0);
+        *d = m30(at(&d7), s)
+            .saturating_add(m30(a7, at(&ds)))
+            .saturating_sub(at(&d10));
+    }
+    let dm_w = m30(d7w, s)
+        .saturating_add(m30(a7, ds_w))
+        .saturating_sub(d10w);
+    // Per Jacobian unit: 2^-9 px (>> 9), or pi 2^-15 rad for theta.
+    let px = |x: i64| x >> 9;
+    let ang = |x: i64| mul_shr(x, ANGLE_UNIT_Q45, 45);
+    let mut out = [0i64; 5];
+    for (k, (o, d)) in out.iter_mut().zip(&dm).enumerate() {
+        *o = if k == idx::THETA { ang(*d) } else { px(*d) };
+    }
+    (m, Some((out, px(dm_w))))
+}
+
+/// The fixed pixel set: the accepted fit's frame.
+struct Set {
+    x: i64,
+    y: i64,
+    cos: i64,
+    sin: i64,
+    inv_sx: i64,
+    inv_sy: i64,
+    /// Squared local radius (Q.30) below which a pixel is a fit pixel.
+    lim2: i64,
+    origin: (i32, i32),
+    half: i32,
+}
+
+impl Set {
+    fn holds(&self, i: i32, j: i32) -> bool {
+        let dx = (i64::from(i) << 16).saturating_sub(self.x);
+        let dy = (i64::from(j) << 16).saturating_sub(self.y);
+        let u = m30(Geom::q30(self.cos, self.sin, dx, dy), self.inv_sx);
+        let v = m30(
+            Geom::q30(self.cos, self.sin, dy, dx.saturating_neg()),
+            self.inv_sy,
+        );
+        m30(u, u).saturating_add(m30(v, v)) < self.lim2
+    }
+}
+
+/// One pass's sums.
+struct Sums {
+    a: [[i64; K]; K],
+    g: [i64; K],
+    /// Sum of squared residuals, raw [`crate::format::SumSq`].
+    ss: i64,
+    /// The exact model's, where asked for.
+    ss_exact: i64,
+    n: u32,
+}
+
+/// The pass at `v` over `set`; with `exact` (the accepted fit's frame and
+/// curve) also the exact model's sum of squares.
+fn pass<W: Window>(
+    win: &W,
+    v: &[i64; K],
+    curve: &Curve,
+    set: &Set,
+    exact: Option<(&MarkerFrame, &Curve)>,
+    grad: bool,
+) -> Sums {
+    let mut s = Sums {
+        a: [[0; K]; K],
+        g: [0; K],
+        ss: 0,
+        ss_exact: 0,
+        n: 0,
+    };
+    let geom = Geom::new(v);
+    let sq = |r: i64| r.saturating_mul(r).saturating_add(1 << 21) >> 22;
+    for dj in set.half.saturating_neg()..=set.half {
+        let j = set.origin.1.saturating_add(dj);
+        let row = RowReader::new(win, j);
+        for di in set.half.saturating_neg()..=set.half {
+            let i = set.origin.0.saturating_add(di);
+            if !set.holds(i, j) {
+                continue;
+            }
+            let Some(o) = row.get(i) else {
+                continue;
+            };
+            let o = i64::from(o) << 22;
+            s.n = s.n.saturating_add(1);
+            if let Some((f, c)) = exact {
+                let r = c.apply_raw(f.white_raw(i, j)).saturating_sub(o);
+                s.ss_exact = s.ss_exact.saturating_add(sq(r));
+            }
+            let (m, dmw) = white(&geom, i, j, grad);
+            let m = m.clamp(0, ONE_Q30);
+            let (value, cg) = curve.value_and_gradient(m);
+            let r = value.saturating_sub(o);
+            s.ss = s.ss.saturating_add(sq(r));
+            if !grad {
+                continue;
+            }
+            let mut e = [0i64; K];
+            for (x, y) in e.iter_mut().skip(idx::XB).zip(&cg) {
+                *x = *y;
+            }
+            let slope = curve.slope_at(m);
+            if let (Some((dm, dm_w)), true) = (dmw, slope != 0) {
+                let lv = |x: i64| mul_shr(slope, x, 30);
+                for (x, d) in e.iter_mut().zip(&dm) {
+                    *x = lv(*d);
+                }
+                if let Some(x) = e.get_mut(W_IDX) {
+                    *x = lv(dm_w);
+                }
+            }
+            accumulate(&mut s, &e, r);
+        }
+    }
+    for p in 0..K {
+        for q in 0..p {
+            let x = s.a.get(q).and_then(|r| r.get(p)).copied().unwrap_or(0);
+            if let Some(y) = s.a.get_mut(p).and_then(|r| r.get_mut(q)) {
+                *y = x;
+            }
+        }
+    }
+    s
+}
+
+/// Add a pixel's Jacobian row `e` and residual `r` to the upper triangle
+/// of the normal equations and the gradient; every entry below `2^31`
+/// (the common case) takes [`prod_acc_small`], the same bits as
+/// [`prod_acc`].
+///
+/// # Work bound
+/// At most 65 products.
+#[inline(always)]
+fn accumulate(s: &mut Sums, e: &[i64; K], r: i64) {
+    let small = |x: i64| x.unsigned_abs() < 1 << 31;
+    if small(r) && e.iter().all(|x| small(*x)) {
+        accumulate_with(s, e, r, prod_acc_small);
+    } else {
+        accumulate_with(s, e, r, prod_acc);
+    }
+}
+
+#[inline(always)]
+fn accumulate_with(s: &mut Sums, e: &[i64; K], r: i64, prod: impl Fn(i64, i64) -> i64) {
+    for (p, (jp, (gp, ap))) in e.iter().zip(s.g.iter_mut().zip(s.a.iter_mut())).enumerate() {
+        if *jp == 0 {
+            continue;
+        }
+        *gp = gp.saturating_add(prod(*jp, r));
+        for (x, jq) in ap.iter_mut().zip(e).skip(p) {
+            *x = x.saturating_add(prod(*jp, *jq));
+        }
+    }
+}
+
+/// Saturating `i128` statistic with 8 fraction bits of `num / den`.
+fn stat8(num: i128, den: i128) -> u32 {
+    if den <= 0 {
+        return if num > 0 { u32::MAX } else { 0 };
+    }
+    let q = num.saturating_mul(256).checked_div(den).unwrap_or(0);
+    u32::try_from(q.max(0)).unwrap_or(u32::MAX)
+}
+
+/// Project a trial onto the box: centre within 1.5 px and semi-axes within
+/// 30 % of the accepted fit's, the refinement's contrast box, `w` in
+/// `[sqrt(1/12), w_max]`.
+fn project(t: &mut [i64; K], start: &[i64; K], w_max: i64) {
+    let g = |k: usize| start.get(k).copied().unwrap_or(0);
+    let lim = 3i64 << 15;
+    let bounds: [(i64, i64); K] = [
+        (g(idx::X).saturating_sub(lim), g(idx::X).saturating_add(lim)),
+        (g(idx::Y).saturating_sub(lim), g(idx::Y).saturating_add(lim)),
+        (i64::MIN, i64::MAX),
+        (
+            g(idx::SX).saturating_mul(7) / 10,
+            g(idx::SX).saturating_mul(13) / 10,
+        ),
+        (
+            g(idx::SY).saturating_mul(7) / 10,
+            g(idx::SY).saturating_mul(13) / 10,
+        ),
+        (0, XB_MAX),
+        (0, Y_MAX),
+        (XW_MIN, ONE_Q30),
+        (0, Y_MAX),
+        (i64::from(W_MIN_BITS), w_max.max(i64::from(W_MIN_BITS))),
+    ];
+    for (x, (lo, hi)) in t.iter_mut().zip(bounds) {
+        *x = (*x).clamp(lo, hi);
+    }
+    if let Some(th) = t.get_mut(idx::THETA) {
+        *th &= 0xffff_ffff;
+    }
+}
+
+/// Refit `fit` (an accepted one) with the blurred model on `win` and
+/// replace it where the test of the module docs says so; the outcome says
+/// what happened. `fit` comes back unchanged (its work aside) when the stage
+/// is off, its curve or pose is invalid, it has too few pixels, or the
+/// exact model explains them as well.
+///
+/// # Work bound
+/// [`blur_work`] (the passes run whatever the pixels), two scaled LDL^T
+/// solves per trial and one covariance.
+pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutcome) {
+    let mut out = *fit;
+    let none = BlurOutcome::default();
+    if cfg.iters == 0 {
+        return (out, none);
+    }
+    let bw = blur_work(cfg);
+    out.work.model_evals = out.work.model_evals.saturating_add(bw.model_evals);
+    out.work.pixel_visits = out.work.pixel_visits.saturating_add(bw.pixel_visits);
+    let (Ok(curve0), Ok(frame0)) = (
+        Curve::new(&fit.params.contrast),
+        MarkerFrame::new(&fit.params.pose),
+    ) else {
+        return (out, none);
+    };
+    let p = &fit.params.pose;
+    let (s, c): (Trig, Trig) = sin_cos_fine(p.theta);
+    let (inv_sx, inv_sy) = (
+        inv30(len30(i64::from(p.sx.to_bits()))),
+        inv30(len30(i64::from(p.sy.to_bits()))),
+    );
+    let lim = R_MASK_Q30.saturating_sub(m30(HALF_DIAG_Q30, inv_sx.max(inv_sy)));
+    let round = |c: Coord| c.saturating_add(Coord::lit("0.5")).floor().to_num::<i32>();
+    let set = Set {
+        x: i64::from(p.x.to_bits()),
+        y: i64::from(p.y.to_bits()),
+        cos: i64::from(c.to_bits()),
+        sin: i64::from(s.to_bits()),
+        inv_sx,
+        inv_sy,
+        lim2: m30(lim.max(0), lim.max(0)),
+        origin: (round(p.x), round(p.y)),
+        // The mask's square, within the configured box (the work bound).
+        half: p
+            .sx
+            .max(p.sy)
+            .saturating_mul(Length::lit("1.3"))
+            .ceil()
+            .to_num::<i32>()
+            .saturating_add(1)
+            .clamp(0, i32::from(cfg.half)),
+    };
+    let start9 = to_vec(&fit.params);
+    let mut start = [0i64; K];
+    for (x, y) in start.iter_mut().zip(&start9) {
+        *x = *y;
+    }
+    if let Some(w) = start.get_mut(W_IDX) {
+        *w = i64::from(cfg.w_start.to_bits());
+    }
+    let w_max = i64::from(cfg.w_max.to_bits());
+    let start0 = start;
+    project(&mut start, &start0, w_max);
+    let mut v = start;
+    // The gate: the blurred model at its start against the exact one.
+    let gate = pass(win, &v, &curve0, &set, Some((&frame0, &curve0)), false);
+    let ss_exact = gate.ss_exact;
+    if gate.ss >= ss_exact {
+        let w = Length::from_bits(i32::try_from(v.get(W_IDX).copied().unwrap_or(0)).unwrap_or(0));
+        return (
+            out,
+            BlurOutcome {
+                accepted: false,
+                w,
+                lr: 0,
+            },
+        );
+    }
+    let mut cur = pass(win, &v, &curve0, &set, None, true);
+    let mut lambda = LAMBDA_START;
+    for _ in 0..cfg.iters {
+        let sc = scale_system(&cur.a, &cur.g);
+        let step = system_step(&sc, lambda, &UNIT, &CAP);
+        let mut trial = v;
+        if let Some(st) = step {
+            for (t, d) in trial.iter_mut().zip(st) {
+                *t = t.saturating_add(d);
+            }
+            project(&mut trial, &start, w_max);
+        }
+        let mut t9 = [0i64; idx::N];
+        for (x, y) in t9.iter_mut().zip(&trial) {
+            *x = *y;
+        }
+        // A trial curve the box keeps valid (xw - xb >= 0.1); a failed one
+        // costs the pass all the same.
+        let curve = Curve::new(&params_of(&t9).contrast).unwrap_or(curve0);
+        let t = pass(win, &trial, &curve, &set, None, true);
+        if step.is_some() && t.ss < cur.ss {
+            v = trial;
+            cur = t;
+            lambda = (lambda.saturating_mul(5) >> 4).max(LAMBDA_MIN);
+        } else {
+            lambda = lambda.saturating_mul(10).min(LAMBDA_MAX);
+        }
+    }
+    let w = Length::from_bits(i32::try_from(v.get(W_IDX).copied().unwrap_or(0)).unwrap_or(0));
+    if cur.n <= MIN_PIXELS {
+        return (out, none);
+    }
+    let s2 = cur
+        .ss
+        .checked_div(i64::from(cur.n.saturating_sub(K_U32)))
+        .unwrap_or(0);
+    let lr = stat8(i128::from(ss_exact.saturating_sub(cur.ss)), i128::from(s2));
+    let thr = u32::try_from(i64::from(cfg.chi2_lr.to_bits()) >> 8).unwrap_or(u32::MAX);
+    let outcome = BlurOutcome {
+        accepted: lr > thr,
+        w,
+        lr,
+    };
+    if !outcome.accepted {
+        return (out, outcome);
+    }
+    let mut v9 = [0i64; idx::N];
+    for (x, y) in v9.iter_mut().zip(&v) {
+        *x = *y;
+    }
+    out.params = params_of(&v9);
+    if let Some(cov) = system_covariance(&scale_system(&cur.a, &cur.g), s2, idx::N_POSE) {
+        let vl = |p: usize, q: usize| {
+            i128::from(cov.get(p).and_then(|r| r.get(q)).copied().unwrap_or(0))
+        };
+        let root = |var: i128| isqrt_u128(var.max(0) as u128) as i128;
+        let px = |var: i128| Length::from_bits(bits32(sat64(shr_round(root(var), 9))));
+        let var_d = vl(3, 3)
+            .saturating_add(vl(4, 4))
+            .saturating_add(vl(3, 4).saturating_mul(2));
+        out.std = Some(crate::refine::PoseStd {
+            x: px(vl(0, 0)),
+            y: px(vl(1, 1)),
+            theta_deg: Degrees::from_bits(bits32(sat64(shr_round(
+                root(vl(2, 2)).saturating_mul(180),
+                15,
+            )))),
+            d: px(var_d),
+        });
+    }
+    (out, outcome)
+}
+
+fn bits32(v: i64) -> i32 {
+    v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn inverse_square_root_is_accurate_over_its_range() {
+        let mut x = 1i64 << 10;
+        while x < 1i64 << 50 {
+            for k in [0i64, 1, 3, 7] {
+                let v = x.saturating_add(x / 8 * k);
+                let got = inv_sqrt30(v) as f64 / 2f64.powi(30);
+                let want = 1.0 / (v as f64 / 2f64.powi(30)).sqrt();
+                assert!(
+                    ((got - want) / want).abs() < 2e-8 + 2f64.powi(-30) / want,
+                    "x {v}: {got} vs {want}"
+                );
+            }
+            x = x.saturating_mul(3);
+        }
+        assert_eq!(inv_sqrt30(0), i64::MAX);
+    }
+}
