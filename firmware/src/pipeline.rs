@@ -515,25 +515,33 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
             return None;
         }
         let before = fit.work.model_evals;
-        // Both stages run on every accepted fit (constant work); the blurred
-        // refit counts only where the junction moved nothing (a perspective
-        // misfit would otherwise pass for blur).
-        let (jfit, outcome) = junction(&self.ring, &fit, &self.cfg.junction);
+        // Both stages run on every accepted fit (their work is counted
+        // whole); where both would change it, the blurred fit wins only
+        // with a likelihood ratio above 8 times the junction's (the
+        // reference's rule and measurements, `host::reference::estimator`):
+        // under blur the blurred model's wins, in perspective the lines'.
+        let (jfit, junction_outcome) = junction(&self.ring, &fit, &self.cfg.junction);
         let (bfit, blur) = deblur(&self.ring, &fit, &self.cfg.blur);
         let extra = bfit.work.model_evals.wrapping_sub(before);
-        let moved = outcome.moved_centre || outcome.moved_theta;
-        let (mut out, blur) = if moved {
+        let moved = junction_outcome.moved_centre || junction_outcome.moved_theta;
+        let blur_wins =
+            blur.accepted && !(moved && blur.lr <= junction_outcome.lr.saturating_mul(8));
+        let (mut out, outcome, blur) = if blur_wins {
+            let unmoved = JunctionOutcome {
+                moved_centre: false,
+                moved_theta: false,
+                ..junction_outcome
+            };
+            (bfit, unmoved, blur)
+        } else {
             (
                 jfit,
+                junction_outcome,
                 BlurOutcome {
                     accepted: false,
                     ..blur
                 },
             )
-        } else if blur.accepted {
-            (bfit, blur)
-        } else {
-            (jfit, blur)
         };
         out.work = jfit.work;
         out.work.model_evals = out.work.model_evals.saturating_add(extra);

@@ -45,6 +45,10 @@ pub const VECTOR_HEIGHT: u16 = 96;
 /// `REGENERATE=1`).
 pub const VECTOR: &[u8] = include_bytes!("../vectors/marker96.raw");
 
+/// The same generator's frame with a Gaussian lens blur of 1.5 px (seed
+/// 97): its marker runs the blur stage's every pass and is refitted.
+pub const VECTOR_BLUR: &[u8] = include_bytes!("../vectors/marker96_blur.raw");
+
 /// The pipeline type of the self-test: 96 wide, a 136-row ring, 9 detector
 /// lines, 8 candidates, a 200-pixel grid window (about 20 KiB of state).
 pub type SelftestPipeline = Pipeline<96, 136, 9, 8, 200>;
@@ -62,6 +66,24 @@ pub type SelftestPipeline = Pipeline<96, 136, 9, 8, 200>;
 /// # Work bound
 /// One frame of 96 rows: the detector's fixed work plus at most 8 estimates.
 pub fn pipeline_digest() -> Result<(u32, u32), Error> {
+    vector_digest(VECTOR).map(|(h, n, _)| (h, n))
+}
+
+/// [`pipeline_digest`] of [`VECTOR_BLUR`], and the number of its markers
+/// the blur stage refitted.
+///
+/// # Errors
+/// As [`pipeline_digest`].
+///
+/// # Work bound
+/// As [`pipeline_digest`].
+pub fn pipeline_blur_digest() -> Result<(u32, u32, u32), Error> {
+    vector_digest(VECTOR_BLUR)
+}
+
+/// The digest, the marker count and the blur stage's refits of a 96x96
+/// vector.
+fn vector_digest(vector: &[u8]) -> Result<(u32, u32, u32), Error> {
     let cfg = PipelineConfig::new(
         VECTOR_WIDTH,
         VECTOR_HEIGHT,
@@ -71,8 +93,8 @@ pub fn pipeline_digest() -> Result<(u32, u32), Error> {
     );
     let mut p = SelftestPipeline::new(cfg)?;
     let mut h = FNV_START;
-    let mut n = 0u32;
-    for row in VECTOR.chunks_exact(usize::from(VECTOR_WIDTH)) {
+    let (mut n, mut blurred) = (0u32, 0u32);
+    for row in vector.chunks_exact(usize::from(VECTOR_WIDTH)) {
         p.push_row(row, |m| {
             let f = &m.fit;
             let q = &f.params;
@@ -99,13 +121,17 @@ pub fn pipeline_digest() -> Result<(u32, u32), Error> {
                 h = fnv(h, w);
             }
             n = n.saturating_add(1);
+            blurred = blurred.saturating_add(u32::from(m.blur.accepted));
         })?;
     }
-    Ok((h, n))
+    Ok((h, n, blurred))
 }
 
 /// [`pipeline_digest`] as computed on x86-64 (pinned by a test).
 pub const PIPELINE_DIGEST: u32 = 0x2e57_1215;
+
+/// [`pipeline_blur_digest`] as computed on x86-64 (pinned by a test).
+pub const PIPELINE_BLUR_DIGEST: u32 = 0x461d_57fb;
 
 #[cfg(test)]
 mod tests {

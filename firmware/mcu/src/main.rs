@@ -189,9 +189,31 @@ fn main() -> ! {
             0
         }
     };
+    let t3 = ticks();
+    let blur = selftest::pipeline_blur_digest();
+    let t4 = ticks();
+    hprintln!(
+        "pipeline on the blurred 96x96 vector (the blur stage's every pass): {} Cortex-M4 instructions",
+        t4.saturating_sub(t3) * cal_insns / cal_ticks
+    );
+    let blur = match blur {
+        Ok((digest, markers, refitted)) => {
+            hprintln!(
+                "pipeline: {} marker(s) in the blurred vector, {} refitted with the blur",
+                markers,
+                refitted
+            );
+            digest
+        }
+        Err(e) => {
+            hprintln!("pipeline (blurred): error {}", e.kind());
+            0
+        }
+    };
     let checks = [
         ("sin_cos", selftest::trig_digest(), selftest::TRIG_DIGEST),
         ("pipeline", pipeline, selftest::PIPELINE_DIGEST),
+        ("pipeline, blurred", blur, selftest::PIPELINE_BLUR_DIGEST),
     ];
     let mut ok = true;
     for (name, got, want) in checks {

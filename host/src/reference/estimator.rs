@@ -192,15 +192,22 @@ pub fn estimate_at(
     if !(p.sx > s_lo && p.sx < s_hi && p.sy > s_lo && p.sy < s_hi) {
         return None;
     }
-    // The junction first: where the sector lines' crossing moves the centre
-    // or the angle, the marker is seen in perspective and the blur stage,
-    // whose footprint would absorb that misfit, stays off.
-    let (params, std, moved) = junction::junction(&img, &fit.params, std, &cfg.junction);
-    let (params, std, blur_px) = if moved.moved_centre || moved.moved_theta {
-        (params, std, None)
+    // Both stages on the accepted fit; where both would change it, the
+    // blurred fit wins only with a likelihood ratio above 8 times the
+    // junction's. Under blur the junction's lines can explain their pixels
+    // a little better than the sharp model (ratio 20–80) while the blurred
+    // model explains the marker far better (30 to 365 times that, in the
+    // robustness scenes); in perspective the lines win (their ratio 130 to
+    // 4,000) and a wider footprint absorbs part of the misfit (at most 1.7
+    // times the lines' ratio, at 55 degrees of tilt). The blur stage's gate
+    // turns most sharp markers away before its fit.
+    let (jparams, jstd, jo) = junction::junction(&img, &fit.params, std, &cfg.junction);
+    let (bparams, bstd, b) = blur::deblur(&img, &fit.params, std, &cfg.blur);
+    let moved = jo.moved_centre || jo.moved_theta;
+    let (params, std, blur_px) = if b.accepted && !(moved && b.lr <= 8.0 * jo.lr) {
+        (bparams, bstd, Some(b.sigma_lens))
     } else {
-        let (p, s, b) = blur::deblur(&img, &params, std, &cfg.blur);
-        (p, s, b.accepted.then_some(b.sigma_lens))
+        (jparams, jstd, None)
     };
     Some(Estimate {
         params,
