@@ -18,7 +18,8 @@
 //! plus a grid search ([`candidate_work`]'s `grid_evals`) for every
 //! candidate the detector confirms (at most `CAP`: its list's capacity),
 //! plus, for at most `max_estimates` of them, the scale ladder and the
-//! refinement ([`candidate_work`]'s model evaluations over their boxes).
+//! refinement, and for each accepted fit the junction and blur stages
+//! ([`candidate_work`]'s model evaluations over their boxes).
 //!
 //! The grid is the screen, as in the reference's first early exit: a
 //! candidate whose grid window leaves the frame, holds no contrast, or fits
@@ -67,11 +68,13 @@
 //! `u16` lines a slot, and one scratch line; it reads its raw rows from the ring,
 //! so nothing the ring holds is stored twice) and candidate list, the
 //! grid window and the list of accepted centres. For 640x480 frames and
-//! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 130,984 bytes
+//! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 131,000 bytes
 //! (ring 103,688; detector 21,568, of which line buffers 20,480,
 //! candidates 768 and the noise histogram of the adaptive threshold 132;
-//! grid window 4,760; accepted centres, counters and configuration 944),
-//! at most 128 KiB (tested: 112 bytes to spare); it was 143,584 with the
+//! grid window 4,760; accepted centres, counters and configuration 960),
+//! at most 128 KiB (tested: 72 bytes to spare; the stages' normal
+//! equations live on the stack, the blur stage's two 10 x 10 systems
+//! about 1.8 KiB); it was 143,584 with the
 //! detector's own raw rows, box-sum rows and a second scratch line.
 
 use crate::blur::{blur_work, deblur, BlurConfig, BlurOutcome};
@@ -240,7 +243,7 @@ pub struct Marker {
     /// The candidate it grew from.
     pub candidate: Candidate,
     /// The fit: pose, contrast, `l2`, `r2`, `std`, work (the junction
-    /// stage's moves applied).
+    /// stage's moves or the blur stage's refit applied).
     pub fit: Fit,
     /// What the junction stage did: its tests' statistics and what moved.
     pub junction: JunctionOutcome,
@@ -274,7 +277,7 @@ pub struct FrameStats {
     /// Grid evaluations done.
     pub grid_evals: u32,
     /// Model evaluations done by the scale ladder and the refinement, and
-    /// the junction stage's passes.
+    /// the junction and blur stages' passes (counted whole).
     pub model_evals: u32,
     /// Reported markers whose centre the junction stage moved to the sector
     /// lines' crossing.

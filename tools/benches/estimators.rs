@@ -21,7 +21,10 @@
 //!   (diameters 24..48, at most 64 estimates);
 //! - `frame 640x480, 8 markers, noise sigma 0.2`: the firmware pipeline on
 //!   the same scene under heavy noise, with its default (noise-following)
-//!   detector threshold and with the fixed 0.6.
+//!   detector threshold and with the fixed 0.6;
+//! - `frame 640x480, 8 markers, blur 1.5 px`: the same scene through a
+//!   Gaussian lens blur, both engines (every marker takes the blur stage's
+//!   full ten-parameter fit), and the firmware with the stage off.
 //!
 //! The groups of slow entries (tens to hundreds of ms per iteration) sample
 //! flat (the same iteration count per sample), so `--measurement-time 3`
@@ -244,11 +247,46 @@ fn bench_noisy_frame(c: &mut Criterion) {
     g.finish();
 }
 
+/// The frame through a lens blur of 1.5 px: the blur stage's worst case
+/// (every marker refitted with the blur), and the firmware without it.
+fn bench_blurred_frame(c: &mut Criterion) {
+    let scene = render(&SceneConfig {
+        markers: 8,
+        clutter: 10,
+        lookalikes: 4,
+        blur: 1.5,
+        seed: 11,
+        ..SceneConfig::default()
+    });
+    let cfg = EstimatorConfig::for_diameters(24.0, 48.0);
+    let off = |c: &mut PipelineConfig| c.blur.iters = 0;
+    let (est, st) = estimate_frame_fixed(&scene.image, 24.0, 48.0, 64).expect("640x480");
+    eprintln!(
+        "blurred frame: {} true markers; firmware reported {}, {} refitted with the blur",
+        scene.truth.len(),
+        est.len(),
+        st.blur_fits
+    );
+    let mut g = c.benchmark_group("frame 640x480, 8 markers, blur 1.5 px");
+    g.sample_size(10).sampling_mode(SamplingMode::Flat);
+    g.bench_function(FLOAT, |b| {
+        b.iter(|| estimate_frame(black_box(&scene.image), &cfg))
+    });
+    g.bench_function(FIXED, |b| {
+        b.iter(|| estimate_frame_fixed(black_box(&scene.image), 24.0, 48.0, 64))
+    });
+    g.bench_function("fixed firmware, blur stage off", |b| {
+        b.iter(|| estimate_frame_fixed_with(black_box(&scene.image), 24.0, 48.0, 64, off))
+    });
+    g.finish();
+}
+
 criterion_group!(
     benches,
     bench_detect,
     bench_marker,
     bench_frame,
-    bench_noisy_frame
+    bench_noisy_frame,
+    bench_blurred_frame
 );
 criterion_main!(benches);
