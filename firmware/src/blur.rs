@@ -125,8 +125,11 @@ const HALF_DIAG_Q30: i64 = 759_250_125;
 /// The smallest squared local radius the derivatives divide by, Q.30
 /// (`2^-20`: a radius of `2^-10`).
 const RHO2_MIN: i64 = 1 << 10;
-/// 17 and 3 in Q.30: the inverse square root's guess and Newton step.
-const GUESS_A: i64 = 17 << 30;
+/// The inverse square root's guess: `1 - 0.29289 (m - 1)` on `[1, 2)`,
+/// `0.70711 - 0.10355 (m - 2)` on `[2, 4)` (Q.30), and its Newton step's 3.
+const CHORD_LO: i64 = 314_491_699;
+const SQRT_HALF_Q30: i64 = 759_250_125;
+const CHORD_HI: i64 = 111_189_606;
 const THREE_Q30: i64 = 3 << 30;
 /// Box constraints on the contrast (the refinement's), raw.
 const XB_MAX: i64 = 483_183_821;
@@ -224,8 +227,13 @@ impl BlurOutcome {
 
 /// `a b` of Q.30 values rounded half up to Q.30, saturating ([`mul_shr`]:
 /// `i64` where the product fits).
+#[inline(always)]
 fn m30(a: i64, b: i64) -> i64 {
-    mul_shr(a, b, 30)
+    // The i64 branch of `mul_shr`, inlined: the same bits.
+    match a.checked_mul(b).and_then(|p| p.checked_add(1 << 29)) {
+        Some(p) => p >> 30,
+        None => mul_shr(a, b, 30),
+    }
 }
 
 /// `2^60 / d` rounded toward zero for `d > 0` (a Q.30 inverse of a Q.30
@@ -238,13 +246,12 @@ fn inv30(d: i64) -> i64 {
 }
 
 /// `1 / sqrt(x)` for a Q.30 `x > 0`, Q.30 (`i64::MAX` at `x <= 0`): `x`
-/// normalised by an even shift `2e` into `m` in `[1, 4)`, the linear guess
-/// `y = (17 - 4 m) / 12` (within 10 % of `1 / sqrt(m)`), four Newton steps
-/// `y (3 - m y^2) / 2` (relative error below `1e-8`, the rounding's), then
-/// `y 2^-e`.
+/// normalised by an even shift `2e` into `m` in `[1, 4)`, a chord of `1 /
+/// sqrt(m)` as the guess (within 4.6 %), three Newton steps `y (3 - m y^2) /
+/// 2` (relative error below `1e-8`, the rounding's), then `y 2^-e`.
 ///
 /// # Work bound
-/// Constant: a leading-zero count and 12 multiplications.
+/// Constant: a leading-zero count and 10 multiplications.
 fn inv_sqrt30(x: i64) -> i64 {
     if x <= 0 {
         return i64::MAX;
@@ -253,15 +260,20 @@ fn inv_sqrt30(x: i64) -> i64 {
     let len = 64i64.saturating_sub(i64::from(x.leading_zeros()));
     let mut sh = len.saturating_sub(31);
     if sh & 1 != 0 {
-        sh = sh.saturating_add(1);
+        sh = sh.saturating_sub(1);
     }
     let m = if sh >= 0 {
         x >> sh.clamp(0, 62)
     } else {
         x << sh.saturating_neg().clamp(0, 62)
     };
-    let mut y = GUESS_A.saturating_sub(m.saturating_mul(4)) / 12;
-    for _ in 0..4 {
+    // The chords of 1 / sqrt(m) over [1, 2) and [2, 4) (within 4.6 %).
+    let mut y = if m < 2 << 30 {
+        ONE_Q30.saturating_sub(m30(CHORD_LO, m.saturating_sub(ONE_Q30)))
+    } else {
+        SQRT_HALF_Q30.saturating_sub(m30(CHORD_HI, m.saturating_sub(2 << 30)))
+    };
+    for _ in 0..3 {
         let t = THREE_Q30.saturating_sub(m30(m, m30(y, y)));
         y = m30(y, t) / 2;
     }
@@ -283,6 +295,8 @@ struct Geom {
     inv_sy: i64,
     inv_sx2: i64,
     inv_sy2: i64,
+    inv_sx3: i64,
+    inv_sy3: i64,
     /// `1/sx^2 - 1/sy^2`.
     ww: i64,
     inv_w: i64,
@@ -326,6 +340,8 @@ impl Geom {
             inv_sy,
             inv_sx2,
             inv_sy2,
+            inv_sx3: m30(inv_sx2, inv_sx),
+            inv_sy3: m30(inv_sy2, inv_sy),
             ww: inv_sx2.saturating_sub(inv_sy2),
             inv_w,
             half_w2,
@@ -347,8 +363,12 @@ impl Geom {
 /// The blurred white share at `(i, j)` and its derivatives per Jacobian
 /// unit of `[x, y, theta, sx, sy]` and `w`, all Q.30; `None` for the
 /// derivatives where the pixel is clear of every blurred edge (`|z| >= 6`
-/// everywhere: share 0 or 1 exactly). The terms of a line or a disk whose
-/// `|z| >= 6` are skipped (their share is exact, their derivative zero).
+/// everywhere: share 0 or 1 exactly) or `grad` is off. The terms of a line
+/// or a disk whose `|z| >= 6` are skipped (their share is exact, their
+/// derivative zero). Derivatives are taken in the rotated offsets `(a, b)`
+/// and the explicit `sx`, `sy`, `w`, then mapped to the pose: `d/dx = -cos
+/// d/da + sin d/db`, `d/dy = -sin d/da - cos d/db`, `d/dtheta = b d/da - a
+/// d/db`.
 fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64)>) {
     let dx = (i64::from(i) << 16).saturating_sub(g.x);
     let dy = (i64::from(j) << 16).saturating_sub(g.y);
@@ -378,25 +398,18 @@ fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64)>)
     if let (true, Some(a7), Some(a10)) = (lines_flat, flat7, flat10) {
         return (m30(a7, s).saturating_add(ONE_Q30).saturating_sub(a10), None);
     }
-    let lines_flat = lines_flat || !grad;
-    // The lines: d(a, b)/d(x, y, theta), and ds per px / rad and per px of w.
-    let da = [g.cos.saturating_neg(), g.sin.saturating_neg(), b];
-    let db = [g.sin, g.cos.saturating_neg(), a.saturating_neg()];
-    let mut ds = [0i64; 5];
-    let mut ds_w = 0;
-    if !lines_flat {
+    // The lines: ds/da, ds/db per px, ds/dw.
+    let (mut s_a, mut s_b, mut s_w) = (0i64, 0i64, 0i64);
+    if grad && !lines_flat {
         let su = pv.saturating_mul(2).saturating_sub(ONE_Q30);
         let sv = pu.saturating_mul(2).saturating_sub(ONE_Q30);
-        let (gu, gv) = (m30(su, m30(fu, g.inv_w)), m30(sv, m30(fv, g.inv_w)));
-        for (d, (x, y)) in ds.iter_mut().zip(da.iter().zip(&db)) {
-            *d = m30(gu, *x).saturating_add(m30(gv, *y));
-        }
-        ds_w = m30(gu, za).saturating_add(m30(gv, zb)).saturating_neg();
+        s_a = m30(su, m30(fu, g.inv_w));
+        s_b = m30(sv, m30(fv, g.inv_w));
+        s_w = m30(s_a, za).saturating_add(m30(s_b, zb)).saturating_neg();
     }
-    // The disks: shares, and derivatives only where a disk's edge is near.
+    // The disks: shares, and [d/da, d/db, d/dsx, d/dsy, d/dw] of each.
     let (mut a7, mut a10) = (flat7.unwrap_or(0), flat10.unwrap_or(0));
     let (mut d7, mut d10) = ([0i64; 5], [0i64; 5]);
-    let (mut d7w, mut d10w) = (0i64, 0i64);
     if flat7.is_none() || flat10.is_none() {
         let inv_rho = inv_sqrt30(rho2.max(RHO2_MIN));
         let rho = m30(rho2, inv_rho);
@@ -407,107 +420,79 @@ fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64)>)
         let inv_k = inv_sqrt30(k2);
         let inv_wk = m30(inv_k, g.inv_w);
         let h0 = g.inv_sx2.saturating_sub(cww);
-        let zf = |r: i64, inv_r: i64| {
+        let disk = |r: i64, inv_r: i64| {
             let hh = m30(h0, inv_r);
             let num = r.saturating_sub(rho).saturating_sub(m30(g.half_w2, hh));
-            (hh, m30(num, inv_wk))
+            let z = m30(num, inv_wk);
+            let (p, f) = normal(z);
+            (inv_r, hh, z, p, f)
         };
-        let near = [
-            flat7.is_none().then_some((R_SECTOR_Q30, INV_R_SECTOR_Q30)),
-            flat10.is_none().then_some((R_RING_Q30, ONE_Q30)),
-        ]
-        .map(|rr| {
-            rr.map(|(r, inv_r)| {
-                let (hh, z) = zf(r, inv_r);
-                let (p, f) = normal(z);
-                (inv_r, hh, z, p, f)
-            })
-        });
-        {
-            let [n7, n10] = near;
-            if let Some((_, _, _, p, _)) = n7 {
-                a7 = p;
-            }
-            if let Some((_, _, _, p, _)) = n10 {
-                a10 = p;
-            }
-            let any = [n7, n10]
-                .iter()
-                .any(|n| n.is_some_and(|(_, _, _, _, f)| f != 0));
-            if any && grad {
-                let cu = m30(m30(uh, m30(vh, vh)), inv_rho).saturating_mul(2);
-                let cv = m30(m30(c, vh), inv_rho).saturating_mul(-2);
-                let inv_k2 = m30(inv_k, inv_k);
-                let inv_sx3 = m30(g.inv_sx2, g.inv_sx);
-                let inv_sy3 = m30(g.inv_sy2, g.inv_sy);
-                let one_c = ONE_Q30.saturating_sub(c);
-                let k2_sx = m30(c, inv_sx3).saturating_mul(-2);
-                let k2_sy = m30(one_c, inv_sy3).saturating_mul(-2);
-                let h0_sx = m30(one_c, inv_sx3).saturating_mul(-2);
-                let h0_sy = m30(c, inv_sy3).saturating_mul(-2);
-                // d(u, v)/d(x, y, theta, sx, sy).
-                let du = [
-                    m30(da[0], g.inv_sx),
-                    m30(da[1], g.inv_sx),
-                    m30(da[2], g.inv_sx),
-                    m30(u, g.inv_sx).saturating_neg(),
-                    0,
-                ];
-                let dv = [
-                    m30(db[0], g.inv_sy),
-                    m30(db[1], g.inv_sy),
-                    m30(db[2], g.inv_sy),
-                    0,
-                    m30(v, g.inv_sy).saturating_neg(),
-                ];
-                // Per unit of z: k's and h's variations shared by the disks.
-                let kk_u = m30(m30(g.ww, cu), inv_k2);
-                let kk_v = m30(m30(g.ww, cv), inv_k2);
-                let kk_sx = m30(k2_sx, inv_k2);
-                let kk_sy = m30(k2_sy, inv_k2);
-                let grad = |(inv_r, hh, z, _, f): (i64, i64, i64, i64, i64)| -> ([i64; 5], i64) {
-                    if f == 0 {
-                        return ([0; 5], 0);
-                    }
-                    let wr = m30(g.ww, inv_r);
-                    let half_z = z / 2;
-                    let z_u = m30(
-                        uh.saturating_neg()
-                            .saturating_add(m30(g.half_w2, m30(wr, cu))),
-                        inv_wk,
-                    )
-                    .saturating_sub(m30(half_z, kk_u));
-                    let z_v = m30(
-                        vh.saturating_neg()
-                            .saturating_add(m30(g.half_w2, m30(wr, cv))),
-                        inv_wk,
-                    )
-                    .saturating_sub(m30(half_z, kk_v));
-                    let z_sx = m30(m30(g.half_w2, m30(h0_sx, inv_r)).saturating_neg(), inv_wk)
-                        .saturating_sub(m30(half_z, kk_sx));
-                    let z_sy = m30(m30(g.half_w2, m30(h0_sy, inv_r)).saturating_neg(), inv_wk)
-                        .saturating_sub(m30(half_z, kk_sy));
-                    let z_w = m30(hh, inv_k)
-                        .saturating_add(m30(z, g.inv_w))
-                        .saturating_neg();
-                    let mut dz = [0i64; 5];
-                    for (d, (x, y)) in dz.iter_mut().zip(du.iter().zip(&dv)) {
-                        *d = m30(z_u, *x).saturating_add(m30(z_v, *y));
-                    }
-                    if let Some(d) = dz.get_mut(3) {
-                        *d = d.saturating_add(z_sx);
-                    }
-                    if let Some(d) = dz.get_mut(4) {
-                        *d = d.saturating_add(z_sy);
-                    }
-                    (dz.map(|d| m30(f, d)), m30(f, z_w))
-                };
-                if let Some(n) = n7 {
-                    (d7, d7w) = grad(n);
+        let n7 = flat7
+            .is_none()
+            .then(|| disk(R_SECTOR_Q30, INV_R_SECTOR_Q30));
+        let n10 = flat10.is_none().then(|| disk(R_RING_Q30, ONE_Q30));
+        if let Some((.., p, _)) = n7 {
+            a7 = p;
+        }
+        if let Some((.., p, _)) = n10 {
+            a10 = p;
+        }
+        let near = |n: Option<(i64, i64, i64, i64, i64)>| n.is_some_and(|t| t.4 != 0);
+        if grad && (near(n7) || near(n10)) {
+            let cu = m30(m30(uh, m30(vh, vh)), inv_rho).saturating_mul(2);
+            let cv = m30(m30(c, vh), inv_rho).saturating_mul(-2);
+            let inv_k2 = m30(inv_k, inv_k);
+            let one_c = ONE_Q30.saturating_sub(c);
+            let k2_sx = m30(c, g.inv_sx3).saturating_mul(-2);
+            let k2_sy = m30(one_c, g.inv_sy3).saturating_mul(-2);
+            let h0_sx = m30(one_c, g.inv_sx3).saturating_mul(-2);
+            let h0_sy = m30(c, g.inv_sy3).saturating_mul(-2);
+            // z's variation through k, shared by the disks (times z / 2).
+            let kk_u = m30(m30(g.ww, cu), inv_k2);
+            let kk_v = m30(m30(g.ww, cv), inv_k2);
+            let kk_sx = m30(k2_sx, inv_k2);
+            let kk_sy = m30(k2_sy, inv_k2);
+            let (u_sx, v_sy) = (m30(u, g.inv_sx), m30(v, g.inv_sy));
+            let grad_of = |(inv_r, hh, z, _, f): (i64, i64, i64, i64, i64)| -> [i64; 5] {
+                if f == 0 {
+                    return [0; 5];
                 }
-                if let Some(n) = n10 {
-                    (d10, d10w) = grad(n);
-                }
+                let wr = m30(g.ww, inv_r);
+                let half_z = z / 2;
+                let z_u = m30(
+                    uh.saturating_neg()
+                        .saturating_add(m30(g.half_w2, m30(wr, cu))),
+                    inv_wk,
+                )
+                .saturating_sub(m30(half_z, kk_u));
+                let z_v = m30(
+                    vh.saturating_neg()
+                        .saturating_add(m30(g.half_w2, m30(wr, cv))),
+                    inv_wk,
+                )
+                .saturating_sub(m30(half_z, kk_v));
+                let z_sx = m30(m30(g.half_w2, m30(h0_sx, inv_r)).saturating_neg(), inv_wk)
+                    .saturating_sub(m30(half_z, kk_sx));
+                let z_sy = m30(m30(g.half_w2, m30(h0_sy, inv_r)).saturating_neg(), inv_wk)
+                    .saturating_sub(m30(half_z, kk_sy));
+                let z_w = m30(hh, inv_k)
+                    .saturating_add(m30(z, g.inv_w))
+                    .saturating_neg();
+                // u = a / sx, v = b / sy: to (a, b) and the total d/dsx, d/dsy.
+                [
+                    m30(z_u, g.inv_sx),
+                    m30(z_v, g.inv_sy),
+                    z_sx.saturating_sub(m30(z_u, u_sx)),
+                    z_sy.saturating_sub(m30(z_v, v_sy)),
+                    z_w,
+                ]
+                .map(|d| m30(f, d))
+            };
+            if let Some(n) = n7 {
+                d7 = grad_of(n);
+            }
+            if let Some(n) = n10 {
+                d10 = grad_of(n);
             }
         }
     }
@@ -515,24 +500,29 @@ fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64)>)
     if !grad {
         return (m, None);
     }
+    // dm in (a, b, sx, sy, w): s d7 + a7 ds - d10.
+    let ds = [s_a, s_b, 0, 0, s_w];
     let mut dm = [0i64; 5];
-    for (k, d) in dm.iter_mut().enumerate() {
-        let at = |x: &[i64; 5]| x.get(k).copied().unwrap_or(0);
-        *d = m30(at(&d7), s)
-            .saturating_add(m30(a7, at(&ds)))
-            .saturating_sub(at(&d10));
+    for (d, ((x7, x10), xs)) in dm.iter_mut().zip(d7.iter().zip(&d10).zip(&ds)) {
+        *d = m30(*x7, s)
+            .saturating_add(m30(a7, *xs))
+            .saturating_sub(*x10);
     }
-    let dm_w = m30(d7w, s)
-        .saturating_add(m30(a7, ds_w))
-        .saturating_sub(d10w);
+    let [m_a, m_b, m_sx, m_sy, m_w] = dm;
+    let m_x = m30(g.cos, m_a)
+        .saturating_neg()
+        .saturating_add(m30(g.sin, m_b));
+    let m_y = m30(g.sin, m_a)
+        .saturating_neg()
+        .saturating_sub(m30(g.cos, m_b));
+    let m_t = m30(b, m_a).saturating_sub(m30(a, m_b));
     // Per Jacobian unit: 2^-9 px (>> 9), or pi 2^-15 rad for theta.
     let px = |x: i64| x >> 9;
     let ang = |x: i64| mul_shr(x, ANGLE_UNIT_Q45, 45);
-    let mut out = [0i64; 5];
-    for (k, (o, d)) in out.iter_mut().zip(&dm).enumerate() {
-        *o = if k == idx::THETA { ang(*d) } else { px(*d) };
-    }
-    (m, Some((out, px(dm_w))))
+    (
+        m,
+        Some(([px(m_x), px(m_y), ang(m_t), px(m_sx), px(m_sy)], px(m_w))),
+    )
 }
 
 /// The fixed pixel set: the accepted fit's frame.
@@ -890,5 +880,65 @@ mod tests {
             x = x.saturating_mul(3);
         }
         assert_eq!(inv_sqrt30(0), i64::MAX);
+    }
+
+    /// The analytic derivatives of [`white`] against central differences
+    /// of its value over one Jacobian unit each way, on a sheared, rotated,
+    /// blurred marker: within 2 % of the largest derivative of each
+    /// parameter (the differences' own error: the model's curvature over
+    /// two units).
+    #[test]
+    fn white_derivatives_match_differences() {
+        // x, y = 30.3, 29.6 px; theta 0.7 rad; sx, sy = 14, 10.5; w = 1.3.
+        let base: [i64; K] = [
+            1_985_741,
+            1_939_866,
+            957_042_000,
+            917_504,
+            688_128,
+            0,
+            0,
+            ONE_Q30,
+            255 << 22,
+            85_197,
+        ];
+        let units = [0usize, 1, 2, 3, 4, W_IDX];
+        let mut worst = [0f64; 6];
+        let mut scale = [0f64; 6];
+        let g0 = Geom::new(&base);
+        for j in (14..46).step_by(2) {
+            for i in (14..46).step_by(2) {
+                let (_, d) = white(&g0, i, j, true);
+                let Some((dm, dm_w)) = d else { continue };
+                for (n, &k) in units.iter().enumerate() {
+                    let step = 1i64 << UNIT[k];
+                    let (mut up, mut dn) = (base, base);
+                    up[k] += step;
+                    dn[k] -= step;
+                    let fd = (white(&Geom::new(&up), i, j, false).0
+                        - white(&Geom::new(&dn), i, j, false).0)
+                        as f64
+                        / 2.0;
+                    let an = if k == W_IDX { dm_w } else { dm[k] } as f64;
+                    worst[n] = worst[n].max((fd - an).abs());
+                    scale[n] = scale[n].max(an.abs());
+                }
+            }
+        }
+        for n in 0..6 {
+            assert!(scale[n] > 0.0, "parameter {n} has no derivative");
+            assert!(
+                worst[n] < 0.02 * scale[n],
+                "parameter {n}: worst {} of {}",
+                worst[n],
+                scale[n]
+            );
+            // And not trivially: the differences resolve the derivative.
+            assert!(
+                worst[n] < 0.02 * scale[n] && scale[n] > 1e3,
+                "{n}: {}",
+                scale[n]
+            );
+        }
     }
 }
