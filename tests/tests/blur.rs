@@ -120,7 +120,7 @@ fn sharp_markers_keep_the_exact_fit() {
 }
 
 /// The firmware's stage on the blurred frames: the same gains as the f64
-/// one (measured: position 0.0414 -> 0.0052 px, diameter 0.56 -> 0.04 %),
+/// one (measured: position 0.0240 -> 0.0046 px, diameter 0.74 -> 0.028 %),
 /// every marker fitted with the blur, and the two engines' poses within a
 /// few thousandths of a pixel and the lens' blur within 2 %.
 #[test]
