@@ -82,8 +82,8 @@ use crate::model::{
 };
 use crate::normal_table::{normal, Z_MAX};
 use crate::refine::{
-    idx, params_of, prod_acc, prod_acc_small, scale_system, system_covariance, system_step, to_vec,
-    Fit, WorkCount,
+    bits32, idx, params_of, prod_acc, prod_acc_small, scale_system, stat8, symmetrize,
+    system_covariance, system_step, to_vec, Fit, WorkCount,
 };
 
 /// Parameters of the blurred fit: the nine of the refinement and `w`.
@@ -186,15 +186,12 @@ impl BlurConfig {
 /// # Work bound
 /// Constant.
 pub fn blur_work(cfg: &BlurConfig) -> WorkCount {
-    let mut w = WorkCount::default();
-    if cfg.iters > 0 {
-        let side = u32::from(cfg.half).saturating_mul(2).saturating_add(1);
-        w.add(
-            u32::from(cfg.iters).saturating_add(3),
-            side.saturating_mul(side),
-        );
-    }
-    w
+    let evals = if cfg.iters > 0 {
+        u32::from(cfg.iters).saturating_add(3)
+    } else {
+        0
+    };
+    WorkCount::over_box(evals, cfg.half)
 }
 
 /// What the blur stage did to a fit.
@@ -624,14 +621,7 @@ fn pass<W: Window>(
             accumulate(&mut s, &e, r);
         }
     }
-    for p in 0..K {
-        for q in 0..p {
-            let x = s.a.get(q).and_then(|r| r.get(p)).copied().unwrap_or(0);
-            if let Some(y) = s.a.get_mut(p).and_then(|r| r.get_mut(q)) {
-                *y = x;
-            }
-        }
-    }
+    symmetrize(&mut s.a);
     s
 }
 
@@ -663,15 +653,6 @@ fn accumulate_with(s: &mut Sums, e: &[i64; K], r: i64, prod: impl Fn(i64, i64) -
             *x = x.saturating_add(prod(*jp, *jq));
         }
     }
-}
-
-/// Saturating `i128` statistic with 8 fraction bits of `num / den`.
-fn stat8(num: i128, den: i128) -> u32 {
-    if den <= 0 {
-        return if num > 0 { u32::MAX } else { 0 };
-    }
-    let q = num.saturating_mul(256).checked_div(den).unwrap_or(0);
-    u32::try_from(q.max(0)).unwrap_or(u32::MAX)
 }
 
 /// Project a trial onto the box: centre within 1.5 px and semi-axes within
@@ -854,10 +835,6 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
         });
     }
     (out, outcome)
-}
-
-fn bits32(v: i64) -> i32 {
-    v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
 }
 
 #[cfg(test)]

@@ -67,7 +67,10 @@ use crate::capture::{RowReader, Window};
 use crate::format::{sin_cos_fine, Coord, Degrees, FineAngle, Length, Trig};
 use crate::grid::Rotation;
 use crate::model::{isqrt_u128, sat64, shr_round, Curve, ONE_Q30};
-use crate::refine::{prod_acc, scale_system, system_covariance, system_step, Fit, WorkCount};
+use crate::refine::{
+    bits32, prod_acc, scale_system, stat8, symmetrize, system_covariance, system_step, Fit,
+    WorkCount,
+};
 
 /// Parameters of the junction fit.
 const K: usize = 4;
@@ -148,15 +151,12 @@ impl JunctionConfig {
 /// # Work bound
 /// Constant.
 pub fn junction_work(cfg: &JunctionConfig) -> WorkCount {
-    let mut w = WorkCount::default();
-    if cfg.iters > 0 {
-        let side = u32::from(cfg.half).saturating_mul(2).saturating_add(1);
-        w.add(
-            u32::from(cfg.iters).saturating_add(1),
-            side.saturating_mul(side),
-        );
-    }
-    w
+    let evals = if cfg.iters > 0 {
+        u32::from(cfg.iters).saturating_add(1)
+    } else {
+        0
+    };
+    WorkCount::over_box(evals, cfg.half)
 }
 
 /// What the junction stage did to a fit.
@@ -339,25 +339,8 @@ fn pass<W: Window>(
             }
         }
     }
-    for p in 0..K {
-        for q in 0..p {
-            let x = s.a.get(q).and_then(|r| r.get(p)).copied().unwrap_or(0);
-            if let Some(y) = s.a.get_mut(p).and_then(|r| r.get_mut(q)) {
-                *y = x;
-            }
-        }
-    }
+    symmetrize(&mut s.a);
     s
-}
-
-/// Saturating `i128` to `u32` statistic with 8 fraction bits of `num /
-/// den`; `u32::MAX` for `den <= 0` with `num > 0`.
-fn stat8(num: i128, den: i128) -> u32 {
-    if den <= 0 {
-        return if num > 0 { u32::MAX } else { 0 };
-    }
-    let q = num.saturating_mul(256).checked_div(den).unwrap_or(0);
-    u32::try_from(q.max(0)).unwrap_or(u32::MAX)
 }
 
 /// Fit the sector lines' crossing of `fit` on `win` and move its centre and
@@ -509,8 +492,4 @@ pub fn junction<W: Window>(win: &W, fit: &Fit, cfg: &JunctionConfig) -> (Fit, Ju
     }
     out.std = Some(std);
     (out, outcome)
-}
-
-fn bits32(v: i64) -> i32 {
-    v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
 }

@@ -338,6 +338,45 @@ impl WorkCount {
             .pixel_visits
             .saturating_add(evals.saturating_mul(box_pixels));
     }
+
+    /// `evals` model evaluations over the box of half side `half`, `(2 half
+    /// + 1)^2` pixels (the later stages' work; nothing when `evals == 0`).
+    pub(crate) fn over_box(evals: u32, half: u16) -> Self {
+        let mut w = WorkCount::default();
+        if evals > 0 {
+            let side = u32::from(half).saturating_mul(2).saturating_add(1);
+            w.add(evals, side.saturating_mul(side));
+        }
+        w
+    }
+}
+
+/// Copy the upper triangle of `a` into the lower one.
+///
+/// # Work bound
+/// `K (K - 1) / 2` copies.
+pub(crate) fn symmetrize<const K: usize>(a: &mut [[i64; K]; K]) {
+    for p in 0..K {
+        for q in 0..p {
+            let x = a.get(q).and_then(|r| r.get(p)).copied().unwrap_or(0);
+            if let Some(y) = a.get_mut(p).and_then(|r| r.get_mut(q)) {
+                *y = x;
+            }
+        }
+    }
+}
+
+/// `num / den` with 8 fraction bits, saturated into `u32` (a test
+/// statistic); `u32::MAX` for `den <= 0` with `num > 0`, else 0 there.
+///
+/// # Work bound
+/// One division.
+pub(crate) fn stat8(num: i128, den: i128) -> u32 {
+    if den <= 0 {
+        return if num > 0 { u32::MAX } else { 0 };
+    }
+    let q = num.saturating_mul(256).checked_div(den).unwrap_or(0);
+    u32::try_from(q.max(0)).unwrap_or(u32::MAX)
 }
 
 /// The exact work of [`refine`] for one candidate: per pass, `G =
@@ -436,7 +475,7 @@ pub(crate) fn to_vec(p: &Params) -> Vec9 {
     ]
 }
 
-fn bits32(v: i64) -> i32 {
+pub(crate) fn bits32(v: i64) -> i32 {
     v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
 }
 

@@ -362,17 +362,7 @@ fn pose_std(info: &Mat, s2: f64) -> Option<PoseStd> {
     let dmax = d.diagonal().max();
     let dp = d.pseudo_inverse(1e-9 * dmax.max(1e-300)).ok()?;
     let cov = (a - b * dp * b.transpose()).try_inverse()? * s2;
-    let var_d = cov[(3, 3)] + cov[(4, 4)] + 2.0 * cov[(3, 4)];
-    let s = PoseStd {
-        x: cov[(0, 0)].sqrt(),
-        y: cov[(1, 1)].sqrt(),
-        theta_deg: cov[(2, 2)].sqrt().to_degrees(),
-        d: var_d.max(0.0).sqrt(),
-    };
-    [s.x, s.y, s.theta_deg, s.d]
-        .iter()
-        .all(|x| x.is_finite())
-        .then_some(s)
+    super::crlb::std_from_cov(&cov)
 }
 
 #[cfg(test)]

@@ -38,7 +38,9 @@ pub struct Crlb {
     pub mean_rel_d_err: f64,
 }
 
-fn std_from_cov(cov: &nalgebra::SMatrix<f64, { idx::N_POSE }, { idx::N_POSE }>) -> Option<PoseStd> {
+pub(crate) fn std_from_cov(
+    cov: &nalgebra::SMatrix<f64, { idx::N_POSE }, { idx::N_POSE }>,
+) -> Option<PoseStd> {
     let var_d = cov[(3, 3)] + cov[(4, 4)] + 2.0 * cov[(3, 4)];
     let s = PoseStd {
         x: cov[(0, 0)].sqrt(),
