@@ -41,20 +41,23 @@
 //!
 //! The fit runs on the pixels whose centre lies at local radius below
 //! `1.3 - 0.7072 / min(sx, sy)` of the accepted fit (their squares inside
-//! the mask), fixed for the stage: damped Gauss–Newton on the ten
-//! parameters from the accepted fit and `w` = [`BlurConfig::w_start`], a
-//! fixed number of trials, each kept only where it lowers the cost. The
-//! stage replaces the fit only where a likelihood-ratio test says the
-//! blurred model explains those pixels better than the exact area-sampled
-//! one, `(SS_exact - SS_blur) / s^2 > chi2_lr` (25), `s^2` the blurred
-//! fit's residual variance; a sharp marker keeps its fit, bit for bit. The
-//! pipeline runs it only where the junction stage moved nothing: a marker
-//! seen in perspective misfits the affine model in a way a wider footprint
-//! partly absorbs (the test then passes without any blur, 50–400 on the
-//! tilted markers of the robustness scenes), and its junction's correction
-//! matters more. The reported `std` of a replaced fit is the ten-parameter
-//! fit's own (the contrast and `w` marginalised); `l2` and `r2` stay the
-//! exact model's.
+//! the mask), fixed for the stage. First a **gate**: the blurred model at
+//! `w` = [`BlurConfig::w_start`] (0.7 px, a lens of 0.64 px) against the
+//! exact area-sampled one on the checkerboard half of those pixels; where
+//! it is no better, the marker is sharp (a lens below about 0.4 px) and the
+//! stage stops, its fit untouched bit for bit. Otherwise damped
+//! Gauss–Newton on the ten parameters from the accepted fit, a fixed
+//! number of trials, each kept only where it lowers the cost, and the
+//! blurred fit replaces the exact one where a likelihood-ratio test says
+//! it explains the pixels better, `(SS_exact - SS_blur) / s^2 > chi2_lr`
+//! (25), `s^2` the blurred fit's residual variance. A marker seen in
+//! perspective misfits the affine model in a way a wider footprint partly
+//! absorbs (that test passes on tilted markers that get past the gate, at
+//! 100–480); where the junction stage would also move the marker, the
+//! pipeline keeps the blurred fit only with a likelihood ratio above 8
+//! times the junction's ([`crate::pipeline`]). The reported `std` of a
+//! replaced fit is the ten-parameter fit's own (the contrast and `w`
+//! marginalised); `l2` and `r2` stay the exact model's.
 //!
 //! # Arithmetic
 //! Offsets from the centre are [`Coord`] bits; their projections on the
@@ -177,8 +180,9 @@ impl BlurConfig {
 }
 
 /// The worst-case work of [`deblur`] for one fit, counted whole on every
-/// fit: the gate (the blurred model at its start and the exact model, one
-/// evaluation each), the start's Jacobian and `iters` trials, each over
+/// fit: the gate (the blurred model at its start and the exact model on the
+/// checkerboard half of the pixels: one evaluation), the start's Jacobian
+/// with the exact model beside it (two) and `iters` trials, each over
 /// `(2 half + 1)^2` pixels: `iters + 3` evaluations (0 when the stage is
 /// off). A fit the gate finds sharp stops after it, in less time than
 /// stated.
@@ -569,6 +573,7 @@ fn pass<W: Window>(
     set: &Set,
     exact: Option<(&MarkerFrame, &Curve)>,
     grad: bool,
+    half_set: bool,
 ) -> Sums {
     let mut s = Sums {
         a: [[0; K]; K],
@@ -584,6 +589,10 @@ fn pass<W: Window>(
         let row = RowReader::new(win, j);
         for di in set.half.saturating_neg()..=set.half {
             let i = set.origin.0.saturating_add(di);
+            // The gate's checkerboard half: frame pixels with i + j even.
+            if half_set && (i ^ j) & 1 != 0 {
+                continue;
+            }
             if !set.holds(i, j) {
                 continue;
             }
@@ -750,10 +759,13 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
     let start0 = start;
     project(&mut start, &start0, w_max);
     let mut v = start;
-    // The gate: the blurred model at its start against the exact one.
-    let gate = pass(win, &v, &curve0, &set, Some((&frame0, &curve0)), false);
-    let ss_exact = gate.ss_exact;
-    if gate.ss >= ss_exact {
+    // The gate: the blurred model at its start against the exact one, on
+    // the checkerboard half of the pixels (the margins are wide: on the
+    // robustness scenes -300 to -2,400 noise variances on sharp markers,
+    // +460 to +4,700 on blurred ones, over all the pixels).
+    let exact = Some((&frame0, &curve0));
+    let gate = pass(win, &v, &curve0, &set, exact, false, true);
+    if gate.ss >= gate.ss_exact {
         let w = Length::from_bits(i32::try_from(v.get(W_IDX).copied().unwrap_or(0)).unwrap_or(0));
         return (
             out,
@@ -764,7 +776,8 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
             },
         );
     }
-    let mut cur = pass(win, &v, &curve0, &set, None, true);
+    let mut cur = pass(win, &v, &curve0, &set, exact, true, false);
+    let ss_exact = cur.ss_exact;
     let mut lambda = LAMBDA_START;
     for _ in 0..cfg.iters {
         let sc = scale_system(&cur.a, &cur.g);
@@ -783,7 +796,7 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
         // A trial curve the box keeps valid (xw - xb >= 0.1); a failed one
         // costs the pass all the same.
         let curve = Curve::new(&params_of(&t9).contrast).unwrap_or(curve0);
-        let t = pass(win, &trial, &curve, &set, None, true);
+        let t = pass(win, &trial, &curve, &set, None, true, false);
         if step.is_some() && t.ss < cur.ss {
             v = trial;
             cur = t;

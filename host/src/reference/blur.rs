@@ -297,8 +297,26 @@ pub fn deblur(
     v[..idx::N].copy_from_slice(&params.to_array());
     v[W] = cfg.w_start;
     // The gate: a blurred model at its start no better than the exact one
-    // means a sharp marker (the lens' blur below about 0.4 px).
-    if cost(&v, &set) >= ss_exact {
+    // on the checkerboard half of the pixels (the firmware's) means a sharp
+    // marker (the lens' blur below about 0.4 px).
+    let half = FitSet {
+        pixels: set
+            .pixels
+            .iter()
+            .copied()
+            .filter(|&(i, j, _)| (i ^ j) & 1 == 0)
+            .collect(),
+        total: 0,
+    };
+    let exact_half: f64 = half
+        .pixels
+        .iter()
+        .map(|&(i, j, o)| {
+            let r = params.contrast.apply(f.coverage(i as f64, j as f64).white) - o;
+            r * r
+        })
+        .sum();
+    if cost(&v, &half) >= exact_half {
         let outcome = BlurOutcome {
             w: cfg.w_start,
             ..BlurOutcome::default()
