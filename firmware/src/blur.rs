@@ -78,14 +78,13 @@
 //! the configuration.
 
 use crate::capture::{RowReader, Window};
-use crate::format::{sin_cos_fine, Coord, Degrees, FineAngle, Length, Trig};
+use crate::format::{sin_cos_fine, Coord, FineAngle, Length, Trig};
 use crate::model::{
-    isqrt_u128, isqrt_u64, mul_shr, sat64, shr_round, Curve, MarkerFrame, ONE_Q30, R_MASK_Q30,
-    R_RING_Q30, R_SECTOR_Q30,
+    isqrt_u64, mul_shr, Curve, MarkerFrame, ONE_Q30, R_MASK_Q30, R_RING_Q30, R_SECTOR_Q30,
 };
 use crate::normal_table::{normal, Z_MAX};
 use crate::refine::{
-    bits32, idx, params_of, prod_acc, prod_acc_small, scale_system, stat8, symmetrize,
+    idx, params_of, pose_std, prod_acc, prod_acc_small, scale_system, stat8, symmetrize,
     system_covariance, system_step, to_vec, Fit, WorkCount,
 };
 
@@ -828,24 +827,11 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
         *x = *y;
     }
     out.params = params_of(&v9);
-    if let Some(cov) = system_covariance(&scale_system(&cur.a, &cur.g), s2, idx::N_POSE) {
-        let vl = |p: usize, q: usize| {
-            i128::from(cov.get(p).and_then(|r| r.get(q)).copied().unwrap_or(0))
-        };
-        let root = |var: i128| isqrt_u128(var.max(0) as u128) as i128;
-        let px = |var: i128| Length::from_bits(bits32(sat64(shr_round(root(var), 9))));
-        let var_d = vl(3, 3)
-            .saturating_add(vl(4, 4))
-            .saturating_add(vl(3, 4).saturating_mul(2));
-        out.std = Some(crate::refine::PoseStd {
-            x: px(vl(0, 0)),
-            y: px(vl(1, 1)),
-            theta_deg: Degrees::from_bits(bits32(sat64(shr_round(
-                root(vl(2, 2)).saturating_mul(180),
-                15,
-            )))),
-            d: px(var_d),
-        });
+    if let Some(std) = system_covariance(&scale_system(&cur.a, &cur.g), s2, idx::N_POSE)
+        .as_ref()
+        .and_then(pose_std)
+    {
+        out.std = Some(std);
     }
     (out, outcome)
 }

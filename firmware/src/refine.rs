@@ -2336,8 +2336,10 @@ fn noise_var(nrm: &Normal, c: &Contrast) -> Option<i64> {
     (valid && bracketed).then_some(mul_shr(so, so, 22))
 }
 
-/// `std` of the reported quantities from a covariance of [`covariance`].
-fn pose_std(v: &Mat9) -> Option<PoseStd> {
+/// `std` of the reported quantities from a covariance of [`covariance`]
+/// (or of [`system_covariance`] with the pose first); `None` where a
+/// variance is negative.
+pub(crate) fn pose_std<const K: usize>(v: &[[i64; K]; K]) -> Option<PoseStd> {
     // sqrt of a 32-bit-fraction variance in units of 2^-9 px: 16 fraction
     // bits of 2^-9 px, i.e. raw Length >> 9.
     let root = |var: i64| -> Option<i64> {

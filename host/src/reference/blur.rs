@@ -284,15 +284,7 @@ pub fn deblur(
     if n <= 2 * N {
         return none;
     }
-    let f = MarkerFrame::new(&params.pose);
-    let ss_exact: f64 = set
-        .pixels
-        .iter()
-        .map(|&(i, j, o)| {
-            let r = params.contrast.apply(f.coverage(i as f64, j as f64).white) - o;
-            r * r
-        })
-        .sum();
+    let ss_exact = super::refine::cost(params, &set);
     let mut v = [0.0; N];
     v[..idx::N].copy_from_slice(&params.to_array());
     v[W] = cfg.w_start;
@@ -308,14 +300,7 @@ pub fn deblur(
             .collect(),
         total: 0,
     };
-    let exact_half: f64 = half
-        .pixels
-        .iter()
-        .map(|&(i, j, o)| {
-            let r = params.contrast.apply(f.coverage(i as f64, j as f64).white) - o;
-            r * r
-        })
-        .sum();
+    let exact_half = super::refine::cost(params, &half);
     if cost(&v, &half) >= exact_half {
         let outcome = BlurOutcome {
             w: cfg.w_start,
