@@ -189,12 +189,7 @@ impl BlurConfig {
 /// # Work bound
 /// Constant.
 pub fn blur_work(cfg: &BlurConfig) -> WorkCount {
-    let evals = if cfg.iters > 0 {
-        u32::from(cfg.iters).saturating_add(3)
-    } else {
-        0
-    };
-    WorkCount::over_box(evals, cfg.half)
+    WorkCount::stage(cfg.iters, 3, cfg.half)
 }
 
 /// What the blur stage did to a fit.
@@ -527,12 +522,8 @@ fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64)>)
 
 /// The fixed pixel set: the accepted fit's frame.
 struct Set {
-    x: i64,
-    y: i64,
-    cos: i64,
-    sin: i64,
-    inv_sx: i64,
-    inv_sy: i64,
+    /// The accepted fit's geometry.
+    frame: Geom,
     /// Squared local radius (Q.30) below which a pixel is a fit pixel.
     lim2: i64,
     origin: (i32, i32),
@@ -541,13 +532,11 @@ struct Set {
 
 impl Set {
     fn holds(&self, i: i32, j: i32) -> bool {
-        let dx = (i64::from(i) << 16).saturating_sub(self.x);
-        let dy = (i64::from(j) << 16).saturating_sub(self.y);
-        let u = m30(Geom::q30(self.cos, self.sin, dx, dy), self.inv_sx);
-        let v = m30(
-            Geom::q30(self.cos, self.sin, dy, dx.saturating_neg()),
-            self.inv_sy,
-        );
+        let f = &self.frame;
+        let dx = (i64::from(i) << 16).saturating_sub(f.x);
+        let dy = (i64::from(j) << 16).saturating_sub(f.y);
+        let u = m30(Geom::q30(f.cos, f.sin, dx, dy), f.inv_sx);
+        let v = m30(Geom::q30(f.cos, f.sin, dy, dx.saturating_neg()), f.inv_sy);
         m30(u, u).saturating_add(m30(v, v)) < self.lim2
     }
 }
@@ -720,20 +709,19 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
         return (out, none);
     };
     let p = &fit.params.pose;
-    let (s, c): (Trig, Trig) = sin_cos_fine(p.theta);
-    let (inv_sx, inv_sy) = (
-        inv30(len30(i64::from(p.sx.to_bits()))),
-        inv30(len30(i64::from(p.sy.to_bits()))),
-    );
-    let lim = R_MASK_Q30.saturating_sub(m30(HALF_DIAG_Q30, inv_sx.max(inv_sy)));
+    let start9 = to_vec(&fit.params);
+    let mut start = [0i64; K];
+    for (x, y) in start.iter_mut().zip(&start9) {
+        *x = *y;
+    }
+    if let Some(w) = start.get_mut(W_IDX) {
+        *w = i64::from(cfg.w_start.to_bits());
+    }
+    let frame = Geom::new(&start);
+    let lim = R_MASK_Q30.saturating_sub(m30(HALF_DIAG_Q30, frame.inv_sx.max(frame.inv_sy)));
     let round = |c: Coord| c.saturating_add(Coord::lit("0.5")).floor().to_num::<i32>();
     let set = Set {
-        x: i64::from(p.x.to_bits()),
-        y: i64::from(p.y.to_bits()),
-        cos: i64::from(c.to_bits()),
-        sin: i64::from(s.to_bits()),
-        inv_sx,
-        inv_sy,
+        frame,
         lim2: m30(lim.max(0), lim.max(0)),
         origin: (round(p.x), round(p.y)),
         // The mask's square, within the configured box (the work bound).
@@ -746,14 +734,6 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
             .saturating_add(1)
             .clamp(0, i32::from(cfg.half)),
     };
-    let start9 = to_vec(&fit.params);
-    let mut start = [0i64; K];
-    for (x, y) in start.iter_mut().zip(&start9) {
-        *x = *y;
-    }
-    if let Some(w) = start.get_mut(W_IDX) {
-        *w = i64::from(cfg.w_start.to_bits());
-    }
     let w_max = i64::from(cfg.w_max.to_bits());
     let start0 = start;
     project(&mut start, &start0, w_max);

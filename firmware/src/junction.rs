@@ -151,12 +151,7 @@ impl JunctionConfig {
 /// # Work bound
 /// Constant.
 pub fn junction_work(cfg: &JunctionConfig) -> WorkCount {
-    let evals = if cfg.iters > 0 {
-        u32::from(cfg.iters).saturating_add(1)
-    } else {
-        0
-    };
-    WorkCount::over_box(evals, cfg.half)
+    WorkCount::stage(cfg.iters, 1, cfg.half)
 }
 
 /// What the junction stage did to a fit.

@@ -339,13 +339,18 @@ impl WorkCount {
             .saturating_add(evals.saturating_mul(box_pixels));
     }
 
-    /// `evals` model evaluations over the box of half side `half`, `(2 half
-    /// + 1)^2` pixels (the later stages' work; nothing when `evals == 0`).
-    pub(crate) fn over_box(evals: u32, half: u16) -> Self {
+    /// The work of a stage of `iters` trials and `extra` further passes
+    /// over the box of half side `half`, `(2 half + 1)^2` pixels: `iters +
+    /// extra` model evaluations, nothing when the stage is off (`iters ==
+    /// 0`).
+    pub(crate) fn stage(iters: u8, extra: u32, half: u16) -> Self {
         let mut w = WorkCount::default();
-        if evals > 0 {
+        if iters > 0 {
             let side = u32::from(half).saturating_mul(2).saturating_add(1);
-            w.add(evals, side.saturating_mul(side));
+            w.add(
+                u32::from(iters).saturating_add(extra),
+                side.saturating_mul(side),
+            );
         }
         w
     }
