@@ -320,10 +320,6 @@ pub fn deblur(
             project(&mut trial, params, cfg.w_max);
         }
         let c1 = cost(&trial, &set);
-        if std::env::var_os("QM_DBG").is_some() {
-            let s2 = ss / (n - N) as f64;
-            eprint!(" [{:.1} {:.2}]", (ss_exact - ss) / s2, v[W]);
-        }
         if st.is_some() && c1 < ss {
             v = trial;
             (a, g, ss) = pass(&v, &set);
@@ -333,9 +329,6 @@ pub fn deblur(
         }
     }
     let s2 = ss / (n - N) as f64;
-    if std::env::var_os("QM_DBG").is_some() {
-        eprintln!(" => {:.1} {:.2}", (ss_exact - ss) / s2, v[W]);
-    }
     let lr = if s2 > 0.0 { (ss_exact - ss) / s2 } else { 0.0 };
     let w = v[W];
     let outcome = BlurOutcome {
