@@ -24,11 +24,15 @@
 //!   first-order exact at the four places where an axis meets the circle,
 //!   as the two edges are perpendicular there.
 //!
-//! The stage is a damped Gauss–Newton on the ten parameters from the refined
-//! fit (`w` from 0.7 px), on the refined fit's pixels, and it replaces the
-//! fit only when a likelihood-ratio test says the blurred model explains
-//! those pixels better than the exact area-sampled one: `(SS_exact -
-//! SS_blur) / s^2 > chi2_lr`. A sharp image keeps the exact model's fit.
+//! The stage runs on the pixels whose centre lies at local radius below
+//! `1.3 - sqrt(1/2) / min(sx, sy)` of the refined fit (`blur_set`). A gate
+//! first compares the blurred model at `w` = 0.7 px with the exact one on
+//! the checkerboard half of them: no better, and the marker is sharp and
+//! keeps its fit. Otherwise a damped Gauss–Newton on the ten parameters
+//! from the refined fit, and the blurred fit replaces the exact one only
+//! when a likelihood-ratio test says it explains the pixels better:
+//! `(SS_exact - SS_blur) / s^2 > chi2_lr`. The estimator then weighs it
+//! against the junction stage's move (`estimator::estimate_at`).
 
 use super::crlb::PoseStd;
 use super::model::{idx, MarkerFrame, Params, Pose, R_MASK, R_RING, R_SECTOR};
