@@ -518,7 +518,7 @@ impl Rotation {
     /// [`Rotation::coverage`] as `i64` bits, for `|d| < 2^40` (the window and
     /// the grid offsets lie within 512 px: `t` cannot wrap).
     #[inline(always)]
-    fn cover_bits(&self, d: i64) -> i64 {
+    pub(crate) fn cover_bits(&self, d: i64) -> i64 {
         let t = d.wrapping_add(self.hb);
         if t <= 0 {
             0
@@ -599,7 +599,7 @@ impl Rotation {
     /// coverages `ca`, `cb` (Q.30 in `[0, 1]`): in `[-2^30, 3 * 2^30]`
     /// whatever the rounding (in fact `[0, 2^30]` up to an LSB).
     #[inline(always)]
-    fn white_share(&self, ca: i64, cb: i64) -> i64 {
+    pub(crate) fn white_share(&self, ca: i64, cb: i64) -> i64 {
         ONE_Q30
             .wrapping_sub(ca)
             .wrapping_sub(cb)

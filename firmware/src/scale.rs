@@ -8,8 +8,8 @@
 //! the pixels of a wedge of half-angle 25 degrees around the marker `u` axis
 //! (where the ring edge lies at `sx`) and around the `v` axis (`sy`), so
 //! that a foreshortened marker starts near its shape. Each search is coarse
-//! to fine: rungs `ratio^3` apart over the whole range, then the rungs
-//! `ratio^-2, ratio^-1, ratio, ratio^2` around the best coarse rung; the rung
+//! to fine: rungs `ratio^3` apart over the whole range, then the five rungs
+//! `ratio^-2 .. ratio^2` times the best coarse rung; at each level the rung
 //! whose model explains the largest share of its pixels' variance wins (the
 //! highest `r2 = 1 - SS / SST`, the first of equals). The share, not the
 //! mean squared residual: the grid's angle is up to 10 degrees off, and on
@@ -17,45 +17,80 @@
 //! rung can exceed that of a rung so large that its wedge holds mostly flat
 //! background (small residual, nothing explained), which the mean squared
 //! residual preferred (4 of 80 markers lost at `sy / sx` down to 0.5 in the
-//! robustness scenes, 0 with `r2`). Every
-//! rung is scored on the checkerboard half of the wedge's pixels (`i + j`
-//! even): the Monte Carlo and the robustness scenes give the same errors as
-//! with every pixel, for half the work. The coarse rungs from twice the
-//! smallest diameter on take the quarter lattice (`i` and `j` even): a rung
-//! discriminates by its edge pixels, whose number grows with its diameter,
-//! and those rungs keep at least as many as the smallest one has on its
-//! half. A last evaluation on the whole mask, every pixel, gives the
-//! start's contrast, `l2` and `r2`.
+//! robustness scenes, 0 with `r2`). The rungs are scored on the wedge's
+//! *radial profile* (below); a last evaluation of the exact model on the
+//! whole mask, every pixel, gives the start's contrast, `l2` and `r2`.
+//!
+//! # Radial profile
+//! Within a wedge the model of a round rung of semi-axis `s` depends on a
+//! pixel through two numbers only: its centre's distance `rho` from the
+//! seed, and its white share `w_s` in the scale-free sector pattern (the
+//! two sector lines through the seed, `w_s = a b + (1 - a)(1 - b)` from the
+//! exact half-plane coverages `a`, `b`, as the grid scores them). One pass
+//! over the wedge's pixels (every pixel, out to the top coarse rung's
+//! mask) sorts them into bins of a quarter pixel of `rho` and sums per bin
+//! the count, `w_s`, `w_s^2`, the sample `o`, `w_s o` and `o^2`, kept as
+//! prefix sums. A rung then takes each bin at its centre `rho_b`: the model
+//! is `w = h_1 w_s + h_2`, with `h_1 = clamp(0.7 s - rho_b + 1/2, 0, 1)`
+//! the share inside the sector disk and `h_2 = clamp(rho_b - s + 1/2, 0,
+//! 1)` the share outside the ring (a linear edge one pixel wide); its fit
+//! pixels are the bins whose every pixel square lies inside the mask, the
+//! `b` with `(b + 1) / 4 + sqrt(2) / 2 <= 1.3 s`. Where the ramps are flat
+//! the prefix sums give the terms, so a rung costs the 8 to 10 bins on its
+//! two edges, not a model evaluation per pixel; the sums are those of a
+//! per-pixel scan of the binned model, bit for bit (a unit test checks
+//! them). The binned model places an edge within a quarter pixel of the
+//! exact one's (the ramp for the exact area, `rho_b` for the pixel's
+//! `rho`), against rungs 2 % apart (0.2 px at the smallest diameter): the
+//! start it gives lies within a fine rung of the exact ladder's (both
+//! engines use it: `scale_search_matches_the_reference`), and the
+//! refinement, on the exact model, starts from there.
 //!
 //! # Arithmetic
 //! Rung diameters are [`Length`]s, each the previous times the ratio
-//! ([`LengthRatio`], Q2.30), rounded to nearest. Per rung, over the fit
-//! pixels of its wedge (square inside the mask, sample present), `i128`
-//! sums of `w` ([`Cover`]), `w^2`, `o` (the sample), `w o`, `o^2`; the gain
-//! `S_wo / S_ww` is a [`Level`] per unit coverage, `n SS = (S_oo - gain
-//! S_wo) / n` and `r2 = 1 - n SS / S_oo` a [`Ratio`] (`S_ab = n sum(ab) -
-//! sum(a) sum(b)`); no rounding before those divisions.
+//! ([`LengthRatio`], Q2.30), rounded to nearest. Distances: the rotated
+//! offsets (Q.46) rounded to Q16, `rho^2` in Q32, the bin `floor(4 rho) =
+//! isqrt(rho^2) >> 14` found by stepping from the previous pixel's bin
+//! (exact: `bin_of`). The sector share is the grid's Q.30 white share
+//! rounded to Q15, the ramps Q15, so that every profile sum is an integer
+//! and a rung's sums of `w` (Q.30), `w^2` (Q.60, `i128`), `w o`, `o`, `o^2`
+//! are exact. Per rung and for the last evaluation, the gain `S_wo / S_ww`
+//! is a [`Level`] per unit coverage, `n SS = (S_oo - gain S_wo) / n` and
+//! `r2 = 1 - n SS / S_oo` a [`Ratio`] (`S_ab = n sum(ab) - sum(a)
+//! sum(b)`); no rounding before those divisions.
 //!
 //! # Work bound
-//! Every rung visits the same box of pixels, fixed by the configuration
+//! Every pass visits the same box of pixels, fixed by the configuration
 //! (centred on the seed, half side `ceil(1.3 s_top) + 1`, `s_top` half the
-//! largest diameter the ladder can reach), the rungs its checkerboard half
-//! or quarter lattice, fixed per rung by the configuration: exactly
-//! [`scale_work`] model evaluations, whatever the pixels hold;
-//! a visit computes the white share (fast or exact path, [`crate::model`])
-//! unless the rung's wedge leaves the pixel out.
+//! largest diameter the ladder can reach): per wedge the profile pass (per
+//! kept pixel a few bin steps and two coverages), then the start's fit
+//! (every pixel, the white share by the fast or the exact path,
+//! [`crate::model`]): exactly [`scale_work`] model evaluations, whatever
+//! the pixels hold. A rung costs at most 12 prefix differences and its
+//! edge bins (at most [`MAX_BINS`]), no pixel.
 
 use crate::capture::{RowReader, Window};
 use crate::error::Error;
 use crate::format::{sin_cos_fine, Coord, Cover, FineAngle, Length, LengthRatio, Level, Ratio, L2};
+use crate::grid::Rotation;
 use crate::model::{
-    div_round, isqrt_u128, mul_shr, sat64, Contrast, Fast, MarkerFrame, Params, Pose, ONE_Q30,
-    R_MASK_Q30, S_MIN,
+    div_round, isqrt_u128, isqrt_u64, mul_shr, sat64, Contrast, Fast, MarkerFrame, Params, Pose,
+    ONE_Q30, R_MASK_Q30, R_SECTOR_Q30, S_MIN,
 };
 use crate::refine::{mask_range, Regions, WorkCount};
 
 /// Most coarse rungs a ladder may have.
 pub const MAX_RUNGS: usize = 64;
+/// Most radial profile bins (a quarter pixel each): the box's half side is
+/// below `MAX_SIDE / 2` px, and so is every fit pixel's distance from the
+/// seed.
+pub const MAX_BINS: usize = 2 * MAX_SIDE;
+/// Bin index of a distance: raw [`Length`] (Q16.16) shifted right by 14,
+/// four bins per pixel.
+const BIN_SHIFT: u32 = 14;
+/// `sqrt(2) / 2` px, raw [`Length`] rounded up: the farthest a pixel
+/// square's corner lies from its centre.
+const HALF_DIAG_Q16: i64 = 46_341;
 /// Largest box side, pixels.
 pub const MAX_SIDE: usize = 160;
 /// Fewest fit pixels a rung needs (the reference's 20).
@@ -105,44 +140,12 @@ pub struct Ladder {
     /// Raw [`LengthRatio`] of `ratio^3`, and of the fine steps
     /// `ratio^-2, ratio^-1, ratio, ratio^2`.
     coarse: i64,
-    fine: [i64; 4],
-    /// The first coarse rung scored on the quarter lattice: the first at
-    /// least twice the smallest (`coarse^k >= 2`).
-    quarter_from: usize,
+    fine: [i64; 5],
+    /// The top coarse rung, raw [`Length`]: the radial profile reaches
+    /// its mask.
+    last: i64,
     /// Half the box side, px.
     half: i32,
-}
-
-/// Which of a wedge's pixels a rung is scored on (by frame parity).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Density {
-    /// Every pixel.
-    Full,
-    /// The checkerboard half, `i + j` even.
-    Half,
-    /// The quarter lattice, `i` and `j` even.
-    Quarter,
-}
-
-impl Density {
-    /// Whether pixel `(i, j)` is one of this density's.
-    fn holds(self, i: i32, j: i32) -> bool {
-        match self {
-            Density::Full => true,
-            Density::Half => (i ^ j) & 1 == 0,
-            Density::Quarter => (i | j) & 1 == 0,
-        }
-    }
-
-    /// The most pixels of a `side x side` box it can hold.
-    fn visits(self, side: u32) -> u32 {
-        let full = side.saturating_mul(side);
-        match self {
-            Density::Full => full,
-            Density::Half => full.div_ceil(2),
-            Density::Quarter => side.div_ceil(2).saturating_mul(side.div_ceil(2)),
-        }
-    }
 }
 
 /// `a * r` for a raw [`Length`] and a raw [`LengthRatio`], rounded.
@@ -173,14 +176,10 @@ impl Ladder {
         let r2 = times(r, r);
         let coarse = times(r2, r);
         let inv = sat64(div_round(1i128 << 60, i128::from(r)));
-        let fine = [times(inv, inv), inv, r, r2];
-        // Rungs d0 coarse^k, k = 0..rungs, the last the first at or above d1;
-        // from the first at least 2 d0 on, the quarter lattice.
-        let (mut d, mut rungs, mut quarter_from) = (d0, 1usize, MAX_RUNGS);
-        for k in 0..MAX_RUNGS {
-            if d >= d0.saturating_mul(2) {
-                quarter_from = quarter_from.min(k);
-            }
+        let fine = [times(inv, inv), inv, ONE_Q30, r, r2];
+        // Rungs d0 coarse^k, k = 0..rungs, the last the first at or above d1.
+        let (mut d, mut rungs) = (d0, 1usize);
+        for _ in 0..MAX_RUNGS {
             if d < d1 {
                 d = times(d, coarse);
                 rungs = rungs.saturating_add(1);
@@ -201,7 +200,7 @@ impl Ladder {
             rungs,
             coarse,
             fine,
-            quarter_from,
+            last: d,
             half: i32::try_from(half).map_err(|_| Error::BadConfig)?,
         })
     }
@@ -222,48 +221,36 @@ impl Ladder {
         u32::try_from(self.half.saturating_mul(2).saturating_add(1)).unwrap_or(0)
     }
 
-    /// Model evaluations of one search: `2 (rungs + 4) + 1` (per wedge the
-    /// coarse rungs and 4 fine ones; then the whole mask).
+    /// Model evaluations of one search: 3, the two wedges' profile passes
+    /// and the start's fit on the whole mask. The rungs are scored on the
+    /// profiles: per wedge [`Ladder::rungs`] coarse and 5 fine rungs, each
+    /// one pass over at most [`MAX_BINS`] bins, no pixel visit.
     ///
     /// # Work bound
     /// Constant.
-    pub fn evaluations(&self) -> u32 {
-        u32::try_from(
-            self.rungs
-                .saturating_add(4)
-                .saturating_mul(2)
-                .saturating_add(1),
-        )
-        .unwrap_or(u32::MAX)
+    pub const fn evaluations(&self) -> u32 {
+        3
     }
 
-    /// The density coarse rung `k` is scored on.
-    fn coarse_density(&self, k: usize) -> Density {
-        if k >= self.quarter_from {
-            Density::Quarter
-        } else {
-            Density::Half
-        }
-    }
-
-    /// Pixel visits of one search, per wedge: for each coarse rung below
-    /// twice the smallest and each fine rung, the box's checkerboard half
-    /// (`ceil(side^2 / 2)`, the most a box can hold of either parity); for
-    /// each coarse rung from there on, its quarter lattice
-    /// (`ceil(side / 2)^2`); then the box (`side^2`) for the last
-    /// evaluation.
+    /// Pixel visits of one search: the box (`side^2`) for each profile and
+    /// for the last evaluation.
     ///
     /// # Work bound
-    /// Constant: at most [`MAX_RUNGS`] additions.
+    /// Constant.
     pub fn pixel_visits(&self) -> u32 {
         let side = self.box_side();
-        let mut wedge = Density::Half.visits(side).saturating_mul(4);
-        for k in (0..MAX_RUNGS).take(self.rungs) {
-            wedge = wedge.saturating_add(self.coarse_density(k).visits(side));
-        }
-        wedge
-            .saturating_mul(2)
-            .saturating_add(Density::Full.visits(side))
+        side.saturating_mul(side).saturating_mul(3)
+    }
+
+    /// Bins of the radial profile whose every pixel square lies inside the
+    /// mask of semi-axis `s` (raw [`Length`]): the `b` with `(b + 1) / 4 +
+    /// sqrt(2) / 2 <= 1.3 s`, at most [`MAX_BINS`].
+    ///
+    /// # Work bound
+    /// Constant.
+    fn bins_inside(s: i64) -> usize {
+        let reach = mul_shr(s, R_MASK_Q30, 30).saturating_sub(HALF_DIAG_Q16);
+        usize::try_from((reach.max(0) >> BIN_SHIFT).min(MAX_BINS as i64)).unwrap_or(0)
     }
 }
 
@@ -516,6 +503,299 @@ impl Cone {
     }
 }
 
+/// The least-squares sums of a rung over its fit pixels: `w` raw
+/// [`Cover`] (Q.30), `o` the 8-bit sample. Ranges (no sum can wrap): at
+/// most `MAX_SIDE^2 < 2^15` pixels of `w <= 2^30`, `o <= 255`: `sw < 2^45`,
+/// `sww < 2^75`, `swo < 2^53`, `so < 2^23`, `soo < 2^31`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+struct Sums {
+    n: i64,
+    sw: i64,
+    so: i64,
+    sww: i128,
+    swo: i64,
+    soo: i64,
+}
+
+/// The rung's contrast by linear least squares over `t`, with `ring` (raw
+/// [`Ratio`]) as its ring contrast; `None` when fewer than
+/// [`MIN_RUNG_PIXELS`] pixels, no variance of the model or no positive gain.
+///
+/// # Work bound
+/// Constant: a few `i128` products and four divisions.
+fn fit_sums(t: &Sums, ring: i64) -> Option<RungFit> {
+    let (n, sw, so, sww, swo, soo) = (
+        i128::from(t.n),
+        i128::from(t.sw),
+        i128::from(t.so),
+        t.sww,
+        i128::from(t.swo),
+        i128::from(t.soo),
+    );
+    if n < MIN_RUNG_PIXELS {
+        return None;
+    }
+    // n-scaled (co)variances: w with 30 fraction bits, o in levels.
+    let s_ww = n.saturating_mul(sww).saturating_sub(sw.saturating_mul(sw)); // 60
+    let s_wo = n.saturating_mul(swo).saturating_sub(sw.saturating_mul(so)); // 30
+    let s_oo = n.saturating_mul(soo).saturating_sub(so.saturating_mul(so)); // 0
+                                                                            // var(w) <= 1e-9: s_ww <= n^2 1e-9 2^60.
+    if s_ww <= n.saturating_mul(n).saturating_mul(1_152_921_505) {
+        return None;
+    }
+    // gain in levels per unit coverage, 22 fraction bits: s_wo 2^52 / s_ww.
+    let gain = div_round(s_wo.saturating_mul(1i128 << 52), s_ww);
+    if gain <= 0 {
+        return None;
+    }
+    // n SS = s_oo - gain s_wo / 2^52 (levels^2), kept with 22 bits.
+    let nss = s_oo
+        .saturating_mul(1i128 << 52)
+        .saturating_sub(gain.saturating_mul(s_wo))
+        .max(0);
+    let ss = div_round(nss, n.saturating_mul(1i128 << 30));
+    let r2 = if s_oo > 0 {
+        i128::from(ONE_Q30).saturating_sub(div_round(nss, s_oo.saturating_mul(1i128 << 22)))
+    } else {
+        0
+    };
+    // off = (so - gain sw) / n, levels with 22 bits: so 2^22, gain sw / 2^30.
+    let off = div_round(
+        so.saturating_mul(1i128 << 22)
+            .saturating_sub(div_round(gain.saturating_mul(sw), 1i128 << 30)),
+        n,
+    );
+    Some(RungFit {
+        ss: sat64(ss),
+        ring,
+        r2: sat64(r2),
+        off: sat64(off),
+        gain: sat64(gain),
+    })
+}
+
+/// One bin of a radial profile: sums over its pixels of the count, the
+/// sector share `w_s` (Q15, in `[0, 2^15]`), `w_s^2` (Q30), the sample `o`,
+/// `w_s o` (Q15) and `o^2`. Ranges: a bin holds at most the box's
+/// `MAX_SIDE^2 = 25,600 < 2^15` pixels, so `sa <= 2^30`, `so < 2^23`,
+/// `soo <= 25,600 * 255^2 < 2^31`, `saa <= 2^45`, `sao < 2^38`: the
+/// wrapping sums below never wrap.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Bin {
+    saa: i64,
+    sao: i64,
+    n: i32,
+    sa: i32,
+    so: i32,
+    soo: i32,
+}
+
+impl Bin {
+    /// Count a pixel of sector share `ws` (Q15) and sample `o` (at most 255).
+    fn add(&mut self, ws: i64, o: i64) {
+        // Both fit i32 (ranges above).
+        let (ws32, o32) = (ws as i32, o as i32);
+        self.n = self.n.wrapping_add(1);
+        self.sa = self.sa.wrapping_add(ws32);
+        self.so = self.so.wrapping_add(o32);
+        self.soo = self.soo.wrapping_add(o32.wrapping_mul(o32));
+        self.saa = self.saa.wrapping_add(ws.wrapping_mul(ws));
+        self.sao = self.sao.wrapping_add(ws.wrapping_mul(o));
+    }
+}
+
+impl Bin {
+    /// `self - o`, field by field: for prefix sums `o <= self`, the sums of
+    /// the bins between (no wrap, the ranges above).
+    fn minus(&self, o: &Bin) -> Bin {
+        Bin {
+            saa: self.saa.wrapping_sub(o.saa),
+            sao: self.sao.wrapping_sub(o.sao),
+            n: self.n.wrapping_sub(o.n),
+            sa: self.sa.wrapping_sub(o.sa),
+            so: self.so.wrapping_sub(o.so),
+            soo: self.soo.wrapping_sub(o.soo),
+        }
+    }
+
+    /// `self + o`, field by field (for the prefix sums: no wrap, as every
+    /// partial sum is one of the whole box's bounded ones).
+    fn plus(&self, o: &Bin) -> Bin {
+        Bin {
+            saa: self.saa.wrapping_add(o.saa),
+            sao: self.sao.wrapping_add(o.sao),
+            n: self.n.wrapping_add(o.n),
+            sa: self.sa.wrapping_add(o.sa),
+            so: self.so.wrapping_add(o.so),
+            soo: self.soo.wrapping_add(o.soo),
+        }
+    }
+}
+
+/// A wedge's radial profile (module docs) as prefix sums: `cum[k]` holds
+/// the sums of the bins `0..k` of a quarter pixel from the seed out,
+/// `k <= MAX_BINS` (10 KiB, on the stack while one wedge is searched).
+struct Profile {
+    cum: [Bin; MAX_BINS + 1],
+}
+
+/// Steps a bin guess may take before [`bin_of`] falls back to the square
+/// root: neighbouring pixels of a row lie within 1 px of each other's
+/// distance, at most 5 bins apart.
+const BIN_STEPS: usize = 6;
+
+/// The bin `floor(4 rho)` of the distance `rho = sqrt(r2)` (`r2` Q32, below
+/// `2^51`), that is `isqrt_u64(r2) >> 14` exactly: from `guess` (the
+/// previous pixel's bin) by steps while `(b 2^14)^2 > r2` or `((b + 1)
+/// 2^14)^2 <= r2` (for integer `k`, `floor(sqrt(r2)) >= k` exactly when
+/// `r2 >= k^2`), else, or without a guess, by the square root.
+///
+/// # Work bound
+/// At most [`BIN_STEPS`] steps of two products and two compares, then
+/// perhaps one 32-step square root.
+fn bin_of(r2: u64, guess: Option<u64>) -> u64 {
+    if let Some(mut b) = guess {
+        // b <= 2^12 (r2 < 2^51: sqrt(r2) < 2^25.5 Q16): the squares below
+        // stay under 2^53.
+        for _ in 0..BIN_STEPS {
+            let lo = b << BIN_SHIFT;
+            let hi = b.wrapping_add(1) << BIN_SHIFT;
+            if b > 0 && lo.wrapping_mul(lo) > r2 {
+                b = b.wrapping_sub(1);
+            } else if hi.wrapping_mul(hi) <= r2 {
+                b = b.wrapping_add(1);
+            } else {
+                return b;
+            }
+        }
+    }
+    isqrt_u64(r2) >> BIN_SHIFT
+}
+
+/// The ramp shares of a bin centred at `rc` for a rung with sector radius
+/// `e1` and ring radius `e2` (all raw [`Length`]): `(h_1, h_2)` in Q15,
+/// `h_1 = clamp(e1 - rc + 1/2, 0, 1)`, `h_2 = clamp(rc - e2 + 1/2, 0, 1)`,
+/// each clamped in Q16 and halved (rounded down).
+///
+/// # Work bound
+/// Constant.
+fn ramps(rc: i64, e1: i64, e2: i64) -> (i64, i64) {
+    let h1 = e1
+        .saturating_sub(rc)
+        .saturating_add(1 << 15)
+        .clamp(0, 1 << 16)
+        >> 1;
+    let h2 = rc
+        .saturating_sub(e2)
+        .saturating_add(1 << 15)
+        .clamp(0, 1 << 16)
+        >> 1;
+    (h1, h2)
+}
+
+impl Profile {
+    /// The sums of the bins `a..b` (empty unless `a < b <= MAX_BINS`).
+    fn range(&self, a: usize, b: usize) -> Bin {
+        match (self.cum.get(a), self.cum.get(b)) {
+            (Some(lo), Some(hi)) if a < b => hi.minus(lo),
+            _ => Bin::default(),
+        }
+    }
+
+    /// The number of bins `0..nb` whose centre `(b + 1/2) / 4` px is at
+    /// most `x` (raw [`Length`]).
+    ///
+    /// # Work bound
+    /// Constant.
+    fn centres_upto(x: i64, nb: usize) -> usize {
+        let k = x
+            .saturating_sub(1 << (BIN_SHIFT - 1))
+            .checked_shr(BIN_SHIFT)
+            .unwrap_or(0)
+            .saturating_add(1)
+            .clamp(0, MAX_BINS as i64);
+        usize::try_from(k).unwrap_or(0).min(nb)
+    }
+
+    /// The least-squares sums of the round rung of semi-axis `s` (raw
+    /// [`Length`]) on the profile: per fit bin (its pixel squares inside the
+    /// mask), `w = h_1 w_s + h_2` at the bin's centre ([`ramps`]), Q.30.
+    /// Where the ramps are flat (`h = 0` or `1`: the sector disk, the ring,
+    /// the quiet zone) the terms come from the prefix sums; the bins on the
+    /// two ramps (a pixel wide each, 4 or 5 bins) are summed one by one. The
+    /// same integers as the sum over every bin. Ranges: `h <= 2^15` and the
+    /// bounds of [`Bin`] keep `sw < 2^46`, `swo < 2^53` and `sww < 2^76`
+    /// (in `i128`).
+    ///
+    /// # Work bound
+    /// At most 12 prefix differences and the ramps' bins (at most
+    /// [`MAX_BINS`]; 10 for a pose of semi-axis above 3.4 px).
+    fn sums(&self, s: i64) -> Sums {
+        let e1 = mul_shr(s, R_SECTOR_Q30, 30);
+        let nb = Ladder::bins_inside(s);
+        let half = 1i64 << 15;
+        // Bins 0..k1: h1 = 1 (centre <= e1 - 1/2), so h2 = 0; from k2 on h1 =
+        // 0 (centre >= e1 + 1/2); 0..k3: h2 = 0; from k4 on h2 = 1 (and h1 =
+        // 0). k1 <= k2 <= k4, k1 <= k3 <= k4.
+        let k1 = Self::centres_upto(e1.saturating_sub(half), nb);
+        let k2 = Self::centres_upto(e1.saturating_add(half).saturating_sub(1), nb);
+        let k3 = Self::centres_upto(s.saturating_sub(half), nb);
+        let k4 = Self::centres_upto(s.saturating_add(half).saturating_sub(1), nb);
+        let all = self.range(0, nb);
+        let mut t = Sums {
+            n: i64::from(all.n),
+            so: i64::from(all.so),
+            soo: i64::from(all.soo),
+            ..Sums::default()
+        };
+        // The sector disk: w = ws.
+        let sec = self.range(0, k1);
+        t.sw = i64::from(sec.sa) << 15;
+        t.sww = i128::from(sec.saa) << 30;
+        t.swo = sec.sao << 15;
+        // The quiet zone: w = 1.
+        let quiet = self.range(k4, nb);
+        t.sw = t.sw.wrapping_add(i64::from(quiet.n) << 30);
+        t.sww = t.sww.wrapping_add(i128::from(quiet.n) << 60);
+        t.swo = t.swo.wrapping_add(i64::from(quiet.so) << 30);
+        // The ramps (with the ring between them where they do not meet:
+        // w = 0 there, nothing to add).
+        let (r1, r2) = if k2 <= k3 {
+            ((k1, k2), (k3, k4))
+        } else {
+            ((k1, k4), (k4, k4))
+        };
+        for b in (r1.0..r1.1).chain(r2.0..r2.1) {
+            let bin = self.range(b, b.wrapping_add(1));
+            // b < MAX_BINS = 320: the centre (b + 1/2) / 4 px cannot wrap.
+            let rc = ((b as i64) << BIN_SHIFT).wrapping_add(1 << (BIN_SHIFT - 1));
+            let (h1, h2) = ramps(rc, e1, s);
+            let (n, sa, so) = (i64::from(bin.n), i64::from(bin.sa), i64::from(bin.so));
+            // sum(w) = h1 sum(ws) + h2 n 2^15: Q15 x Q15.
+            t.sw =
+                t.sw.wrapping_add(h1.wrapping_mul(sa))
+                    .wrapping_add(h2.wrapping_mul(n << 15));
+            // sum(w^2) = h1^2 sum(ws^2) + 2 h1 h2 sum(ws) 2^15 + h2^2 n 2^30.
+            let (h11, h12, h22) = (
+                h1.wrapping_mul(h1),
+                h1.wrapping_mul(h2).wrapping_mul(2),
+                h2.wrapping_mul(h2),
+            );
+            t.sww = t
+                .sww
+                .wrapping_add(i128::from(h11).wrapping_mul(i128::from(bin.saa)))
+                .wrapping_add(i128::from(h12.wrapping_mul(sa)) << 15)
+                .wrapping_add(i128::from(h22.wrapping_mul(n)) << 30);
+            // sum(w o) = h1 sum(ws o) + h2 sum(o) 2^15.
+            t.swo = t
+                .swo
+                .wrapping_add(h1.wrapping_mul(bin.sao))
+                .wrapping_add(h2.wrapping_mul(so << 15));
+        }
+        t
+    }
+}
+
 impl<W: Window> Scorer<'_, W> {
     /// [`Scorer::each_kept_run`] pixel by pixel (for the tests).
     #[cfg(test)]
@@ -651,23 +931,20 @@ impl<W: Window> Scorer<'_, W> {
         }
     }
 
-    /// Fit rung `(sx, sy)` (raw [`Length`]) over the wedge of `rows`, on
-    /// its pixels of `density`; `None` when fewer than [`MIN_RUNG_PIXELS`]
-    /// pixels, no variance of the model or no positive gain.
+    /// Fit the exact model of semi-axes `(sx, sy)` (raw [`Length`]) over
+    /// the pixels of `rows`, with the ring test's region sums; `None` when
+    /// fewer than [`MIN_RUNG_PIXELS`] pixels, no variance of the model or
+    /// no positive gain.
     ///
     /// # Work bound
-    /// One model evaluation over the box's pixels of `density`.
-    fn score(
-        &mut self,
-        sx: i64,
-        sy: i64,
-        rows: &WedgeRows,
-        density: Density,
-        regions: bool,
-    ) -> Option<RungFit> {
+    /// One model evaluation over the box's pixels.
+    fn score(&mut self, sx: i64, sy: i64, rows: &WedgeRows) -> Option<RungFit> {
         let side = u32::try_from(self.side).unwrap_or(0);
         self.work.model_evals = self.work.model_evals.saturating_add(1);
-        self.work.pixel_visits = self.work.pixel_visits.saturating_add(density.visits(side));
+        self.work.pixel_visits = self
+            .work
+            .pixel_visits
+            .saturating_add(side.saturating_mul(side));
         let pose = Pose {
             x: self.seed.x,
             y: self.seed.y,
@@ -690,10 +967,6 @@ impl<W: Window> Scorer<'_, W> {
         let mut reg = Regions::default();
         let win = self.win;
         self.each_kept_run(sx.max(sy), rows, |i0, j, len| {
-            if density == Density::Quarter && j & 1 != 0 {
-                // No pixel of an odd row is on the quarter lattice.
-                return;
-            }
             // Along the run the pixel centres step exactly and the fast
             // paths classify them, as `white_inside_raw` does first; the
             // other pixels take it.
@@ -702,11 +975,7 @@ impl<W: Window> Scorer<'_, W> {
             for k in 0..len.min(MAX_SIDE) {
                 // k < MAX_SIDE: cannot wrap.
                 let i = i0.wrapping_add(k as i32);
-                // Every centre is stepped; the other pixels are skipped.
                 let q = row.as_mut().map(|rc| rc.next_centre());
-                if !density.holds(i, j) {
-                    continue;
-                }
                 let class = q.map_or(Fast::Edge, |q| f.fast_class(q, i, j));
                 match class {
                     Fast::Far => {}
@@ -717,10 +986,8 @@ impl<W: Window> Scorer<'_, W> {
                         let Some(o) = samples.get(i) else {
                             continue;
                         };
-                        if regions {
-                            let ring = q.is_some_and(|q| f.clear_outside_sectors(q));
-                            reg.add(ring, white, i64::from(o));
-                        }
+                        let ring = q.is_some_and(|q| f.clear_outside_sectors(q));
+                        reg.add(ring, white, i64::from(o));
                         let (o, white) = (i64::from(o), i64::from(white));
                         n_c = n_c.wrapping_add(1);
                         so_c = so_c.wrapping_add(o);
@@ -757,77 +1024,124 @@ impl<W: Window> Scorer<'_, W> {
         let so = so.wrapping_add(so_c);
         let sww = sww.wrapping_add(i128::from(n_w).wrapping_shl(60));
         let swo = swo.wrapping_add(so_w.wrapping_shl(30));
-        let (n, sw, so, swo, soo) = (
-            i128::from(n),
-            i128::from(sw),
-            i128::from(so),
-            i128::from(swo),
-            i128::from(soo),
-        );
-        if n < MIN_RUNG_PIXELS {
-            return None;
-        }
-        // n-scaled (co)variances: w with 30 fraction bits, o in levels.
-        let s_ww = n.saturating_mul(sww).saturating_sub(sw.saturating_mul(sw)); // 60
-        let s_wo = n.saturating_mul(swo).saturating_sub(sw.saturating_mul(so)); // 30
-        let s_oo = n.saturating_mul(soo).saturating_sub(so.saturating_mul(so)); // 0
-                                                                                // var(w) <= 1e-9: s_ww <= n^2 1e-9 2^60.
-        if s_ww <= n.saturating_mul(n).saturating_mul(1_152_921_505) {
-            return None;
-        }
-        // gain in levels per unit coverage, 22 fraction bits: s_wo 2^52 / s_ww.
-        let gain = div_round(s_wo.saturating_mul(1i128 << 52), s_ww);
-        if gain <= 0 {
-            return None;
-        }
-        // n SS = s_oo - gain s_wo / 2^52 (levels^2), kept with 22 bits.
-        let nss = s_oo
-            .saturating_mul(1i128 << 52)
-            .saturating_sub(gain.saturating_mul(s_wo))
-            .max(0);
-        let ss = div_round(nss, n.saturating_mul(1i128 << 30));
-        let r2 = if s_oo > 0 {
-            i128::from(ONE_Q30).saturating_sub(div_round(nss, s_oo.saturating_mul(1i128 << 22)))
-        } else {
-            0
-        };
-        // off = (so - gain sw) / n, levels with 22 bits: so 2^22, gain sw / 2^30.
-        let off = div_round(
-            so.saturating_mul(1i128 << 22)
-                .saturating_sub(div_round(gain.saturating_mul(sw), 1i128 << 30)),
-            n,
-        );
-        Some(RungFit {
-            ss: sat64(ss),
-            ring: if regions { reg.ring_contrast() } else { 0 },
-            r2: sat64(r2),
-            off: sat64(off),
-            gain: sat64(gain),
-        })
+        fit_sums(
+            &Sums {
+                n,
+                sw,
+                so,
+                sww,
+                swo,
+                soo,
+            },
+            reg.ring_contrast(),
+        )
     }
 
-    /// The best semi-axis on one wedge, on its checkerboard half of the
-    /// pixels: coarse ladder, then fine around the best coarse rung (the
-    /// smallest rung when none fits, so that the work is the same). Raw
-    /// [`Length`] of the half diameter, `None` when no rung fitted.
-    fn axis(&mut self, l: &Ladder, wedge: Wedge) -> Option<i64> {
-        let mut best: Option<(i64, i64)> = None;
-        let rows = self.wedge_rows(wedge);
-        let better = |s: &mut Self, best: &mut Option<(i64, i64)>, d: i64, density: Density| {
-            if let Some(fit) = s.score(d >> 1, d >> 1, &rows, density, false) {
-                if best.is_none_or(|(b, _)| fit.r2 > b) {
-                    *best = Some((fit.r2, d));
+    /// The radial profile of the wedge of `rows` (module docs): every pixel
+    /// with a sample the wedge keeps within the mask of the top coarse
+    /// rung, in the bins whose squares that mask holds.
+    ///
+    /// # Work bound
+    /// One model evaluation over the box (a square root and two coverages
+    /// per kept pixel).
+    fn profile(&mut self, l: &Ladder, rows: &WedgeRows, rot: &Rotation) -> Profile {
+        let side = u32::try_from(self.side).unwrap_or(0);
+        self.work.model_evals = self.work.model_evals.saturating_add(1);
+        self.work.pixel_visits = self
+            .work
+            .pixel_visits
+            .saturating_add(side.saturating_mul(side));
+        let mut prof = Profile {
+            cum: [Bin::default(); MAX_BINS + 1],
+        };
+        let top = l.last >> 1;
+        let nb = Ladder::bins_inside(top);
+        let (sn, cs) = self.sc;
+        let (cx, cy) = (
+            i64::from(self.seed.x.to_bits()),
+            i64::from(self.seed.y.to_bits()),
+        );
+        let win = self.win;
+        self.each_kept_run(top, rows, |i0, j, len| {
+            let samples = RowReader::new(win, j);
+            let dy = (i64::from(j) << 16).saturating_sub(cy);
+            // The previous pixel's bin, the guess for the next one's.
+            let mut guess = None;
+            for k in 0..len.min(MAX_SIDE) {
+                // k < MAX_SIDE: cannot wrap.
+                let i = i0.wrapping_add(k as i32);
+                let Some(o) = samples.get(i) else {
+                    continue;
+                };
+                // Ranges: the box lies within MAX_SIDE = 160 px of the
+                // seed, so |dx|, |dy| < 2^24 raw; |sin|, |cos| <= 2^30:
+                // the rotated offsets (Q.46) stay below 2^55, their Q16
+                // roundings below 2^25 and the squared distance below 2^51.
+                let dx = (i64::from(i) << 16).saturating_sub(cx);
+                let du = cs.wrapping_mul(dx).wrapping_add(sn.wrapping_mul(dy));
+                let dv = cs.wrapping_mul(dy).wrapping_sub(sn.wrapping_mul(dx));
+                let (u16, v16) = (
+                    du.wrapping_add(1 << 29) >> 30,
+                    dv.wrapping_add(1 << 29) >> 30,
+                );
+                let r2 = u16.wrapping_mul(u16).wrapping_add(v16.wrapping_mul(v16));
+                let bin = bin_of(r2.unsigned_abs(), guess);
+                guess = Some(bin);
+                let b = usize::try_from(bin).unwrap_or(usize::MAX);
+                if b >= nb {
+                    continue;
+                }
+                // The sector pattern's white share (Q.30 distances, the
+                // grid's exact half-plane coverages), rounded to Q15.
+                let a = rot.cover_bits(du.wrapping_add(1 << 15) >> 16);
+                let c = rot.cover_bits(dv.wrapping_add(1 << 15) >> 16);
+                let ws = rot.white_share(a, c).clamp(0, ONE_Q30);
+                let ws = ws.wrapping_add(1 << 14) >> 15;
+                // Bin b's own sums sit at b + 1 until the prefix pass.
+                if let Some(bin) = prof.cum.get_mut(b.wrapping_add(1)) {
+                    bin.add(ws, i64::from(o));
                 }
             }
-        };
+        });
+        for k in 1..=MAX_BINS {
+            let (Some(&prev), Some(cur)) = (prof.cum.get(k.wrapping_sub(1)), prof.cum.get(k))
+            else {
+                continue;
+            };
+            let sum = cur.plus(&prev);
+            if let Some(c) = prof.cum.get_mut(k) {
+                *c = sum;
+            }
+        }
+        prof
+    }
+
+    /// The best semi-axis on one wedge, on its radial profile: the coarse
+    /// ladder, then the five fine rungs around the best coarse rung (the
+    /// smallest rung when none fits, so that the work is the same). Raw
+    /// [`Length`] of the half diameter, `None` when no fine rung fitted.
+    fn axis(&mut self, l: &Ladder, wedge: Wedge, rot: &Rotation) -> Option<i64> {
+        let rows = self.wedge_rows(wedge);
+        let prof = self.profile(l, &rows, rot);
+        let mut coarse: Option<(i64, i64)> = None;
         let mut d = l.d0;
-        for k in (0..MAX_RUNGS).take(l.rungs) {
-            better(self, &mut best, d, l.coarse_density(k));
+        for _ in (0..MAX_RUNGS).take(l.rungs) {
+            if let Some(fit) = fit_sums(&prof.sums(d >> 1), 0) {
+                if coarse.is_none_or(|(b, _)| fit.r2 > b) {
+                    coarse = Some((fit.r2, d));
+                }
+            }
             d = times(d, l.coarse);
         }
-        let dc = best.map_or(l.d0, |(_, d)| d);
+        let dc = coarse.map_or(l.d0, |(_, d)| d);
+        let mut best: Option<(i64, i64)> = None;
         for r in l.fine {
-            better(self, &mut best, times(dc, r), Density::Half);
+            let d = times(dc, r);
+            if let Some(fit) = fit_sums(&prof.sums(d >> 1), 0) {
+                if best.is_none_or(|(b, _)| fit.r2 > b) {
+                    best = Some((fit.r2, d));
+                }
+            }
         }
         best.map(|(_, d)| d >> 1)
     }
@@ -865,16 +1179,11 @@ pub fn search_scale<W: Window>(
         side: usize::try_from(l.box_side()).unwrap_or(0).min(MAX_SIDE),
         work: WorkCount::default(),
     };
-    let sx = s.axis(&l, Wedge::U);
-    let sy = s.axis(&l, Wedge::V);
+    let rot = Rotation::from_normal(s.sc.1, s.sc.0);
+    let sx = s.axis(&l, Wedge::U, &rot);
+    let sy = s.axis(&l, Wedge::V, &rot);
     let all = s.wedge_rows(Wedge::All);
-    let fit = s.score(
-        sx.unwrap_or(l.d0 >> 1),
-        sy.unwrap_or(l.d0 >> 1),
-        &all,
-        Density::Full,
-        true,
-    );
+    let fit = s.score(sx.unwrap_or(l.d0 >> 1), sy.unwrap_or(l.d0 >> 1), &all);
     let (Some(sx), Some(sy), Some(fit)) = (sx, sy, fit) else {
         return Err(Error::NoFit);
     };
@@ -915,6 +1224,7 @@ pub fn search_scale<W: Window>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    extern crate std;
 
     #[test]
     fn ladder_of_the_protocol() {
@@ -922,19 +1232,22 @@ mod tests {
         let l = Ladder::new(&cfg).unwrap();
         // The reference: ceil(ln(52.8 / 21.6) / (3 ln 1.02)) + 1 = 17.
         assert_eq!(l.rungs(), 17);
-        assert_eq!(l.evaluations(), 43);
+        assert_eq!(l.evaluations(), 3);
         let w = scale_work(&cfg).unwrap();
-        assert_eq!(w.model_evals, 43);
-        // Per wedge 12 coarse and 4 fine rungs on half the box, the 5
-        // coarse rungs from 44.1 px (twice 21.6 px) on its quarter lattice;
-        // the start's fit on all of it.
-        assert_eq!(l.quarter_from, 12);
+        assert_eq!(w.model_evals, 3);
+        // Per wedge the profile over the box; the start's fit on all of it.
         let side = l.box_side();
-        let quarter = side.div_ceil(2) * side.div_ceil(2);
+        assert_eq!(w.pixel_visits, 3 * side * side);
+        // The top coarse rung reaches 1.1 d_max = 52.8 px; its mask's bins
+        // (1.3 s - sqrt(2)/2 px, four per px) fit the profile.
+        assert!(l.last >= 52 << 16 && l.last < 56 << 16, "{}", l.last);
         assert_eq!(
-            w.pixel_visits,
-            2 * (16 * (side * side).div_ceil(2) + 5 * quarter) + side * side
+            Ladder::bins_inside(l.last >> 1),
+            ((1.3 * (l.last >> 1) as f64 / 65536.0 - 0.5f64.sqrt()) * 4.0) as usize
         );
+        assert!(Ladder::bins_inside(l.last >> 1) <= MAX_BINS);
+        assert_eq!(Ladder::bins_inside(0), 0);
+        assert_eq!(Ladder::bins_inside(i64::from(i32::MAX)), MAX_BINS);
         assert!(Ladder::new(&ScaleConfig {
             ratio: LengthRatio::ONE,
             ..cfg
@@ -946,6 +1259,201 @@ mod tests {
         ))
         .is_err());
     }
+    /// A window of the firmware's own model (8-bit `C(m)`), noise added by a
+    /// fixed generator.
+    struct Img {
+        px: [[u8; 96]; 96],
+    }
+
+    impl Window for Img {
+        fn sample(&self, x: i32, y: i32) -> Option<crate::format::Sample> {
+            let row = self.px.get(usize::try_from(y).ok()?)?;
+            row.get(usize::try_from(x).ok()?).copied()
+        }
+    }
+
+    fn render(pose: &Pose, noise: u64) -> Img {
+        let f = MarkerFrame::new(pose).unwrap();
+        let mut rng = crate::rng::Xorshift64::new(0x0b5e_55ed ^ noise);
+        let mut px = [[0u8; 96]; 96];
+        for (j, row) in px.iter_mut().enumerate() {
+            for (i, v) in row.iter_mut().enumerate() {
+                let m = f.white_raw(i as i32, j as i32) as f64 / (1u64 << 30) as f64;
+                let e = if noise > 0 {
+                    (rng.step() % 41) as f64 - 20.0
+                } else {
+                    0.0
+                };
+                *v = (30.0 + 190.0 * m + e).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        Img { px }
+    }
+
+    fn scorer<'a>(img: &'a Img, seed: &'a ScaleSeed, l: &Ladder) -> Scorer<'a, Img> {
+        let (sn, cs) = sin_cos_fine(seed.theta);
+        let round = |c: Coord| c.saturating_add(Coord::lit("0.5")).floor().to_num::<i32>() - l.half;
+        Scorer {
+            win: img,
+            seed,
+            sc: (i64::from(sn.to_bits()), i64::from(cs.to_bits())),
+            x0: round(seed.x),
+            y0: round(seed.y),
+            side: usize::try_from(l.box_side()).unwrap().min(MAX_SIDE),
+            work: WorkCount::default(),
+        }
+    }
+
+    /// The stepped bin is the square root's, from any guess.
+    #[test]
+    fn stepped_bins_are_the_square_roots() {
+        let mut rng = crate::rng::Xorshift64::new(0xb1b5);
+        for case in 0..200_000u32 {
+            let r2 = match case % 4 {
+                0 => rng.step() % (1 << 51),
+                1 => rng.step() % (1 << 40),
+                // On a bin boundary or next to it.
+                _ => {
+                    let k = (rng.step() % 4096) << BIN_SHIFT;
+                    (k * k).wrapping_add(rng.step() % 3).wrapping_sub(1) % (1 << 51)
+                }
+            };
+            let want = isqrt_u64(r2) >> BIN_SHIFT;
+            assert_eq!(bin_of(r2, None), want);
+            let off = (rng.step() % 15) as i64 - 7;
+            let guess = (want as i64 + off).max(0) as u64;
+            assert_eq!(bin_of(r2, Some(guess)), want, "{r2} from {guess}");
+        }
+    }
+
+    /// A coarse rung's sums from the profile are those of a per-pixel scan
+    /// of its binned model (`w = h1 ws + h2` at the pixel's bin centre over
+    /// the bins inside the rung's mask), bit for bit: the bins only regroup
+    /// exact integer sums.
+    #[test]
+    fn profile_sums_equal_the_per_pixel_binned_model() {
+        let cfg = ScaleConfig::for_diameters(Length::lit("24"), Length::lit("48"));
+        let l = Ladder::new(&cfg).unwrap();
+        let mut rng = crate::rng::Xorshift64::new(0x9a0f);
+        for case in 0..12u64 {
+            let pose = Pose {
+                x: Coord::from_bits((44 << 16) + (rng.step() % (8 << 16)) as i32),
+                y: Coord::from_bits((44 << 16) + (rng.step() % (8 << 16)) as i32),
+                theta: FineAngle(rng.step() as u32),
+                sx: Length::from_bits((11 << 16) + (rng.step() % (14 << 16)) as i32),
+                sy: Length::from_bits((11 << 16) + (rng.step() % (14 << 16)) as i32),
+            };
+            let img = render(&pose, case);
+            let seed = ScaleSeed {
+                x: pose.x,
+                y: pose.y,
+                theta: pose.theta,
+            };
+            let mut sc = scorer(&img, &seed, &l);
+            let rot = Rotation::from_normal(sc.sc.1, sc.sc.0);
+            for wedge in [Wedge::U, Wedge::V] {
+                let rows = sc.wedge_rows(wedge);
+                let prof = sc.profile(&l, &rows, &rot);
+                let mut d = l.d0;
+                for _ in 0..l.rungs {
+                    let s = d >> 1;
+                    let e1 = mul_shr(s, R_SECTOR_Q30, 30);
+                    let nb = Ladder::bins_inside(s);
+                    let mut want = Sums::default();
+                    sc.each_kept(l.last >> 1, wedge, |i, j| {
+                        let Some(o) = img.sample(i, j) else { return };
+                        let (sn, cs) = sc.sc;
+                        let dx = (i64::from(i) << 16) - i64::from(seed.x.to_bits());
+                        let dy = (i64::from(j) << 16) - i64::from(seed.y.to_bits());
+                        let du = cs * dx + sn * dy;
+                        let dv = cs * dy - sn * dx;
+                        let (u, v) = ((du + (1 << 29)) >> 30, (dv + (1 << 29)) >> 30);
+                        let rho = isqrt_u64((u * u + v * v) as u64) as i64;
+                        let b = (rho >> BIN_SHIFT) as usize;
+                        if b >= nb {
+                            return;
+                        }
+                        let a = rot.cover_bits((du + (1 << 15)) >> 16);
+                        let c = rot.cover_bits((dv + (1 << 15)) >> 16);
+                        let ws = (rot.white_share(a, c).clamp(0, ONE_Q30) + (1 << 14)) >> 15;
+                        let rc = ((b as i64) << BIN_SHIFT) + (1 << (BIN_SHIFT - 1));
+                        let (h1, h2) = ramps(rc, e1, s);
+                        let w = h1 * ws + (h2 << 15);
+                        let o = i64::from(o);
+                        want.n += 1;
+                        want.sw += w;
+                        want.so += o;
+                        want.sww += i128::from(w) * i128::from(w);
+                        want.swo += w * o;
+                        want.soo += o * o;
+                    });
+                    assert!(want.n > 100, "case {case}: {want:?}");
+                    assert_eq!(prof.sums(s), want, "case {case} {wedge:?} rung {d}");
+                    d = times(d, l.coarse);
+                }
+            }
+        }
+    }
+
+    /// On a marker of the model the profile's best coarse rung lies within
+    /// one coarse step (6 %) of the true semi-axis of its wedge, and the
+    /// search's start within a fine step (2 %) of both, with and without
+    /// noise.
+    #[test]
+    fn profile_ladder_finds_the_semi_axes() {
+        let cfg = ScaleConfig::for_diameters(Length::lit("24"), Length::lit("48"));
+        let l = Ladder::new(&cfg).unwrap();
+        let mut rng = crate::rng::Xorshift64::new(0x51de);
+        let mut worst: f64 = 0.0;
+        for case in 0..24u64 {
+            // Semi-axes 12..24 px and aspects 0.9..1.1: inside the ladder's
+            // 10.8..26.4 px.
+            let s0 = 12.0 + (rng.step() % 1200) as f64 / 100.0;
+            let aspect = 0.9 + (rng.step() % 21) as f64 / 100.0;
+            let pose = Pose {
+                x: Coord::from_num(47.0 + (rng.step() % 100) as f64 / 100.0),
+                y: Coord::from_num(47.0 + (rng.step() % 100) as f64 / 100.0),
+                theta: FineAngle(rng.step() as u32),
+                sx: Length::from_num(s0),
+                sy: Length::from_num(s0 * aspect),
+            };
+            let img = render(&pose, case % 2);
+            let seed = ScaleSeed {
+                x: pose.x,
+                y: pose.y,
+                theta: pose.theta,
+            };
+            let mut sc = scorer(&img, &seed, &l);
+            let rot = Rotation::from_normal(sc.sc.1, sc.sc.0);
+            for (wedge, truth) in [(Wedge::U, pose.sx), (Wedge::V, pose.sy)] {
+                let rows = sc.wedge_rows(wedge);
+                let prof = sc.profile(&l, &rows, &rot);
+                let (mut best, mut d) = (None::<(i64, i64)>, l.d0);
+                for _ in 0..l.rungs {
+                    if let Some(f) = fit_sums(&prof.sums(d >> 1), 0) {
+                        if best.is_none_or(|(b, _)| f.r2 > b) {
+                            best = Some((f.r2, d));
+                        }
+                    }
+                    d = times(d, l.coarse);
+                }
+                let got = (best.unwrap().1 >> 1) as f64 / 65536.0;
+                let rel = got / truth.to_num::<f64>() - 1.0;
+                assert!(
+                    rel.abs() < 0.062,
+                    "case {case} {wedge:?}: {got} for {truth}"
+                );
+            }
+            let st = search_scale(&img, &seed, &cfg).unwrap();
+            for (got, truth) in [(st.params.pose.sx, pose.sx), (st.params.pose.sy, pose.sy)] {
+                let rel = got.to_num::<f64>() / truth.to_num::<f64>() - 1.0;
+                worst = worst.max(rel.abs());
+                assert!(rel.abs() < 0.021, "case {case}: {got} for {truth}");
+            }
+        }
+        std::eprintln!("worst start semi-axis error {worst:.4}");
+    }
+
     /// No samples: the span test needs the geometry only.
     struct Blank;
 

@@ -131,7 +131,7 @@ fn vector_digest(vector: &[u8]) -> Result<(u32, u32, u32), Error> {
 pub const PIPELINE_DIGEST: u32 = 0x2e57_1215;
 
 /// [`pipeline_blur_digest`] as computed on x86-64 (pinned by a test).
-pub const PIPELINE_BLUR_DIGEST: u32 = 0xc9d8_78e9;
+pub const PIPELINE_BLUR_DIGEST: u32 = 0xcf79_174a;
 
 #[cfg(test)]
 mod tests {

@@ -247,17 +247,8 @@ enum Wedge {
     All,
 }
 
-/// Which pixels of a wedge a scale rung is scored on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Density {
-    /// Those with `i + j` even (a checkerboard half): the ladder's rungs.
-    Half,
-    /// Those with `i` and `j` even: the coarse rungs from twice the
-    /// smallest diameter on.
-    Quarter,
-    /// All of them.
-    Full,
-}
+/// Radial profile bins per pixel.
+const BINS_PER_PX: f64 = 4.0;
 
 /// Half-angle of the scoring wedges, degrees. At 25 degrees the ring edge in a
 /// wedge of a marker foreshortened to `sy = 0.6 sx` stays within 12 % of `sx`.
@@ -267,20 +258,19 @@ const WEDGE_DEG: f64 = 25.0;
 /// angle, searched twice: on the pixels of a wedge around the marker `u` axis
 /// (which fixes `sx`) and around the `v` axis (which fixes `sy`), so that a
 /// foreshortened marker (`sx != sy`) starts near its true shape. Each search is
-/// coarse to fine: rungs `scale_ratio^3` apart over the whole range, then rungs
-/// `scale_ratio` apart around the best coarse rung; the rung whose model,
-/// contrast fitted by least squares, explains the largest share of its
-/// pixels' variance (the highest `r2`; the first of equals) wins (why not the
-/// least mean squared residual: `quadmark_firmware::scale`). The rungs are
-/// scored on the checkerboard half of the wedge's pixels (`i + j` even), the
-/// coarse rungs from twice the smallest diameter on on the quarter lattice
-/// (`i`, `j` even: as many of their edge pixels as the smallest rung's
-/// half), the start's last fit on every pixel of the mask.
+/// coarse to fine: rungs `scale_ratio^3` apart over the whole range, then the
+/// five rungs `scale_ratio^-2 .. scale_ratio^2` times the best coarse rung; at
+/// each level the rung whose model, contrast fitted by least squares,
+/// explains the largest share of its pixels' variance (the highest `r2`; the
+/// first of equals) wins (why not the least mean squared residual:
+/// `quadmark_firmware::scale`). The rungs are scored on the wedge's radial
+/// profile (the firmware's `scale` module docs), the start's last fit
+/// on the exact model over every pixel of the mask.
 ///
 /// # Work bound
-/// `2 (ceil(ln(1.1 d_max / 0.9 d_min) / (3 ln(scale_ratio))) + 1 + 4) + 1`
-/// model evaluations, each over at most the mask's pixels (the rungs over
-/// half of them).
+/// Three passes over at most the largest rung's mask (the two profiles and
+/// the last fit), and per wedge `ceil(ln(1.1 d_max / 0.9 d_min) / (3
+/// ln(scale_ratio))) + 1 + 5` rungs, each a pass over the profile's bins.
 pub fn search_scale(
     img: &ImageView,
     g: &GridResult,
@@ -291,38 +281,28 @@ pub fn search_scale(
     let (d0, d1) = (0.9 * d_min, 1.1 * d_max);
     let coarse = cfg.scale_ratio.powi(3);
     let rungs = ((d1 / d0).ln() / coarse.ln()).ceil() as i32 + 1;
+    let top = 0.5 * d0 * coarse.powi(rungs - 1);
     let axis = |wedge: Wedge| -> Option<f64> {
+        let prof = Profile::new(img, g, top, wedge);
         // (r2, diameter) of the best rung so far.
-        let better = |best: Option<(f64, f64)>, d: f64, density: Density| match score_rung(
-            img,
-            g,
-            0.5 * d,
-            0.5 * d,
-            wedge,
-            density,
-        ) {
-            Some(s) if best.is_none_or(|(b, _)| s.r2 > b) => Some((s.r2, d)),
+        let better = |best: Option<(f64, f64)>, d: f64| match prof.fit(0.5 * d) {
+            Some(r2) if best.is_none_or(|(b, _)| r2 > b) => Some((r2, d)),
             _ => best,
         };
-        let mut best = None;
+        let mut coarse_best = None;
         for k in 0..rungs {
-            let d = d0 * coarse.powi(k);
-            let density = if d >= 2.0 * d0 {
-                Density::Quarter
-            } else {
-                Density::Half
-            };
-            best = better(best, d, density);
+            coarse_best = better(coarse_best, d0 * coarse.powi(k));
         }
-        let (_, dc) = best?;
-        for k in [-2, -1, 1, 2] {
-            best = better(best, dc * cfg.scale_ratio.powi(k), Density::Half);
+        let dc = coarse_best.map_or(d0, |(_, d)| d);
+        let mut best = None;
+        for k in -2..=2 {
+            best = better(best, dc * cfg.scale_ratio.powi(k));
         }
         best.map(|(_, d)| 0.5 * d)
     };
     let sx = axis(Wedge::U)?;
     let sy = axis(Wedge::V)?;
-    let mut s = score_rung(img, g, sx, sy, Wedge::All, Density::Full)?;
+    let mut s = score_rung(img, g, sx, sy, Wedge::All)?;
     if s.params.contrast.yw - s.params.contrast.yb < 1e-3 {
         return None;
     }
@@ -330,18 +310,144 @@ pub fn search_scale(
     Some(s)
 }
 
+/// Whether the pixel at offset `(dx, dy)` from the seed lies in `wedge`.
+fn in_wedge(wedge: Wedge, dx: f64, dy: f64, cs: f64, sn: f64) -> bool {
+    let (du, dv) = ((cs * dx + sn * dy).abs(), (-sn * dx + cs * dy).abs());
+    let tan_w = WEDGE_DEG.to_radians().tan();
+    match wedge {
+        Wedge::U => dv <= tan_w * du,
+        Wedge::V => du <= tan_w * dv,
+        Wedge::All => true,
+    }
+}
+
+/// Number of whole profile bins whose pixel squares the mask of semi-axis
+/// `s` holds: the bins `b` with `(b + 1) / 4 + sqrt(2) / 2 <= 1.3 s`.
+fn bins_inside(s: f64) -> usize {
+    ((R_MASK * s - std::f64::consts::FRAC_1_SQRT_2) * BINS_PER_PX).max(0.0) as usize
+}
+
+/// Sums of one radial bin: count, sector share `w_s`, `w_s^2`, sample `o`,
+/// `w_s o`, `o^2`.
+#[derive(Debug, Clone, Copy, Default)]
+struct Bin {
+    n: f64,
+    sa: f64,
+    saa: f64,
+    so: f64,
+    sao: f64,
+    soo: f64,
+}
+
+/// A wedge's radial profile (the firmware's `scale` module docs): the
+/// wedge's pixels with a sample within the mask of semi-axis `top`, binned
+/// by their centre's distance from the seed, a quarter pixel per bin, with
+/// their white share in the scale-free sector pattern.
+#[derive(Debug, Clone)]
+struct Profile {
+    bins: Vec<Bin>,
+}
+
+impl Profile {
+    /// The profile of `wedge` around the grid's winner `g`, out to the mask
+    /// of semi-axis `top`.
+    ///
+    /// # Work bound
+    /// One pass over the mask's bounding box.
+    fn new(img: &ImageView, g: &GridResult, top: f64, wedge: Wedge) -> Self {
+        let nb = bins_inside(top);
+        let mut bins = vec![Bin::default(); nb];
+        let pose = Pose {
+            x: g.x,
+            y: g.y,
+            theta: g.theta_sub,
+            sx: top,
+            sy: top,
+        };
+        let (sn, cs) = g.theta_sub.sin_cos();
+        let (i0, i1, j0, j1) = super::model::pixel_bounds(&pose, R_MASK, img.width, img.height);
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                let (dx, dy) = (i as f64 - g.x, j as f64 - g.y);
+                if !in_wedge(wedge, dx, dy, cs, sn) {
+                    continue;
+                }
+                let b = (dx.hypot(dy) * BINS_PER_PX) as usize;
+                let Some(bin) = bins.get_mut(b) else {
+                    continue;
+                };
+                let Some(o) = img.get(i, j) else { continue };
+                let ws = sector_white(i as f64, j as f64, g.x, g.y, cs, sn);
+                bin.n += 1.0;
+                bin.sa += ws;
+                bin.saa += ws * ws;
+                bin.so += o;
+                bin.sao += ws * o;
+                bin.soo += o * o;
+            }
+        }
+        Profile { bins }
+    }
+
+    /// `r2` of the round rung of semi-axis `s` on the profile: each bin whose
+    /// squares lie inside the rung's mask at its centre `rho_b`, the model
+    /// `w = h1 w_s + h2` with `h1 = clamp(0.7 s - rho_b + 1/2, 0, 1)` and
+    /// `h2 = clamp(rho_b - s + 1/2, 0, 1)`, the contrast by least squares;
+    /// `None` as [`score_rung`].
+    fn fit(&self, s: f64) -> Option<f64> {
+        let e1 = R_SECTOR * s;
+        let mut t = Bin::default();
+        let (mut sw, mut sww, mut swo) = (0.0, 0.0, 0.0);
+        for (b, bin) in self.bins.iter().enumerate().take(bins_inside(s)) {
+            let rc = (b as f64 + 0.5) / BINS_PER_PX;
+            let h1 = (e1 - rc + 0.5).clamp(0.0, 1.0);
+            let h2 = (rc - s + 0.5).clamp(0.0, 1.0);
+            t.n += bin.n;
+            t.so += bin.so;
+            t.soo += bin.soo;
+            sw += h1 * bin.sa + h2 * bin.n;
+            sww += h1 * h1 * bin.saa + 2.0 * h1 * h2 * bin.sa + h2 * h2 * bin.n;
+            swo += h1 * bin.sao + h2 * bin.so;
+        }
+        least_squares(t.n, sw, t.so, sww, swo, t.soo).map(|f| f.r2)
+    }
+}
+
+/// A linear contrast fitted to the sums of `w` and `o` over `n` pixels.
+struct LinearFit {
+    gain: f64,
+    off: f64,
+    ss: f64,
+    r2: f64,
+}
+
+/// The least-squares line `o = off + gain w`; `None` if fewer than 20
+/// pixels, no variance of `w` or no positive gain.
+fn least_squares(n: f64, sw: f64, so: f64, sww: f64, swo: f64, soo: f64) -> Option<LinearFit> {
+    if n < 20.0 {
+        return None;
+    }
+    let var_w = sww - sw * sw / n;
+    if var_w <= 1e-9 {
+        return None;
+    }
+    let gain = (swo - sw * so / n) / var_w;
+    if gain <= 0.0 {
+        return None;
+    }
+    let off = (so - gain * sw) / n;
+    // Residual of the regression: SS_tot(o) - gain^2 var(w).
+    let sst = soo - so * so / n;
+    let ss = (sst - gain * gain * var_w).max(0.0);
+    let r2 = if sst > 0.0 { 1.0 - ss / sst } else { 0.0 };
+    Some(LinearFit { gain, off, ss, r2 })
+}
+
 /// The start a marker with semi-axes `(sx, sy)` at the grid's position and
 /// angle gives over the pixels of `wedge`, with the best linear contrast
 /// (its `l2` and `r2` over those pixels); `None` if too few pixels or no
 /// positive contrast.
-fn score_rung(
-    img: &ImageView,
-    g: &GridResult,
-    sx: f64,
-    sy: f64,
-    wedge: Wedge,
-    density: Density,
-) -> Option<Start> {
+fn score_rung(img: &ImageView, g: &GridResult, sx: f64, sy: f64, wedge: Wedge) -> Option<Start> {
     let pose = Pose {
         x: g.x,
         y: g.y,
@@ -351,24 +457,11 @@ fn score_rung(
     };
     let f = MarkerFrame::new(&pose);
     let (sn, cs) = g.theta_sub.sin_cos();
-    let tan_w = WEDGE_DEG.to_radians().tan();
     let (i0, i1, j0, j1) = super::model::pixel_bounds(&pose, R_MASK, img.width, img.height);
     let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     for j in j0..=j1 {
         for i in i0..=i1 {
-            let (dx, dy) = (i as f64 - g.x, j as f64 - g.y);
-            let (du, dv) = ((cs * dx + sn * dy).abs(), (-sn * dx + cs * dy).abs());
-            let keep = match wedge {
-                Wedge::U => dv <= tan_w * du,
-                Wedge::V => du <= tan_w * dv,
-                Wedge::All => true,
-            };
-            let lattice = match density {
-                Density::Half => (i + j) % 2 == 0,
-                Density::Quarter => i % 2 == 0 && j % 2 == 0,
-                Density::Full => true,
-            };
-            if !keep || !lattice {
+            if !in_wedge(wedge, i as f64 - g.x, j as f64 - g.y, cs, sn) {
                 continue;
             }
             let c = f.coverage(i as f64, j as f64);
@@ -384,34 +477,17 @@ fn score_rung(
             soo += o * o;
         }
     }
-    if n < 20.0 {
-        return None;
-    }
-    let var_w = sww - sw * sw / n;
-    if var_w <= 1e-9 {
-        return None;
-    }
-    let gain = (swo - sw * so / n) / var_w;
-    if gain <= 0.0 {
-        return None;
-    }
-    let off = (so - gain * sw) / n;
-    // Residual of the regression: SS_tot(o) - gain^2 var(w).
-    let ss = (soo - so * so / n - gain * gain * var_w).max(0.0);
+    let fit = least_squares(n, sw, so, sww, swo, soo)?;
     let contrast = Contrast {
         xb: 0.0,
-        yb: off.clamp(0.0, 1.0),
+        yb: fit.off.clamp(0.0, 1.0),
         xw: 1.0,
-        yw: (off + gain).clamp(0.0, 1.0),
+        yw: (fit.off + fit.gain).clamp(0.0, 1.0),
     };
     Some(Start {
         params: Params { pose, contrast },
-        l2: ss.sqrt(),
-        r2: if soo - so * so / n > 0.0 {
-            1.0 - ss / (soo - so * so / n)
-        } else {
-            0.0
-        },
+        l2: fit.ss.sqrt(),
+        r2: fit.r2,
     })
 }
 
