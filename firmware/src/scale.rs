@@ -27,7 +27,7 @@
 //! seed, and its white share `w_s` in the scale-free sector pattern (the
 //! two sector lines through the seed, `w_s = a b + (1 - a)(1 - b)` from the
 //! exact half-plane coverages `a`, `b`, as the grid scores them). One pass
-//! over the wedge's pixels (every pixel, out to the top coarse rung's
+//! over the wedge's pixels (every pixel, out to the largest rung's
 //! mask) sorts them into bins of a quarter pixel of `rho` and sums per bin
 //! the count, `w_s`, `w_s^2`, the sample `o`, `w_s o` and `o^2`, kept as
 //! prefix sums. A rung then takes each bin at its centre `rho_b`: the model
@@ -138,12 +138,12 @@ pub struct Ladder {
     /// Coarse rungs.
     rungs: usize,
     /// Raw [`LengthRatio`] of `ratio^3`, and of the fine steps
-    /// `ratio^-2, ratio^-1, ratio, ratio^2`.
+    /// `ratio^-2, ratio^-1, 1, ratio, ratio^2`.
     coarse: i64,
     fine: [i64; 5],
-    /// The top coarse rung, raw [`Length`]: the radial profile reaches
-    /// its mask.
-    last: i64,
+    /// The largest rung, raw [`Length`] (the top coarse rung times
+    /// `ratio^2`): the radial profile reaches its mask.
+    top: i64,
     /// Half the box side, px.
     half: i32,
 }
@@ -200,7 +200,7 @@ impl Ladder {
             rungs,
             coarse,
             fine,
-            last: d,
+            top,
             half: i32::try_from(half).map_err(|_| Error::BadConfig)?,
         })
     }
@@ -1038,8 +1038,8 @@ impl<W: Window> Scorer<'_, W> {
     }
 
     /// The radial profile of the wedge of `rows` (module docs): every pixel
-    /// with a sample the wedge keeps within the mask of the top coarse
-    /// rung, in the bins whose squares that mask holds.
+    /// with a sample the wedge keeps within the mask of the largest rung,
+    /// in the bins whose squares that mask holds.
     ///
     /// # Work bound
     /// One model evaluation over the box (a square root and two coverages
@@ -1054,7 +1054,7 @@ impl<W: Window> Scorer<'_, W> {
         let mut prof = Profile {
             cum: [Bin::default(); MAX_BINS + 1],
         };
-        let top = l.last >> 1;
+        let top = l.top >> 1;
         let nb = Ladder::bins_inside(top);
         let (sn, cs) = self.sc;
         let (cx, cy) = (
@@ -1238,14 +1238,16 @@ mod tests {
         // Per wedge the profile over the box; the start's fit on all of it.
         let side = l.box_side();
         assert_eq!(w.pixel_visits, 3 * side * side);
-        // The top coarse rung reaches 1.1 d_max = 52.8 px; its mask's bins
-        // (1.3 s - sqrt(2)/2 px, four per px) fit the profile.
-        assert!(l.last >= 52 << 16 && l.last < 56 << 16, "{}", l.last);
+        // The top coarse rung reaches 1.1 d_max = 52.8 px, the largest fine
+        // rung 1.02^2 beyond; its mask's bins (1.3 s - sqrt(2)/2 px, four
+        // per px) fit the profile, and the box holds them.
+        assert!(l.top >= 54 << 16 && l.top < 60 << 16, "{}", l.top);
+        let nb = Ladder::bins_inside(l.top >> 1);
         assert_eq!(
-            Ladder::bins_inside(l.last >> 1),
-            ((1.3 * (l.last >> 1) as f64 / 65536.0 - 0.5f64.sqrt()) * 4.0) as usize
+            nb,
+            ((1.3 * (l.top >> 1) as f64 / 65536.0 - 0.5f64.sqrt()) * 4.0) as usize
         );
-        assert!(Ladder::bins_inside(l.last >> 1) <= MAX_BINS);
+        assert!(nb <= MAX_BINS && nb / 4 < l.half as usize);
         assert_eq!(Ladder::bins_inside(0), 0);
         assert_eq!(Ladder::bins_inside(i64::from(i32::MAX)), MAX_BINS);
         assert!(Ladder::new(&ScaleConfig {
@@ -1360,7 +1362,7 @@ mod tests {
                     let e1 = mul_shr(s, R_SECTOR_Q30, 30);
                     let nb = Ladder::bins_inside(s);
                     let mut want = Sums::default();
-                    sc.each_kept(l.last >> 1, wedge, |i, j| {
+                    sc.each_kept(l.top >> 1, wedge, |i, j| {
                         let Some(o) = img.sample(i, j) else { return };
                         let (sn, cs) = sc.sc;
                         let dx = (i64::from(i) << 16) - i64::from(seed.x.to_bits());

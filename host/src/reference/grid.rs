@@ -281,7 +281,8 @@ pub fn search_scale(
     let (d0, d1) = (0.9 * d_min, 1.1 * d_max);
     let coarse = cfg.scale_ratio.powi(3);
     let rungs = ((d1 / d0).ln() / coarse.ln()).ceil() as i32 + 1;
-    let top = 0.5 * d0 * coarse.powi(rungs - 1);
+    // The largest rung: the top coarse one times scale_ratio^2.
+    let top = 0.5 * d0 * coarse.powi(rungs - 1) * cfg.scale_ratio.powi(2);
     let axis = |wedge: Wedge| -> Option<f64> {
         let prof = Profile::new(img, g, top, wedge);
         // (r2, diameter) of the best rung so far.
