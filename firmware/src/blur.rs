@@ -16,7 +16,8 @@
 //! direction, so `w^2 = 1/12 + sigma_lens^2`; the footprint's shape differs
 //! from the square's convolution with the lens by its kurtosis, a few
 //! thousandths of full scale at `sigma_lens >= 0.7`). `w` is fitted as a
-//! tenth parameter. The white share of a pixel centred at local `(u, v)`:
+//! tenth parameter (and the surround's reflectance as an eleventh, below).
+//! The white share of a pixel centred at local `(u, v)`:
 //!
 //! - the half-planes `u > 0`, `v > 0` are straight lines at image
 //!   distances `a`, `b` from the centre (the local axes map to
@@ -29,10 +30,21 @@
 //!   the squared gradient of the local radius there (`c = u^2 / rho^2`)
 //!   and `h = (1/sx^2 - c (1/sx^2 - 1/sy^2)) / r` its Hessian's trace (the
 //!   curvature that moves a blurred edge inwards);
-//! - `m = a_0.7 s + 1 - a_1.0`; the product with `s` is first-order exact
-//!   at the four places where an axis meets the sector circle (the edges
-//!   are perpendicular there). Beyond the ring the quiet zone is taken as
-//!   white.
+//! - `m = a_0.7 s + (a_1.3 - a_1.0) + beta (1 - a_1.3)`: the quiet zone
+//!   white, the surface beyond it (local radius 1.3, where the mask ends)
+//!   of reflectance `beta` on the coverage scale, fitted as an eleventh
+//!   parameter from `beta = 1` (at which the model is `a_0.7 s + 1 -
+//!   a_1.0` bit for bit). The product with `s` is first-order exact at the
+//!   four places where an axis meets the sector circle (the edges are
+//!   perpendicular there).
+//!
+//! The background term matters where the footprint reaches past the quiet
+//! zone, 0.3 radii wide: a lens of 2 px spreads a darker surround over the
+//! whole quiet zone of a 24 px marker, and a model that took it as white
+//! shrank the ring to match (diameter errors up to 3.3 % in the robustness
+//! scenes under a 3 px blur, 1.2 % with the term; 4.3 % and 2.2 % for 16–24
+//! px markers under 2 px). Where no fit pixel sees past the quiet zone,
+//! `beta`'s Jacobian column is zero and the solve holds it.
 //!
 //! Against the marker integrated over the pixel and convolved with a
 //! continuous Gaussian, the f64 form of this model errs by at most 0.005
@@ -43,10 +55,11 @@
 //! `1.3 - 0.7072 / min(sx, sy)` of the accepted fit (their squares inside
 //! the mask), fixed for the stage. First a **gate**: the blurred model at
 //! `w` = [`BlurConfig::w_start`] (0.7 px, a lens of 0.64 px) against the
-//! exact area-sampled one on the checkerboard half of those pixels; where
-//! it is no better, the marker is sharp (a lens below about 0.4 px) and the
-//! stage stops, its fit untouched bit for bit. Otherwise damped
-//! Gauss–Newton on the ten parameters from the accepted fit, a fixed
+//! exact area-sampled one on the checkerboard half of those pixels (with
+//! `beta = 1`); where it is no better, the marker is sharp (a lens below
+//! about 0.4 px) and the stage stops, its fit untouched bit for bit.
+//! Otherwise damped Gauss–Newton on the eleven parameters from the
+//! accepted fit, a fixed
 //! number of trials, each kept only where it lowers the cost, and the
 //! blurred fit replaces the exact one where a likelihood-ratio test says
 //! it explains the pixels better, `(SS_exact - SS_blur) / s^2 > chi2_lr`
@@ -56,8 +69,8 @@
 //! 100–480); where the junction stage would also move the marker, the
 //! pipeline keeps the blurred fit only with a likelihood ratio above 8
 //! times the junction's ([`crate::pipeline`]). The reported `std` of a
-//! replaced fit is the ten-parameter fit's own (the contrast and `w`
-//! marginalised); `l2` and `r2` stay the exact model's.
+//! replaced fit is the eleven-parameter fit's own (the contrast, `w` and
+//! `beta` marginalised); `l2` and `r2` stay the exact model's.
 //!
 //! # Arithmetic
 //! Offsets from the centre are [`Coord`] bits; their projections on the
@@ -69,7 +82,7 @@
 //! divisions by
 //! `i64` ones. Jacobian units: `2^7` LSB of [`Coord`] / [`Length`] (`2^-9`
 //! px) for `x`, `y`, `sx`, `sy` and `w`, `2^17` [`FineAngle`] LSB for
-//! `theta`, the refinement's for the contrast. The normal equations are sums
+//! `theta`, the refinement's for the contrast and `beta` (`2^-8`). The normal equations are sums
 //! of `prod_acc` products solved by the refinement's scaled LDL^T.
 //!
 //! # Work bound
@@ -88,17 +101,22 @@ use crate::refine::{
     system_covariance, system_step, to_vec, Fit, WorkCount,
 };
 
-/// Parameters of the blurred fit: the nine of the refinement and `w`.
-const K: usize = 10;
+/// Parameters of the blurred fit: the nine of the refinement, `w` and the
+/// background's reflectance `beta`.
+const K: usize = 11;
 /// `K` as a pixel count, and the fewest fit pixels for a result (`2 K`).
-const K_U32: u32 = 10;
-const MIN_PIXELS: u32 = 20;
+const K_U32: u32 = 11;
+const MIN_PIXELS: u32 = 22;
 /// Index of the footprint width `w` ([`Length`] bits).
 const W_IDX: usize = 9;
+/// Index of the reflectance `beta` beyond the quiet zone (local radius
+/// 1.3), on the coverage scale ([`crate::format::Cover`] bits: the quiet
+/// zone is 1, the ring 0).
+const B_IDX: usize = 10;
 /// Jacobian units, log2 of raw LSB.
-const UNIT: [u32; K] = [7, 7, 17, 7, 7, 22, 22, 22, 22, 7];
+const UNIT: [u32; K] = [7, 7, 17, 7, 7, 22, 22, 22, 22, 7, 22];
 /// Largest step per trial, raw LSB: 0.5 px, 0.05 rad (2^32 LSB = pi rad),
-/// 0.5 px, 0.1 of coverage, 25 grey levels, 1 px.
+/// 0.5 px, 0.1 of coverage, 25 grey levels, 1 px, 0.1 of coverage.
 const CAP: [i64; K] = [
     1 << 15,
     1 << 15,
@@ -110,7 +128,13 @@ const CAP: [i64; K] = [
     107_374_182,
     25 << 22,
     1 << 16,
+    107_374_182,
 ];
+/// Largest `beta`: a background up to 1.25 times as light as the quiet
+/// zone.
+const B_MAX: i64 = 5 << 28;
+/// `1 / 1.3` in Q.30, rounded.
+const INV_R_MASK_Q30: i64 = 825_955_249;
 /// The footprint of an unblurred pixel, `sqrt(1/12)` px, [`Length`] bits:
 /// the smallest `w`.
 pub const W_MIN_BITS: i32 = 18_919;
@@ -298,8 +322,11 @@ struct Geom {
     /// `w^2 / 2`.
     half_w2: i64,
     /// Squared local radii (Q.30) within which a disk's share is 1 and
-    /// beyond which it is 0 (its `|z| >= 6`): sector disk, ring.
-    sat: [(i64, i64); 2],
+    /// beyond which it is 0 (its `|z| >= 6`): sector disk, ring, mask.
+    sat: [(i64, i64); 3],
+    /// The background's reflectance `beta` (Q.30) and `1 - beta`.
+    beta: i64,
+    one_beta: i64,
 }
 
 /// Raw [`Length`] bits to Q.30 px.
@@ -320,7 +347,7 @@ impl Geom {
         let inv_smin = inv_sx.max(inv_sy);
         let reach = m30(Z_MAX, m30(w, inv_smin));
         let curv = m30(half_w2, m30(inv_smin, inv_smin));
-        let sat = [R_SECTOR_Q30, R_RING_Q30].map(|r| {
+        let sat = [R_SECTOR_Q30, R_RING_Q30, R_MASK_Q30].map(|r| {
             let d = reach.saturating_add(m30(curv, inv30(r)));
             let lo = r.saturating_sub(d).max(0);
             let hi = r.saturating_add(d);
@@ -341,6 +368,8 @@ impl Geom {
             inv_w,
             half_w2,
             sat,
+            beta: g(B_IDX),
+            one_beta: ONE_Q30.saturating_sub(g(B_IDX)),
         }
     }
 
@@ -364,7 +393,7 @@ impl Geom {
 /// and the explicit `sx`, `sy`, `w`, then mapped to the pose: `d/dx = -cos
 /// d/da + sin d/db`, `d/dy = -sin d/da - cos d/db`, `d/dtheta = b d/da - a
 /// d/db`.
-fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64)>) {
+fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64, i64)>) {
     let dx = (i64::from(i) << 16).saturating_sub(g.x);
     let dy = (i64::from(j) << 16).saturating_sub(g.y);
     let a = Geom::q30(g.cos, g.sin, dx, dy);
@@ -389,9 +418,18 @@ fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64)>)
         .saturating_sub(pu)
         .saturating_sub(pv)
         .saturating_add(m30(pu, pv).saturating_mul(2));
-    let (flat7, flat10) = (flat(0), flat(1));
-    if let (true, Some(a7), Some(a10)) = (lines_flat, flat7, flat10) {
-        return (m30(a7, s).saturating_add(ONE_Q30).saturating_sub(a10), None);
+    let (flat7, flat10, flat13) = (flat(0), flat(1), flat(2));
+    // m = a7 s + (a13 - a10) + beta (1 - a13): white in the quiet zone,
+    // beta beyond it. With beta = 1 exactly `a7 s + 1 - a10` (`m30(2^30,
+    // x) = x`), the same bits as without the term.
+    let share = |a7: i64, a10: i64, a13: i64| {
+        m30(a7, s)
+            .saturating_add(a13)
+            .saturating_sub(a10)
+            .saturating_add(m30(g.beta, ONE_Q30.saturating_sub(a13)))
+    };
+    if let (true, Some(a7), Some(a10), Some(ONE_Q30)) = (lines_flat, flat7, flat10, flat13) {
+        return (share(a7, a10, ONE_Q30), None);
     }
     // The lines: ds/da, ds/db per px, ds/dw.
     let (mut s_a, mut s_b, mut s_w) = (0i64, 0i64, 0i64);
@@ -403,9 +441,9 @@ fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64)>)
         s_w = m30(s_a, za).saturating_add(m30(s_b, zb)).saturating_neg();
     }
     // The disks: shares, and [d/da, d/db, d/dsx, d/dsy, d/dw] of each.
-    let (mut a7, mut a10) = (flat7.unwrap_or(0), flat10.unwrap_or(0));
-    let (mut d7, mut d10) = ([0i64; 5], [0i64; 5]);
-    if flat7.is_none() || flat10.is_none() {
+    let (mut a7, mut a10, mut a13) = (flat7.unwrap_or(0), flat10.unwrap_or(0), flat13.unwrap_or(0));
+    let (mut d7, mut d10, mut d13) = ([0i64; 5], [0i64; 5], [0i64; 5]);
+    if flat7.is_none() || flat10.is_none() || flat13.is_none() {
         let inv_rho = inv_sqrt30(rho2.max(RHO2_MIN));
         let rho = m30(rho2, inv_rho);
         let (uh, vh) = (m30(u, inv_rho), m30(v, inv_rho));
@@ -426,14 +464,18 @@ fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64)>)
             .is_none()
             .then(|| disk(R_SECTOR_Q30, INV_R_SECTOR_Q30));
         let n10 = flat10.is_none().then(|| disk(R_RING_Q30, ONE_Q30));
+        let n13 = flat13.is_none().then(|| disk(R_MASK_Q30, INV_R_MASK_Q30));
         if let Some((.., p, _)) = n7 {
             a7 = p;
         }
         if let Some((.., p, _)) = n10 {
             a10 = p;
         }
+        if let Some((.., p, _)) = n13 {
+            a13 = p;
+        }
         let near = |n: Option<(i64, i64, i64, i64, i64)>| n.is_some_and(|t| t.4 != 0);
-        if grad && (near(n7) || near(n10)) {
+        if grad && (near(n7) || near(n10) || near(n13)) {
             let cu = m30(m30(uh, m30(vh, vh)), inv_rho).saturating_mul(2);
             let cv = m30(m30(c, vh), inv_rho).saturating_mul(-2);
             let inv_k2 = m30(inv_k, inv_k);
@@ -489,19 +531,23 @@ fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64)>)
             if let Some(n) = n10 {
                 d10 = grad_of(n);
             }
+            if let Some(n) = n13 {
+                d13 = grad_of(n);
+            }
         }
     }
-    let m = m30(a7, s).saturating_add(ONE_Q30).saturating_sub(a10);
+    let m = share(a7, a10, a13);
     if !grad {
         return (m, None);
     }
-    // dm in (a, b, sx, sy, w): s d7 + a7 ds - d10.
+    // dm in (a, b, sx, sy, w): s d7 + a7 ds - d10 + (1 - beta) d13.
     let ds = [s_a, s_b, 0, 0, s_w];
     let mut dm = [0i64; 5];
-    for (d, ((x7, x10), xs)) in dm.iter_mut().zip(d7.iter().zip(&d10).zip(&ds)) {
+    for (d, (((x7, x10), x13), xs)) in dm.iter_mut().zip(d7.iter().zip(&d10).zip(&d13).zip(&ds)) {
         *d = m30(*x7, s)
             .saturating_add(m30(a7, *xs))
-            .saturating_sub(*x10);
+            .saturating_sub(*x10)
+            .saturating_add(m30(*x13, g.one_beta));
     }
     let [m_a, m_b, m_sx, m_sy, m_w] = dm;
     let m_x = m30(g.cos, m_a)
@@ -514,9 +560,15 @@ fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64)>)
     // Per Jacobian unit: 2^-9 px (>> 9), or pi 2^-15 rad for theta.
     let px = |x: i64| x >> 9;
     let ang = |x: i64| mul_shr(x, ANGLE_UNIT_Q45, 45);
+    // dm / dbeta = 1 - a13, per unit of 2^-8.
+    let m_b = ONE_Q30.saturating_sub(a13) >> 8;
     (
         m,
-        Some(([px(m_x), px(m_y), ang(m_t), px(m_sx), px(m_sy)], px(m_w))),
+        Some((
+            [px(m_x), px(m_y), ang(m_t), px(m_sx), px(m_sy)],
+            px(m_w),
+            m_b,
+        )),
     )
 }
 
@@ -606,13 +658,16 @@ fn pass<W: Window>(
                 *x = *y;
             }
             let slope = curve.slope_at(m);
-            if let (Some((dm, dm_w)), true) = (dmw, slope != 0) {
+            if let (Some((dm, dm_w, dm_b)), true) = (dmw, slope != 0) {
                 let lv = |x: i64| mul_shr(slope, x, 30);
                 for (x, d) in e.iter_mut().zip(&dm) {
                     *x = lv(*d);
                 }
                 if let Some(x) = e.get_mut(W_IDX) {
                     *x = lv(dm_w);
+                }
+                if let Some(x) = e.get_mut(B_IDX) {
+                    *x = lv(dm_b);
                 }
             }
             accumulate(&mut s, &e, r);
@@ -675,6 +730,7 @@ fn project(t: &mut [i64; K], start: &[i64; K], w_max: i64) {
         (XW_MIN, ONE_Q30),
         (0, Y_MAX),
         (i64::from(W_MIN_BITS), w_max.max(i64::from(W_MIN_BITS))),
+        (0, B_MAX),
     ];
     for (x, (lo, hi)) in t.iter_mut().zip(bounds) {
         *x = (*x).clamp(lo, hi);
@@ -716,6 +772,11 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
     }
     if let Some(w) = start.get_mut(W_IDX) {
         *w = i64::from(cfg.w_start.to_bits());
+    }
+    // The background as light as the quiet zone: the stage's model at its
+    // start is that of the exact fit, blurred.
+    if let Some(b) = start.get_mut(B_IDX) {
+        *b = ONE_Q30;
     }
     let frame = Geom::new(&start);
     let lim = R_MASK_Q30.saturating_sub(m30(HALF_DIAG_Q30, frame.inv_sx.max(frame.inv_sy)));
@@ -845,7 +906,8 @@ mod tests {
     /// two units).
     #[test]
     fn white_derivatives_match_differences() {
-        // x, y = 30.3, 29.6 px; theta 0.7 rad; sx, sy = 14, 10.5; w = 1.3.
+        // x, y = 30.3, 29.6 px; theta 0.7 rad; sx, sy = 14, 10.5; w = 1.3;
+        // a background of 0.6 (the pixels near local radius 1.3 see it).
         let base: [i64; K] = [
             1_985_741,
             1_939_866,
@@ -857,15 +919,16 @@ mod tests {
             ONE_Q30,
             255 << 22,
             85_197,
+            644_245_094,
         ];
-        let units = [0usize, 1, 2, 3, 4, W_IDX];
-        let mut worst = [0f64; 6];
-        let mut scale = [0f64; 6];
+        let units = [0usize, 1, 2, 3, 4, W_IDX, B_IDX];
+        let mut worst = [0f64; 7];
+        let mut scale = [0f64; 7];
         let g0 = Geom::new(&base);
         for j in (14..46).step_by(2) {
             for i in (14..46).step_by(2) {
                 let (_, d) = white(&g0, i, j, true);
-                let Some((dm, dm_w)) = d else { continue };
+                let Some((dm, dm_w, dm_b)) = d else { continue };
                 for (n, &k) in units.iter().enumerate() {
                     let step = 1i64 << UNIT[k];
                     let (mut up, mut dn) = (base, base);
@@ -875,13 +938,17 @@ mod tests {
                         - white(&Geom::new(&dn), i, j, false).0)
                         as f64
                         / 2.0;
-                    let an = if k == W_IDX { dm_w } else { dm[k] } as f64;
+                    let an = match k {
+                        W_IDX => dm_w,
+                        B_IDX => dm_b,
+                        _ => dm[k],
+                    } as f64;
                     worst[n] = worst[n].max((fd - an).abs());
                     scale[n] = scale[n].max(an.abs());
                 }
             }
         }
-        for n in 0..6 {
+        for n in 0..7 {
             assert!(scale[n] > 0.0, "parameter {n} has no derivative");
             assert!(
                 worst[n] < 0.02 * scale[n],

@@ -131,7 +131,7 @@ fn vector_digest(vector: &[u8]) -> Result<(u32, u32, u32), Error> {
 pub const PIPELINE_DIGEST: u32 = 0x2e57_1215;
 
 /// [`pipeline_blur_digest`] as computed on x86-64 (pinned by a test).
-pub const PIPELINE_BLUR_DIGEST: u32 = 0xcf79_174a;
+pub const PIPELINE_BLUR_DIGEST: u32 = 0x4459_bb7d;
 
 #[cfg(test)]
 mod tests {

@@ -9,7 +9,8 @@
 //! marker seen through an isotropic Gaussian footprint of standard deviation
 //! `w` (px), the pixel square and the lens' point-spread function together
 //! (`w^2 = 1/12 + sigma_lens^2`; the square's own second moment is `1/12`
-//! in every direction), and fits `w` as a tenth parameter:
+//! in every direction), and fits `w` as a tenth parameter and the
+//! reflectance `beta` of the surface beyond the quiet zone as an eleventh:
 //!
 //! - the half-planes `u > 0`, `v > 0` are straight lines at image distances
 //!   `a`, `b` (the local axes map to perpendicular image directions), so
@@ -20,15 +21,18 @@
 //!   w^2 h / 2) / (w k)`, `k` the local radius' gradient there (local units
 //!   per px) and `h` its Hessian's trace (the curvature that moves a blurred
 //!   edge inwards);
-//! - the white share is `m = a_0.7 s + 1 - a_1.0`; the product with `s` is
+//! - the white share is `m = a_0.7 s + (a_1.3 - a_1.0) + beta (1 - a_1.3)`
+//!   (from `beta = 1`, the quiet zone continued); the product with `s` is
 //!   first-order exact at the four places where an axis meets the circle,
-//!   as the two edges are perpendicular there.
+//!   as the two edges are perpendicular there. A footprint that reaches
+//!   past the quiet zone sees the surround, and `beta` keeps a darker one
+//!   from shrinking the ring (the firmware's module docs).
 //!
 //! The stage runs on the pixels whose centre lies at local radius below
 //! `1.3 - sqrt(1/2) / min(sx, sy)` of the refined fit (`blur_set`). A gate
 //! first compares the blurred model at `w` = 0.7 px with the exact one on
 //! the checkerboard half of them: no better, and the marker is sharp and
-//! keeps its fit. Otherwise a damped Gauss–Newton on the ten parameters
+//! keeps its fit. Otherwise a damped Gauss–Newton on the eleven parameters
 //! from the refined fit, and the blurred fit replaces the exact one only
 //! when a likelihood-ratio test says it explains the pixels better:
 //! `(SS_exact - SS_blur) / s^2 > chi2_lr`. The estimator then weighs it
@@ -39,10 +43,16 @@ use super::model::{idx, MarkerFrame, Params, Pose, R_MASK, R_RING, R_SECTOR};
 use super::refine::{FitSet, ImageView};
 use nalgebra::{SMatrix, SVector};
 
-/// Number of parameters: the nine of MARKER.md §4 and the footprint width.
-pub const N: usize = idx::N + 1;
+/// Number of parameters: the nine of MARKER.md §4, the footprint width and
+/// the background's reflectance.
+pub const N: usize = idx::N + 2;
 /// Index of the footprint width `w`, px.
 pub const W: usize = idx::N;
+/// Index of the reflectance `beta` beyond the quiet zone (local radius
+/// 1.3), on the coverage scale (the quiet zone 1, the ring 0).
+pub const B: usize = idx::N + 1;
+/// Largest `beta`.
+const B_MAX: f64 = 1.25;
 /// The footprint of an unblurred pixel, `sqrt(1/12)` px: the smallest `w`.
 pub const W_MIN: f64 = 0.288_675_134_594_812_9;
 
@@ -96,12 +106,21 @@ pub fn cdf(z: f64) -> f64 {
     0.5 * libm::erfc(-z / std::f64::consts::SQRT_2)
 }
 
-/// Per-step caps: x, y (px), theta (rad), sx, sy (px), contrast, w (px).
-const CAP: [f64; N] = [0.5, 0.5, 0.05, 0.5, 0.5, 0.1, 0.1, 0.1, 0.1, 1.0];
+/// Per-step caps: x, y (px), theta (rad), sx, sy (px), contrast, w (px),
+/// beta.
+const CAP: [f64; N] = [0.5, 0.5, 0.05, 0.5, 0.5, 0.1, 0.1, 0.1, 0.1, 1.0, 0.1];
 
 /// Blurred white share and its derivatives with respect to
-/// `[x, y, theta, sx, sy]` and `w`, at pixel centre `(px, py)`.
-pub fn white_blurred(pose: &Pose, w: f64, px: f64, py: f64) -> (f64, [f64; 5], f64) {
+/// `[x, y, theta, sx, sy]`, `w` and `beta`, at pixel centre `(px, py)`: the
+/// quiet zone white, the area beyond local radius 1.3 of reflectance
+/// `beta`.
+pub fn white_blurred(
+    pose: &Pose,
+    w: f64,
+    beta: f64,
+    px: f64,
+    py: f64,
+) -> (f64, [f64; 5], f64, f64) {
     let (sn, cs) = pose.theta.sin_cos();
     let (dx, dy) = (px - pose.x, py - pose.y);
     // Image distances along the local axes' image directions.
@@ -169,13 +188,14 @@ pub fn white_blurred(pose: &Pose, w: f64, px: f64, py: f64) -> (f64, [f64; 5], f
     };
     let (a7, d7, d7w) = disk(R_SECTOR);
     let (a10, d10, d10w) = disk(R_RING);
-    let m = a7 * s + 1.0 - a10;
+    let (a13, d13, d13w) = disk(R_MASK);
+    let m = a7 * s + a13 - a10 + beta * (1.0 - a13);
     let mut dm = [0.0; 5];
     for k in 0..5 {
-        dm[k] = d7[k] * s + a7 * ds[k] - d10[k];
+        dm[k] = d7[k] * s + a7 * ds[k] - d10[k] + (1.0 - beta) * d13[k];
     }
-    let dm_w = d7w * s + a7 * ds_w - d10w;
-    (m, dm, dm_w)
+    let dm_w = d7w * s + a7 * ds_w - d10w + (1.0 - beta) * d13w;
+    (m, dm, dm_w, 1.0 - a13)
 }
 
 /// The stage's pixels: centres at local radius below `1.3 - sqrt(1/2) /
@@ -201,21 +221,21 @@ pub fn blur_set(img: &ImageView, pose: &Pose) -> FitSet {
     set
 }
 
-fn params_of(v: &[f64; N]) -> (Params, f64) {
+fn params_of(v: &[f64; N]) -> (Params, f64, f64) {
     let mut a = [0.0; idx::N];
     a.copy_from_slice(&v[..idx::N]);
-    (Params::from_array(&a), v[W])
+    (Params::from_array(&a), v[W], v[B])
 }
 
 /// Normal equations, gradient and cost of `v` over `set`.
 fn pass(v: &[f64; N], set: &FitSet) -> (Mat, Vector, f64) {
-    let (params, w) = params_of(v);
+    let (params, w, beta) = params_of(v);
     let c = &params.contrast;
     let mut a = Mat::zeros();
     let mut g = Vector::zeros();
     let mut ss = 0.0;
     for &(i, j, o) in &set.pixels {
-        let (m, dm, dm_w) = white_blurred(&params.pose, w, i as f64, j as f64);
+        let (m, dm, dm_w, dm_b) = white_blurred(&params.pose, w, beta, i as f64, j as f64);
         let r = c.apply(m) - o;
         ss += r * r;
         let slope = c.dapply_dt(m);
@@ -228,6 +248,7 @@ fn pass(v: &[f64; N], set: &FitSet) -> (Mat, Vector, f64) {
             e[idx::XB + k] = cg[k];
         }
         e[W] = slope * dm_w;
+        e[B] = slope * dm_b;
         a += e * e.transpose();
         g += e * r;
     }
@@ -235,25 +256,41 @@ fn pass(v: &[f64; N], set: &FitSet) -> (Mat, Vector, f64) {
 }
 
 fn cost(v: &[f64; N], set: &FitSet) -> f64 {
-    let (params, w) = params_of(v);
+    let (params, w, beta) = params_of(v);
     set.pixels
         .iter()
         .map(|&(i, j, o)| {
-            let (m, _, _) = white_blurred(&params.pose, w, i as f64, j as f64);
+            let (m, ..) = white_blurred(&params.pose, w, beta, i as f64, j as f64);
             let r = params.contrast.apply(m) - o;
             r * r
         })
         .sum()
 }
 
+/// The damped step on the scaled system; a parameter no pixel sees (a zero
+/// diagonal: the background where the footprint does not reach it) is held,
+/// as in the firmware's `scale_system`.
 fn step(a: &Mat, g: &Vector, lambda: f64) -> Option<Vector> {
     let d = Vector::from_fn(|k, _| a[(k, k)].max(0.0).sqrt());
-    if d.iter().any(|x| *x == 0.0) {
-        return None;
-    }
-    let m = Mat::from_fn(|p, q| a[(p, q)] / (d[p] * d[q])) + Mat::identity() * lambda;
-    let y = m.cholesky()?.solve(&(-g.component_div(&d)));
-    Some(Vector::from_fn(|k, _| (y[k] / d[k]).clamp(-CAP[k], CAP[k])))
+    let seen = |k: usize| d[k] > 0.0;
+    let m = Mat::from_fn(|p, q| {
+        if seen(p) && seen(q) {
+            a[(p, q)] / (d[p] * d[q])
+        } else if p == q {
+            1.0
+        } else {
+            0.0
+        }
+    }) + Mat::identity() * lambda;
+    let b = Vector::from_fn(|k, _| if seen(k) { -g[k] / d[k] } else { 0.0 });
+    let y = m.cholesky()?.solve(&b);
+    Some(Vector::from_fn(|k, _| {
+        if seen(k) {
+            (y[k] / d[k]).clamp(-CAP[k], CAP[k])
+        } else {
+            0.0
+        }
+    }))
 }
 
 fn project(v: &mut [f64; N], start: &Params, w_max: f64) {
@@ -267,6 +304,7 @@ fn project(v: &mut [f64; N], start: &Params, w_max: f64) {
     v[idx::XW] = v[idx::XW].clamp(0.55, 1.0);
     v[idx::YW] = v[idx::YW].clamp(0.0, 1.0);
     v[W] = v[W].clamp(W_MIN, w_max);
+    v[B] = v[B].clamp(0.0, B_MAX);
 }
 
 /// Refit `params` (the accepted, refined fit) with the blurred model and
@@ -292,6 +330,9 @@ pub fn deblur(
     let mut v = [0.0; N];
     v[..idx::N].copy_from_slice(&params.to_array());
     v[W] = cfg.w_start;
+    // The background as light as the quiet zone: at its start the stage's
+    // model is the exact fit's, blurred.
+    v[B] = 1.0;
     // The gate: a blurred model at its start no better than the exact one
     // on the checkerboard half of the pixels (the firmware's) means a sharp
     // marker (the lens' blur below about 0.4 px).
@@ -344,14 +385,14 @@ pub fn deblur(
     if !outcome.accepted {
         return (*params, std, outcome);
     }
-    let (mut out, _) = params_of(&v);
+    let (mut out, ..) = params_of(&v);
     out.pose.theta = out.pose.theta.rem_euclid(std::f64::consts::PI);
     let std = pose_std(&a, s2).or(std);
     (out, std, outcome)
 }
 
-/// The pose `std` from the ten-parameter information: the Schur complement
-/// of the nuisance block (contrast and `w`), pseudo-inverted as in
+/// The pose `std` from the eleven-parameter information: the Schur
+/// complement of the nuisance block (contrast, `w` and `beta`), pseudo-inverted as in
 /// `refine::pose_covariance`.
 fn pose_std(info: &Mat, s2: f64) -> Option<PoseStd> {
     const P: usize = idx::N_POSE;
@@ -382,19 +423,20 @@ mod tests {
     #[test]
     fn derivatives_match_finite_differences() {
         let p0 = pose();
-        let w = 1.3;
+        let (w, beta) = (1.3, 0.6);
         let h = [1e-6, 1e-6, 1e-7, 1e-6, 1e-6];
+        let mut beta_seen = 0.0f64;
         for j in (12..48).step_by(3) {
             for i in (12..48).step_by(2) {
                 let (fi, fj) = (i as f64, j as f64);
-                let (_, dm, dm_w) = white_blurred(&p0, w, fi, fj);
+                let (_, dm, dm_w, dm_b) = white_blurred(&p0, w, beta, fi, fj);
                 let arr = p0.to_array_pose();
                 for k in 0..5 {
                     let (mut up, mut dn) = (arr, arr);
                     up[k] += h[k];
                     dn[k] -= h[k];
-                    let fd = (white_blurred(&Pose::from_array_pose(&up), w, fi, fj).0
-                        - white_blurred(&Pose::from_array_pose(&dn), w, fi, fj).0)
+                    let fd = (white_blurred(&Pose::from_array_pose(&up), w, beta, fi, fj).0
+                        - white_blurred(&Pose::from_array_pose(&dn), w, beta, fi, fj).0)
                         / (2.0 * h[k]);
                     assert!(
                         (fd - dm[k]).abs() < 1e-6,
@@ -402,12 +444,22 @@ mod tests {
                         dm[k]
                     );
                 }
-                let fd = (white_blurred(&p0, w + 1e-6, fi, fj).0
-                    - white_blurred(&p0, w - 1e-6, fi, fj).0)
+                let fd = (white_blurred(&p0, w + 1e-6, beta, fi, fj).0
+                    - white_blurred(&p0, w - 1e-6, beta, fi, fj).0)
                     / 2e-6;
                 assert!((fd - dm_w).abs() < 1e-6, "w at ({i},{j}): {fd} vs {dm_w}");
+                let fd = (white_blurred(&p0, w, beta + 1e-6, fi, fj).0
+                    - white_blurred(&p0, w, beta - 1e-6, fi, fj).0)
+                    / 2e-6;
+                assert!(
+                    (fd - dm_b).abs() < 1e-6,
+                    "beta at ({i},{j}): {fd} vs {dm_b}"
+                );
+                beta_seen = beta_seen.max(dm_b);
             }
         }
+        // Some pixels reach past the quiet zone.
+        assert!(beta_seen > 0.3, "{beta_seen}");
     }
 
     /// White reflectance at a point (MARKER.md §1; white beyond the ring).
@@ -491,7 +543,7 @@ mod tests {
                         }
                     }
                     let truth = acc / (norm * norm);
-                    let (m, _, _) = white_blurred(&p0, w, fi, fj);
+                    let (m, ..) = white_blurred(&p0, w, 1.0, fi, fj);
                     let e = m - truth;
                     worst = worst.max(e.abs());
                     s2 += e * e;
@@ -546,5 +598,56 @@ mod tests {
         let q = p.pose;
         assert!((q.x - truth.pose.x).hypot(q.y - truth.pose.y) < 0.005);
         assert!((q.sx - truth.pose.sx).abs() < 0.02 && (q.sy - truth.pose.sy).abs() < 0.02);
+    }
+
+    /// The same marker under a 2 px blur on a background of 0.4 beyond the
+    /// quiet zone (the lens spreads it over the whole quiet zone): the
+    /// stage finds the lens' sigma, the background and the pose.
+    #[test]
+    fn recovers_the_background_beyond_the_quiet_zone() {
+        let truth = Params {
+            pose: Pose {
+                x: 40.37,
+                y: 39.71,
+                theta: 0.9,
+                sx: 14.0,
+                sy: 12.0,
+            },
+            contrast: crate::reference::model::Contrast {
+                xb: 0.0,
+                yb: 0.1,
+                xw: 1.0,
+                yw: 0.9,
+            },
+        };
+        let f = MarkerFrame::new(&truth.pose);
+        let (wd, ht) = (80usize, 80usize);
+        let sharp: Vec<f64> = (0..wd * ht)
+            .map(|k| {
+                let c = f.coverage((k % wd) as f64, (k / wd) as f64);
+                c.white + 0.4 * (1.0 - c.mask)
+            })
+            .collect();
+        let pix: Vec<f64> = crate::synth::gaussian_blur(&sharp, wd, ht, 2.0)
+            .iter()
+            .map(|&m| truth.contrast.apply(m))
+            .collect();
+        let img = ImageView {
+            pix: &pix,
+            width: wd,
+            height: ht,
+        };
+        let (p, _, out) = deblur(&img, &truth, None, &BlurConfig::default());
+        eprintln!("{out:?}\n{:?}", p.pose);
+        assert!(out.accepted);
+        assert!((out.sigma_lens - 2.0).abs() < 0.1, "{}", out.sigma_lens);
+        let q = p.pose;
+        assert!((q.x - truth.pose.x).hypot(q.y - truth.pose.y) < 0.01);
+        assert!(
+            (q.sx - truth.pose.sx).abs() < 0.03 && (q.sy - truth.pose.sy).abs() < 0.03,
+            "{} {}",
+            q.sx,
+            q.sy
+        );
     }
 }
