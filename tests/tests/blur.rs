@@ -263,3 +263,45 @@ fn the_normal_table_matches_libm() {
     assert_eq!(normal_q30(i64::MIN), (0, 0));
     assert_eq!(normal_q30(i64::MAX), (1 << 30, 0));
 }
+
+/// A 3 px lens on the synthetic scenes' darker surround (reflectance 0.35
+/// to 0.75 beyond the quiet zone): the footprint spreads it over the
+/// whole quiet zone, and the stage's surround term keeps the ring's size.
+/// Measured, fixed engine, 16 markers: mean diameter error 0.13 %, largest
+/// 0.45 % (with the surround taken as white, as before the term: 0.93 % and
+/// 2.08 %); the float engine 0.11 % and 0.36 %.
+#[test]
+fn a_strong_blur_over_a_dark_surround_keeps_the_ring_size() {
+    let (mut fixed, mut float) = (vec![], vec![]);
+    for seed in 0..2 {
+        let cfg = SceneConfig {
+            blur: 3.0,
+            sigma: 0.02,
+            seed,
+            ..SceneConfig::default()
+        };
+        let (_, err, fits) = run_fixed(&cfg, true);
+        assert!(
+            usize::from(fits) >= err.len().saturating_sub(1),
+            "{fits} of {}",
+            err.len()
+        );
+        fixed.extend(err);
+        float.extend(run(&cfg, true).1);
+    }
+    let scale: Vec<f64> = fixed.iter().map(|e| 100.0 * e.1).collect();
+    let scale_fl: Vec<f64> = float.iter().map(|e| 100.0 * e.1).collect();
+    let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "blur 3 px: fixed {} markers, diameter error mean {:.3} % max {:.3} %; float mean {:.3} % max {:.3} %",
+        scale.len(),
+        mean(&scale),
+        max(&scale),
+        mean(&scale_fl),
+        max(&scale_fl)
+    );
+    assert!(scale.len() >= 14);
+    assert!(mean(&scale) < 0.4, "{scale:?}");
+    assert!(max(&scale) < 1.0, "{scale:?}");
+    assert!((mean(&scale) - mean(&scale_fl)).abs() < 0.1);
+}
