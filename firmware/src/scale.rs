@@ -1306,6 +1306,22 @@ mod tests {
         }
     }
 
+    /// The scale seed at a pose's centre and angle.
+    fn seed_of(p: &Pose) -> ScaleSeed {
+        ScaleSeed {
+            x: p.x,
+            y: p.y,
+            theta: p.theta,
+        }
+    }
+
+    /// The radial profile of one wedge, as `axis` builds it.
+    fn profile_of(sc: &mut Scorer<'_, Img>, l: &Ladder, wedge: Wedge) -> Profile {
+        let rot = Rotation::from_normal(sc.sc.1, sc.sc.0);
+        let rows = sc.wedge_rows(wedge);
+        sc.profile(l, &rows, &rot)
+    }
+
     /// The stepped bin is the square root's, from any guess.
     #[test]
     fn stepped_bins_are_the_square_roots() {
@@ -1346,16 +1362,11 @@ mod tests {
                 sy: Length::from_bits((11 << 16) + (rng.step() % (14 << 16)) as i32),
             };
             let img = render(&pose, case);
-            let seed = ScaleSeed {
-                x: pose.x,
-                y: pose.y,
-                theta: pose.theta,
-            };
+            let seed = seed_of(&pose);
             let mut sc = scorer(&img, &seed, &l);
             let rot = Rotation::from_normal(sc.sc.1, sc.sc.0);
             for wedge in [Wedge::U, Wedge::V] {
-                let rows = sc.wedge_rows(wedge);
-                let prof = sc.profile(&l, &rows, &rot);
+                let prof = profile_of(&mut sc, &l, wedge);
                 let mut d = l.d0;
                 for _ in 0..l.rungs {
                     let s = d >> 1;
@@ -1420,16 +1431,10 @@ mod tests {
                 sy: Length::from_num(s0 * aspect),
             };
             let img = render(&pose, case % 2);
-            let seed = ScaleSeed {
-                x: pose.x,
-                y: pose.y,
-                theta: pose.theta,
-            };
+            let seed = seed_of(&pose);
             let mut sc = scorer(&img, &seed, &l);
-            let rot = Rotation::from_normal(sc.sc.1, sc.sc.0);
             for (wedge, truth) in [(Wedge::U, pose.sx), (Wedge::V, pose.sy)] {
-                let rows = sc.wedge_rows(wedge);
-                let prof = sc.profile(&l, &rows, &rot);
+                let prof = profile_of(&mut sc, &l, wedge);
                 let (mut best, mut d) = (None::<(i64, i64)>, l.d0);
                 for _ in 0..l.rungs {
                     if let Some(f) = fit_sums(&prof.sums(d >> 1), 0) {

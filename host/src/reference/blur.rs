@@ -557,6 +557,32 @@ mod tests {
         }
     }
 
+    /// The stage on an 80x80 image of `truth`, area-sampled over a surround
+    /// of reflectance `surround` beyond the quiet zone and blurred by a
+    /// sampled Gaussian of `sigma` px, no noise, started from the truth.
+    fn deblur_blurred(truth: &Params, sigma: f64, surround: f64) -> (Params, BlurOutcome) {
+        let f = MarkerFrame::new(&truth.pose);
+        let (wd, ht) = (80usize, 80usize);
+        let sharp: Vec<f64> = (0..wd * ht)
+            .map(|k| {
+                let c = f.coverage((k % wd) as f64, (k / wd) as f64);
+                c.white + surround * (1.0 - c.mask)
+            })
+            .collect();
+        let pix: Vec<f64> = crate::synth::gaussian_blur(&sharp, wd, ht, sigma)
+            .iter()
+            .map(|&m| truth.contrast.apply(m))
+            .collect();
+        let img = ImageView {
+            pix: &pix,
+            width: wd,
+            height: ht,
+        };
+        let (p, _, out) = deblur(&img, truth, None, &BlurConfig::default());
+        eprintln!("{out:?}\n{:?}", p.pose);
+        (p, out)
+    }
+
     #[test]
     fn recovers_the_lens_blur_and_the_pose() {
         // An area-sampled marker blurred by a sampled Gaussian of 1.2 px,
@@ -577,22 +603,7 @@ mod tests {
                 yw: 0.9,
             },
         };
-        let f = MarkerFrame::new(&truth.pose);
-        let (wd, ht) = (80usize, 80usize);
-        let sharp: Vec<f64> = (0..wd * ht)
-            .map(|k| f.coverage((k % wd) as f64, (k / wd) as f64).white)
-            .collect();
-        let pix: Vec<f64> = crate::synth::gaussian_blur(&sharp, wd, ht, 1.2)
-            .iter()
-            .map(|&m| truth.contrast.apply(m))
-            .collect();
-        let img = ImageView {
-            pix: &pix,
-            width: wd,
-            height: ht,
-        };
-        let (p, _, out) = deblur(&img, &truth, None, &BlurConfig::default());
-        eprintln!("{out:?}\n{:?}", p.pose);
+        let (p, out) = deblur_blurred(&truth, 1.2, 0.0);
         assert!(out.accepted);
         assert!((out.sigma_lens - 1.2).abs() < 0.06, "{}", out.sigma_lens);
         let q = p.pose;
@@ -620,25 +631,7 @@ mod tests {
                 yw: 0.9,
             },
         };
-        let f = MarkerFrame::new(&truth.pose);
-        let (wd, ht) = (80usize, 80usize);
-        let sharp: Vec<f64> = (0..wd * ht)
-            .map(|k| {
-                let c = f.coverage((k % wd) as f64, (k / wd) as f64);
-                c.white + 0.4 * (1.0 - c.mask)
-            })
-            .collect();
-        let pix: Vec<f64> = crate::synth::gaussian_blur(&sharp, wd, ht, 2.0)
-            .iter()
-            .map(|&m| truth.contrast.apply(m))
-            .collect();
-        let img = ImageView {
-            pix: &pix,
-            width: wd,
-            height: ht,
-        };
-        let (p, _, out) = deblur(&img, &truth, None, &BlurConfig::default());
-        eprintln!("{out:?}\n{:?}", p.pose);
+        let (p, out) = deblur_blurred(&truth, 2.0, 0.4);
         assert!(out.accepted);
         assert!((out.sigma_lens - 2.0).abs() < 0.1, "{}", out.sigma_lens);
         let q = p.pose;
