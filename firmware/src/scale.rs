@@ -931,6 +931,19 @@ impl<W: Window> Scorer<'_, W> {
         }
     }
 
+    /// Count one model evaluation over the whole box.
+    ///
+    /// # Work bound
+    /// Constant.
+    fn count_box_pass(&mut self) {
+        let side = u32::try_from(self.side).unwrap_or(0);
+        self.work.model_evals = self.work.model_evals.saturating_add(1);
+        self.work.pixel_visits = self
+            .work
+            .pixel_visits
+            .saturating_add(side.saturating_mul(side));
+    }
+
     /// Fit the exact model of semi-axes `(sx, sy)` (raw [`Length`]) over
     /// the pixels of `rows`, with the ring test's region sums; `None` when
     /// fewer than [`MIN_RUNG_PIXELS`] pixels, no variance of the model or
@@ -939,12 +952,7 @@ impl<W: Window> Scorer<'_, W> {
     /// # Work bound
     /// One model evaluation over the box's pixels.
     fn score(&mut self, sx: i64, sy: i64, rows: &WedgeRows) -> Option<RungFit> {
-        let side = u32::try_from(self.side).unwrap_or(0);
-        self.work.model_evals = self.work.model_evals.saturating_add(1);
-        self.work.pixel_visits = self
-            .work
-            .pixel_visits
-            .saturating_add(side.saturating_mul(side));
+        self.count_box_pass();
         let pose = Pose {
             x: self.seed.x,
             y: self.seed.y,
@@ -1045,12 +1053,7 @@ impl<W: Window> Scorer<'_, W> {
     /// One model evaluation over the box (a square root and two coverages
     /// per kept pixel).
     fn profile(&mut self, l: &Ladder, rows: &WedgeRows, rot: &Rotation) -> Profile {
-        let side = u32::try_from(self.side).unwrap_or(0);
-        self.work.model_evals = self.work.model_evals.saturating_add(1);
-        self.work.pixel_visits = self
-            .work
-            .pixel_visits
-            .saturating_add(side.saturating_mul(side));
+        self.count_box_pass();
         let mut prof = Profile {
             cum: [Bin::default(); MAX_BINS + 1],
         };
