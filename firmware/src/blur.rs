@@ -418,7 +418,14 @@ fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64, i
         .saturating_sub(pu)
         .saturating_sub(pv)
         .saturating_add(m30(pu, pv).saturating_mul(2));
-    let (flat7, flat10, flat13) = (flat(0), flat(1), flat(2));
+    // With beta = 1 and no derivatives (the gate) the mask disk drops out
+    // of the share whatever its value: it is not evaluated.
+    let flat13 = if grad || g.beta != ONE_Q30 {
+        flat(2)
+    } else {
+        Some(ONE_Q30)
+    };
+    let (flat7, flat10) = (flat(0), flat(1));
     // m = a7 s + (a13 - a10) + beta (1 - a13): white in the quiet zone,
     // beta beyond it. With beta = 1 exactly `a7 s + 1 - a10` (`m30(2^30,
     // x) = x`), the same bits as without the term.
