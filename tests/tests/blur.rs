@@ -37,6 +37,17 @@ fn errors(est: &[Estimate], truth: &[Params]) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// The default scene (8 markers of 24–48 px on the synthetic surround)
+/// through a lens blur of `blur` px, noise `sigma`.
+fn scene(blur: f64, sigma: f64, seed: u64) -> SceneConfig {
+    SceneConfig {
+        blur,
+        sigma,
+        seed,
+        ..SceneConfig::default()
+    }
+}
+
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
@@ -73,12 +84,7 @@ fn run_fixed(cfg: &SceneConfig, on: bool) -> (Vec<Estimate>, Vec<(f64, f64)>, u1
 fn blurred_markers_are_fitted_with_the_lens_blur() {
     let (mut on, mut off) = (vec![], vec![]);
     for seed in 0..2 {
-        let cfg = SceneConfig {
-            blur: 1.5,
-            sigma: 0.02,
-            seed,
-            ..SceneConfig::default()
-        };
+        let cfg = scene(1.5, 0.02, seed);
         let (e_on, err_on) = run(&cfg, true);
         let (e_off, err_off) = run(&cfg, false);
         assert_eq!(e_on.len(), e_off.len());
@@ -107,11 +113,7 @@ fn blurred_markers_are_fitted_with_the_lens_blur() {
 #[test]
 fn sharp_markers_keep_the_exact_fit() {
     for (seed, sigma) in [(0, 0.02), (1, 0.02), (2, 0.2), (3, 0.2)] {
-        let cfg = SceneConfig {
-            sigma,
-            seed,
-            ..SceneConfig::default()
-        };
+        let cfg = scene(0.0, sigma, seed);
         let (e_on, _) = run(&cfg, true);
         let (e_off, _) = run(&cfg, false);
         assert!(!e_on.is_empty());
@@ -127,12 +129,7 @@ fn sharp_markers_keep_the_exact_fit() {
 fn the_firmware_stage_matches_the_reference() {
     let (mut on, mut off, mut dpos, mut dblur) = (vec![], vec![], vec![], vec![]);
     for seed in 0..2 {
-        let cfg = SceneConfig {
-            blur: 1.5,
-            sigma: 0.02,
-            seed,
-            ..SceneConfig::default()
-        };
+        let cfg = scene(1.5, 0.02, seed);
         let (e_on, err_on, fits) = run_fixed(&cfg, true);
         let (_, err_off, none) = run_fixed(&cfg, false);
         assert_eq!(none, 0);
@@ -175,11 +172,7 @@ fn the_firmware_stage_matches_the_reference() {
 #[test]
 fn the_firmware_keeps_sharp_fits() {
     for (seed, sigma) in [(0, 0.02), (2, 0.2)] {
-        let cfg = SceneConfig {
-            sigma,
-            seed,
-            ..SceneConfig::default()
-        };
+        let cfg = scene(0.0, sigma, seed);
         let (e_on, _, fits) = run_fixed(&cfg, true);
         let (e_off, _, _) = run_fixed(&cfg, false);
         assert!(!e_on.is_empty());
@@ -274,12 +267,7 @@ fn the_normal_table_matches_libm() {
 fn a_strong_blur_over_a_dark_surround_keeps_the_ring_size() {
     let (mut fixed, mut float) = (vec![], vec![]);
     for seed in 0..2 {
-        let cfg = SceneConfig {
-            blur: 3.0,
-            sigma: 0.02,
-            seed,
-            ..SceneConfig::default()
-        };
+        let cfg = scene(3.0, 0.02, seed);
         let (_, err, fits) = run_fixed(&cfg, true);
         assert!(
             usize::from(fits) >= err.len().saturating_sub(1),
