@@ -236,15 +236,13 @@ pub fn search(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Option<Gri
     Some(best)
 }
 
-/// Which pixels a scale rung is scored on.
+/// Which pixels a scale profile holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Wedge {
     /// Within `WEDGE_DEG` of the marker `u` axis: the ring edge there is at `sx`.
     U,
     /// Within `WEDGE_DEG` of the marker `v` axis: the ring edge there is at `sy`.
     V,
-    /// The whole mask.
-    All,
 }
 
 /// Radial profile bins per pixel.
@@ -303,7 +301,7 @@ pub fn search_scale(
     };
     let sx = axis(Wedge::U)?;
     let sy = axis(Wedge::V)?;
-    let mut s = score_rung(img, g, sx, sy, Wedge::All)?;
+    let mut s = score_start(img, g, sx, sy)?;
     if s.params.contrast.yw - s.params.contrast.yb < 1e-3 {
         return None;
     }
@@ -318,7 +316,6 @@ fn in_wedge(wedge: Wedge, dx: f64, dy: f64, cs: f64, sn: f64) -> bool {
     match wedge {
         Wedge::U => dv <= tan_w * du,
         Wedge::V => du <= tan_w * dv,
-        Wedge::All => true,
     }
 }
 
@@ -394,7 +391,7 @@ impl Profile {
     /// squares lie inside the rung's mask at its centre `rho_b`, the model
     /// `w = h1 w_s + h2` with `h1 = clamp(0.7 s - rho_b + 1/2, 0, 1)` and
     /// `h2 = clamp(rho_b - s + 1/2, 0, 1)`, the contrast by least squares;
-    /// `None` as [`score_rung`].
+    /// `None` as [`score_start`].
     fn fit(&self, s: f64) -> Option<f64> {
         let e1 = R_SECTOR * s;
         let mut t = Bin::default();
@@ -445,10 +442,10 @@ fn least_squares(n: f64, sw: f64, so: f64, sww: f64, swo: f64, soo: f64) -> Opti
 }
 
 /// The start a marker with semi-axes `(sx, sy)` at the grid's position and
-/// angle gives over the pixels of `wedge`, with the best linear contrast
+/// angle gives over the pixels of its mask, with the best linear contrast
 /// (its `l2` and `r2` over those pixels); `None` if too few pixels or no
 /// positive contrast.
-fn score_rung(img: &ImageView, g: &GridResult, sx: f64, sy: f64, wedge: Wedge) -> Option<Start> {
+fn score_start(img: &ImageView, g: &GridResult, sx: f64, sy: f64) -> Option<Start> {
     let pose = Pose {
         x: g.x,
         y: g.y,
@@ -457,14 +454,10 @@ fn score_rung(img: &ImageView, g: &GridResult, sx: f64, sy: f64, wedge: Wedge) -
         sy,
     };
     let f = MarkerFrame::new(&pose);
-    let (sn, cs) = g.theta_sub.sin_cos();
     let (i0, i1, j0, j1) = super::model::pixel_bounds(&pose, R_MASK, img.width, img.height);
     let (mut n, mut sw, mut so, mut sww, mut swo, mut soo) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     for j in j0..=j1 {
         for i in i0..=i1 {
-            if !in_wedge(wedge, i as f64 - g.x, j as f64 - g.y, cs, sn) {
-                continue;
-            }
             let c = f.coverage(i as f64, j as f64);
             if !c.inside {
                 continue;
