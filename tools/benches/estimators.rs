@@ -34,8 +34,10 @@
 // criterion_group! generates an undocumented pub fn.
 #![allow(missing_docs)]
 
+use criterion::measurement::WallTime;
 use criterion::{
-    criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput,
+    criterion_group, criterion_main, BenchmarkGroup, BenchmarkId, Criterion, SamplingMode,
+    Throughput,
 };
 use quadmark_firmware::capture::RowRing;
 use quadmark_firmware::detect::{DetectConfig as FixedDetectConfig, Detector};
@@ -44,6 +46,7 @@ type Ring = RowRing<640, 16>;
 use quadmark_firmware::format::Length;
 use quadmark_firmware::pipeline::PipelineConfig;
 use quadmark_host::fixed_engine::{estimate_frame_fixed, estimate_frame_fixed_with};
+use quadmark_host::gray::Gray8;
 use quadmark_host::reference::detect::{detect, DetectConfig};
 use quadmark_host::reference::estimator::{estimate_at, estimate_frame, EstimatorConfig};
 use quadmark_host::reference::model::{Params, Pose};
@@ -57,13 +60,39 @@ const FIXED: &str = "fixed firmware";
 const FIXED_WORST: &str = "fixed firmware, checkerboard (worst case)";
 
 fn frame() -> quadmark_host::synth::Scene {
-    render(&SceneConfig {
+    frame_with(|_| {})
+}
+
+/// The benchmark frame (8 markers, 10 clutter objects, 4 look-alikes,
+/// seed 11) with `adjust`'s camera effect.
+fn frame_with(adjust: impl FnOnce(&mut SceneConfig)) -> quadmark_host::synth::Scene {
+    let mut cfg = SceneConfig {
         markers: 8,
         clutter: 10,
         lookalikes: 4,
         seed: 11,
         ..SceneConfig::default()
-    })
+    };
+    adjust(&mut cfg);
+    render(&cfg)
+}
+
+/// A frame group of 10 flat samples timing both whole-frame engines on
+/// `img` (diameters 24–48 px, at most 64 estimates); the caller may add
+/// more functions before `finish`.
+fn both_engines<'a>(
+    c: &'a mut Criterion,
+    name: &str,
+    img: &'a Gray8,
+) -> BenchmarkGroup<'a, WallTime> {
+    let cfg = EstimatorConfig::for_diameters(24.0, 48.0);
+    let mut g = c.benchmark_group(name);
+    g.sample_size(10).sampling_mode(SamplingMode::Flat);
+    g.bench_function(FLOAT, |b| b.iter(|| estimate_frame(black_box(img), &cfg)));
+    g.bench_function(FIXED, |b| {
+        b.iter(|| estimate_frame_fixed(black_box(img), 24.0, 48.0, 64))
+    });
+    g
 }
 
 fn bench_detect(c: &mut Criterion) {
@@ -193,29 +222,14 @@ fn bench_frame(c: &mut Criterion) {
         est.len(),
         estimate_frame(&scene.image, &cfg).len()
     );
-    let mut g = c.benchmark_group("frame 640x480, 8 markers");
-    g.sample_size(10).sampling_mode(SamplingMode::Flat);
-    g.bench_function(FLOAT, |b| {
-        b.iter(|| estimate_frame(black_box(&scene.image), &cfg))
-    });
-    g.bench_function(FIXED, |b| {
-        b.iter(|| estimate_frame_fixed(black_box(&scene.image), 24.0, 48.0, 64))
-    });
-    g.finish();
+    both_engines(c, "frame 640x480, 8 markers", &scene.image).finish();
 }
 
 /// The same frame under noise sigma 0.2: the noise's own saddles are
 /// detector candidates; the default threshold follows the noise, the
 /// fixed 0.6 lets dozens of them through to the grid screen.
 fn bench_noisy_frame(c: &mut Criterion) {
-    let scene = render(&SceneConfig {
-        markers: 8,
-        clutter: 10,
-        lookalikes: 4,
-        sigma: 0.2,
-        seed: 11,
-        ..SceneConfig::default()
-    });
+    let scene = frame_with(|s| s.sigma = 0.2);
     let fixed_threshold = |cfg: &mut PipelineConfig| cfg.detect.adaptive = None;
     for (name, adaptive) in [("adaptive threshold", true), ("fixed threshold 0.6", false)] {
         let (est, st) = estimate_frame_fixed_with(&scene.image, 24.0, 48.0, 64, |c| {
@@ -250,15 +264,7 @@ fn bench_noisy_frame(c: &mut Criterion) {
 /// The frame through a lens blur of 1.5 px: the blur stage's worst case
 /// (every marker refitted with the blur), and the firmware without it.
 fn bench_blurred_frame(c: &mut Criterion) {
-    let scene = render(&SceneConfig {
-        markers: 8,
-        clutter: 10,
-        lookalikes: 4,
-        blur: 1.5,
-        seed: 11,
-        ..SceneConfig::default()
-    });
-    let cfg = EstimatorConfig::for_diameters(24.0, 48.0);
+    let scene = frame_with(|s| s.blur = 1.5);
     let off = |c: &mut PipelineConfig| c.blur.iters = 0;
     let (est, st) = estimate_frame_fixed(&scene.image, 24.0, 48.0, 64).expect("640x480");
     eprintln!(
@@ -267,14 +273,7 @@ fn bench_blurred_frame(c: &mut Criterion) {
         est.len(),
         st.blur_fits
     );
-    let mut g = c.benchmark_group("frame 640x480, 8 markers, blur 1.5 px");
-    g.sample_size(10).sampling_mode(SamplingMode::Flat);
-    g.bench_function(FLOAT, |b| {
-        b.iter(|| estimate_frame(black_box(&scene.image), &cfg))
-    });
-    g.bench_function(FIXED, |b| {
-        b.iter(|| estimate_frame_fixed(black_box(&scene.image), 24.0, 48.0, 64))
-    });
+    let mut g = both_engines(c, "frame 640x480, 8 markers, blur 1.5 px", &scene.image);
     g.bench_function("fixed firmware, blur stage off", |b| {
         b.iter(|| estimate_frame_fixed_with(black_box(&scene.image), 24.0, 48.0, 64, off))
     });
