@@ -18,23 +18,55 @@
 //! gives `R9` exactly ([`RESPONSE_PER_UNIT`] = 20655). The threshold is
 //! converted once ([`threshold_from_thousandths`]).
 //!
-//! # Streaming
-//! When row `y` arrives, box row `y - 1` is formed (from raw rows `y - 2
-//! ..= y` of the [`RowSource`]: each box sum once), then the responses of
-//! row `c = y - 1 - r` (they read box rows `c - r ..= c + r`), then the
-//! maxima of row `j = c - n` are confirmed (they read response rows `j - n
-//! ..= j + n`).
-//! Candidates of row `j` are therefore final [`Detector::latency_rows`] `= 1 +
-//! r + n` rows later; the last row of the frame flushes the `n` rows still
-//! open (rows past the frame are absent, as in the reference).
+//! # Outer circle
+//! A marker smeared by motion blur (or a strong lens blur) blends its
+//! sectors over a circle shorter than the smear: under 8 px of motion the
+//! response of the `round(0.175 d_min)` circle at the centre falls to about
+//! zero and 39 of 80 markers of 24–48 px were never candidates (robustness
+//! scenes, `d_min` 20, circle of 4 px). With [`DetectConfig::outer_radius`]
+//! (`round(0.3 d_min)` by default, 6 px there) a second circle of 16
+//! samples is evaluated on the same box sums and the same 3x3 neighbourhood,
+//! and a pixel's response is the larger of the two circles' responses: the
+//! wide circle still sees the sectors of a smeared marker (its samples lie
+//! beyond the smear's half length), the small one keeps the smallest and
+//! most foreshortened markers, whose sector disk the wide circle overreaches.
+//! Measured: 78 of 80 smeared markers found, no other scene's count lower.
+//! Where the frame has room for the inner circle only (the `R - r` rows and
+//! columns inside the wider margin, `R` the outer radius), the inner
+//! circle's response stands alone, so a marker centred there is found as
+//! before. The suppression and the threshold take the combined response.
 //!
-//! Responses are zero where the ring does not fit (a margin of `r + 1`, as in
-//! the reference): only rows and columns `r + 1 ..= len - r - 2` are evaluated,
-//! and the other columns of a response row are written as zero. As the ring
-//! reads box rows `c ± r` only, box rows 0 and `h - 1` (the only ones where the
-//! reference's vertical edge replication matters) are never read and never
-//! formed; likewise the box columns read, `1 ..= len - 2`, never reach the
-//! edge, so no box sum needs the reference's column clamp.
+//! The wide circle also responds at the ends of a marker's sector lines
+//! (0.64–0.74 semi-axes from its centre), where it sees the white sector,
+//! the black ring and the white quiet zone as four alternating regions: the
+//! bench frame's 8 markers make 26 such candidates (3 with the small circle
+//! alone). They never become markers (the scale ladder's start there fits
+//! with `r2` at most 0.09, a marker's at least 0.72) and the pipeline spends
+//! no grid search on them: those below their centre are repeats of the
+//! reported marker, those above are shadowed by it ([`crate::pipeline`]).
+//!
+//! # Streaming
+//! Below, `R` = [`DetectConfig::reach`] (the larger radius; `r` without an
+//! outer circle) and `r` the inner radius. When row `y` arrives, box row
+//! `y - 1` is formed (from raw rows `y - 2 ..= y` of the [`RowSource`]:
+//! each box sum once), then the responses of row `c = y - 1 - R` (they read
+//! box rows `c - R ..= c + R`), then the maxima of row `j = c - n` are
+//! confirmed (they read response rows `j - n ..= j + n`). Candidates of
+//! row `j` are therefore final [`Detector::latency_rows`] `= 1 + R + n`
+//! rows later. The last row of the frame forms the `R - r` response rows
+//! left (the inner circle alone: the outer one does not fit there), each
+//! followed by the suppression of the row `n` above it, then flushes the `n`
+//! rows still open (rows past the frame are absent, as in the reference).
+//!
+//! Responses are zero where the inner circle does not fit (a margin of `r +
+//! 1`, as in the reference): only rows and columns `r + 1 ..= len - r - 2`
+//! are evaluated, and the other columns of a response row are written as
+//! zero; the outer circle is evaluated in rows and columns `R + 1 ..= len -
+//! R - 2`. As a circle reads box rows `c ± R` at most, box rows 0 and `h -
+//! 1` (the only ones where the reference's vertical edge replication
+//! matters) are never read and never formed; likewise the box columns
+//! read, `1 ..= len - 2`, never reach the edge, so no box sum needs the
+//! reference's column clamp.
 //!
 //! # Evaluation order
 //! Every stage runs as whole-row passes over slices (no per-pixel branch or
@@ -53,16 +85,20 @@
 //!
 //! # Line slots
 //! Slot `b % L` holds box row `b` (`boxes`, 12 bits of each `u16`) and
-//! response row `b - r`, biased to 20 unsigned bits (`R + 2^19`,
-//! [`RESPONSE_BIAS`]): its low 16 bits in `lows`, its top 4 in the top bits
-//! of the `boxes` word. Both are written at the arrival of row `b + 1`.
-//! Box row `b` is last read by the responses of row `b + r` (at the arrival
-//! of row `b + 2r + 1`), response row `b - r` by the suppression of row `b -
-//! r + n` (at the arrival of row `b + 2n + 1`, the flush of the last row
-//! reading no later row); the slot is rewritten at the arrival of row `b +
-//! L + 1`, after both, as `L >= 2 max(r, n) + 1`. The biased response is
-//! monotonic in `R`, so the suppression takes its column maxima on the
-//! biased words and unbiases once.
+//! response row `b - R`, biased to 20 unsigned bits (the response plus
+//! `2^19`, [`RESPONSE_BIAS`]): its low 16 bits in `lows`, its top 4 in the
+//! top bits of the `boxes` word. Both are written at the arrival of row
+//! `b + 1`. Box row `b` is last read by the responses of row `b + R` (at the
+//! arrival of row `b + 2R + 1`), response row `b - R` by the suppression of
+//! row `b - R + n` (at the arrival of row `b + 2n + 1`, the flush of the
+//! last row reading no later row); the slot is rewritten at the arrival of
+//! row `b + L + 1`, after both, as `L >= 2 max(R, n) + 1`. At the frame's
+//! end the last `R - r` response rows go into the slots of box rows past
+//! the frame (keeping the 12 box-sum bits there, which no later response
+//! reads as `L >= R + r + 1`), and the suppression then reads `2n` rows
+//! above them (`L >= R - r + 2n + 1`, [`DetectConfig::lines`]). The biased
+//! response is monotonic in the response, so the suppression takes its
+//! column maxima on the biased words and unbiases once.
 
 //! # Non-maximum suppression
 //! A pixel is a candidate when its response is at least the threshold, larger
@@ -130,7 +166,10 @@
 //! `W * (4 L + 4)` bytes for `Detector<W, L, CAP>`: `L` slots of a box-sum
 //! row and a response row (two `u16` lines, see above) and one `i32`
 //! scratch line of the suppression (the centre row's unbiased responses). `L =
-//! 2 max(r, n) + 1` ([`DetectConfig::lines`]). Plus `CAP` candidates of 12
+//! 2 max(r, n) + 1` ([`DetectConfig::lines`]), `r` the larger radius: the
+//! outer circle costs `8 W` bytes per pixel of radius it adds (640 px,
+//! `d_min` 16: 5 px instead of 3, 11 slots instead of 7, 10,240 bytes; see
+//! [`DetectConfig::without_outer`] for a build that cannot hold them). Plus `CAP` candidates of 12
 //! bytes and the noise histogram ([`NOISE_METER_BYTES`], 132 bytes). See
 //! [`line_buffer_bytes`]. The raw rows are not copied:
 //! [`Detector::push_row`] reads the 3 it needs from a [`RowSource`] (the
@@ -138,12 +177,13 @@
 //!
 //! # Stack
 //! During [`Detector::push_row`] only, fixed by the build (`W`, `L`, not the
-//! pixels), the larger of: the response passes' block (the top bits of its
-//! responses, 256 bytes, three `u16` accumulators, 768 bytes, and the per-row tables of
-//! ring positions, 400 bytes), the box pass's vertical sums (260 bytes), and
+//! pixels), the larger of: the response passes' block (its biased responses,
+//! 512 bytes, their top bits, 256 bytes, three `u16` accumulators, 768
+//! bytes, and the per-row tables of both circles' positions, 656 bytes), the
+//! box pass's vertical sums (260 bytes), and
 //! the suppression's chunk lines (`D` and its window maxima, 768 bytes each,
 //! the test flags, 512 bytes, the in-place passes' chunk for `n > 4`, 516
-//! bytes) and `4 L` row references: about 3.5 KiB for `Detector<640, 9, _>`
+//! bytes) and `4 L` row references: about 4 KiB for `Detector<640, 15, _>`
 //! on a 64-bit host, less on a 32-bit MCU.
 
 use heapless::Vec;
@@ -161,6 +201,10 @@ use crate::model::div_round;
 pub struct DetectConfig {
     /// Radius of the sampling circle, pixels (at least 1).
     pub radius: u16,
+    /// Radius of a second, wider circle, pixels; 0: none. With it, a
+    /// pixel's response is the larger of the two circles' (module docs,
+    /// *Outer circle*).
+    pub outer_radius: u16,
     /// Smallest response kept, in [`Response`] units (at least 1).
     pub threshold: Response,
     /// A candidate must be the largest response within this many pixels (at
@@ -237,35 +281,73 @@ impl DetectConfig {
     /// sector-disk radius, `radius = max(3, round(0.175 d_min))` (exact
     /// rational rounding, half away from zero), `nms_radius = max(radius, 3)`,
     /// threshold 0.6 until the [`Adaptive::DEFAULT`] threshold has its
-    /// samples.
+    /// samples; the outer circle at `round(0.3 d_min)` where that exceeds
+    /// `radius + 1` (from `d_min` = 15 px on), else none.
     pub fn for_diameters(d_min: Length) -> DetectConfig {
         // 0.175 = 7 / 40; d_min < 2^15 px, so 7 * bits < 2^34.
         let bits = i128::from(d_min.to_bits()).max(0);
         let r = div_round(bits.saturating_mul(7), 40i128 << 16);
         let radius = u16::try_from(r).unwrap_or(u16::MAX).max(3);
+        // 0.3 = 3 / 10.
+        let o = div_round(bits.saturating_mul(3), 10i128 << 16);
+        let outer = u16::try_from(o).unwrap_or(u16::MAX);
         DetectConfig {
             radius,
+            outer_radius: if outer > radius.saturating_add(1) {
+                outer
+            } else {
+                0
+            },
             threshold: Self::DEFAULT_THRESHOLD,
             nms_radius: radius.max(3),
             adaptive: Some(Adaptive::DEFAULT),
         }
     }
 
-    /// Line buffers this configuration needs: `2 max(radius, nms_radius) + 1`
-    /// (the `L` of [`Detector`]).
-    pub const fn lines(&self) -> usize {
-        let m = if self.radius > self.nms_radius {
-            self.radius
+    /// The larger circle's radius, `max(radius, outer_radius)`: a response
+    /// reads the box sums that far from its pixel.
+    pub const fn reach(&self) -> u16 {
+        if self.outer_radius > self.radius {
+            self.outer_radius
         } else {
-            self.nms_radius
-        };
-        (m as usize).saturating_mul(2).saturating_add(1)
+            self.radius
+        }
+    }
+
+    /// The same configuration without the outer circle.
+    pub const fn without_outer(self) -> DetectConfig {
+        DetectConfig {
+            outer_radius: 0,
+            ..self
+        }
+    }
+
+    /// Line buffers this configuration needs (the `L` of [`Detector`]):
+    /// `2 max(reach, nms_radius) + 1`, and at least `reach - radius + 2
+    /// nms_radius + 1` (at the frame's end the rows where only the inner
+    /// circle fits are formed after the last regular one, and the
+    /// suppression then reads `2 nms_radius` rows below them; more than
+    /// the first only where `nms_radius` exceeds `radius`).
+    pub const fn lines(&self) -> usize {
+        let reach = self.reach() as usize;
+        let n = self.nms_radius as usize;
+        let m = if reach > n { reach } else { n };
+        let base = m.saturating_mul(2).saturating_add(1);
+        let end = reach
+            .saturating_sub(self.radius as usize)
+            .saturating_add(n.saturating_mul(2))
+            .saturating_add(1);
+        if end > base {
+            end
+        } else {
+            base
+        }
     }
 
     /// Rows between the arrival of a row and the confirmation of that row's
-    /// candidates: `1 + radius + nms_radius`.
+    /// candidates: `1 + reach + nms_radius`.
     pub const fn latency_rows(&self) -> u32 {
-        1u32.saturating_add(self.radius as u32)
+        1u32.saturating_add(self.reach() as u32)
             .saturating_add(self.nms_radius as u32)
     }
 }
@@ -295,22 +377,28 @@ pub struct DetectWork {
     pub responses: u32,
     /// Pixels tested for a local maximum.
     pub nms_tests: u32,
+    /// Of the responses, those that evaluated the outer circle too.
+    pub outer_responses: u32,
 }
 
 impl DetectWork {
     /// The work of a whole `width x height` frame: `m = width - 2r - 2`
-    /// responses in each of the `height - 2r - 2` rows where the ring fits
-    /// and as many suppression tests (zero where negative); when there is
-    /// any, each box sum the rings read once: `(width - 2) (height - 2)`.
+    /// responses in each of the `height - 2r - 2` rows where the (inner)
+    /// ring fits and as many suppression tests (zero where negative), of
+    /// them `(width - 2R - 2) (height - 2R - 2)` with the outer circle
+    /// (radius `R`) too; when there is any response, each box sum the rings
+    /// read once: `(width - 2) (height - 2)`.
     ///
     /// # Work bound
     /// Constant: no loop.
     pub const fn bound(width: u16, height: u16, cfg: &DetectConfig) -> DetectWork {
-        let r = cfg.radius as u32;
-        let m2 = r.saturating_add(1).saturating_mul(2);
         let (w, h) = (width as u32, height as u32);
-        let (m, rows) = (w.saturating_sub(m2), h.saturating_sub(m2));
-        let inner = m.saturating_mul(rows);
+        let inner = evaluated(w, h, cfg.radius);
+        let outer = if cfg.outer_radius > 0 {
+            evaluated(w, h, cfg.reach())
+        } else {
+            0
+        };
         let boxes = if inner > 0 {
             w.saturating_sub(2).saturating_mul(h.saturating_sub(2))
         } else {
@@ -320,8 +408,16 @@ impl DetectWork {
             box_sums: boxes,
             responses: inner,
             nms_tests: inner,
+            outer_responses: outer,
         }
     }
+}
+
+/// Pixels of a `w x h` frame where a circle of radius `r` fits (a margin
+/// of `r + 1`).
+const fn evaluated(w: u32, h: u32, r: u16) -> u32 {
+    let m2 = (r as u32).saturating_add(1).saturating_mul(2);
+    w.saturating_sub(m2).saturating_mul(h.saturating_sub(m2))
 }
 
 /// Bytes of line buffers a `Detector<W, L, _>` holds: `W * (4 L + 4)` (`L`
@@ -338,9 +434,10 @@ pub const fn line_buffer_bytes(w: usize, lines: usize) -> usize {
 ///
 /// # Work bound
 /// Per row pushed: `width - 2` box sums (6 adds each; none in frames too
-/// small for a response); for rows `r+1..=h-r-2`,
+/// small for a response); for rows `r+1..=h-r-2` (`r` the larger radius),
 /// `width - 2r - 2` responses (25 box-sum reads, 13 absolute values, about 50
-/// adds and 4 multiplies each) and, `n` rows later, as many suppression tests
+/// adds and 4 multiplies each; with the outer circle 16 reads, 12 maxima
+/// and about 30 adds more, and one maximum) and, `n` rows later, as many suppression tests
 /// (per column about `2n + 1` maxima for `D`, `2 ceil(log3(2n + 1))` for its
 /// window and, for `n <= 4`, 8 comparisons for the test); the last row adds
 /// the suppression of `n` rows (the suppression's maxima and test are skipped
@@ -355,7 +452,9 @@ pub struct Detector<const W: usize, const L: usize, const CAP: usize> {
     width: u16,
     height: u16,
     /// `(dx, dy)` of ring samples `0..8`; sample `k + 8` lies at `(-dx, -dy)`.
-    pairs: [(isize, isize); 8],
+    pairs: Offsets,
+    /// The outer circle's, where it has one.
+    outer: Option<Offsets>,
     /// Box-sum row `b` in slot `b % L` (its low 12 bits), below the top 4
     /// bits of the biased response row `b - r` ([`RESPONSE_BIAS`]).
     boxes: [[BoxSum; W]; L],
@@ -531,6 +630,19 @@ fn ring_pairs(r: u16) -> [(isize, isize); 8] {
     out
 }
 
+/// Ring offsets as stored: `|dx|, |dy| <= MAX_RADIUS = 32`, exact in `i8`.
+type Offsets = [(i8, i8); 8];
+
+/// [`ring_pairs`] as [`Offsets`] (radius at most [`MAX_RADIUS`]).
+fn offsets(r: u16) -> Offsets {
+    ring_pairs(r).map(|(dx, dy)| {
+        (
+            i8::try_from(dx).unwrap_or(i8::MAX),
+            i8::try_from(dy).unwrap_or(i8::MAX),
+        )
+    })
+}
+
 /// Offset of the vertex of the parabola through `(-1, a), (0, b), (1, c)`
 /// from 0, as [`Coord`] bits: `0.5 (a - c) / (a - 2b + c)` when the parabola
 /// opens downward, else 0; clamped to `±0.5` (the reference's `peak`),
@@ -606,6 +718,7 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             || cfg.radius == 0
             || cfg.nms_radius == 0
             || usize::from(cfg.radius) > MAX_RADIUS
+            || usize::from(cfg.outer_radius) > MAX_RADIUS
             || usize::from(cfg.nms_radius) > MAX_RADIUS
             || cfg.lines() > L
             || cfg.threshold < 1
@@ -619,7 +732,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             cfg,
             width,
             height,
-            pairs: ring_pairs(cfg.radius),
+            pairs: offsets(cfg.radius),
+            outer: (cfg.outer_radius > 0).then(|| offsets(cfg.outer_radius)),
             boxes: [[0; W]; L],
             lows: [[0; W]; L],
             scratch: [0; W],
@@ -630,6 +744,7 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
                 box_sums: 0,
                 responses: 0,
                 nms_tests: 0,
+                outer_responses: 0,
             },
             noise: NoiseMeter::new(),
         })
@@ -727,7 +842,7 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             });
         }
         let (r, n) = (
-            usize::from(self.cfg.radius),
+            usize::from(self.cfg.reach()),
             usize::from(self.cfg.nms_radius),
         );
         let valid = self.valid_rows();
@@ -751,16 +866,35 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             }
             self.box_row(b, &raw);
         }
-        if let Some(c) = y.checked_sub(r.saturating_add(1)) {
-            if within(valid, c) {
-                self.response_row(c);
-            }
-            let last = y.saturating_add(1) == usize::from(self.height);
-            let extra = if last { n } else { 0 };
-            for k in 0..=extra {
-                match c.saturating_add(k).checked_sub(n) {
+        let last = y.saturating_add(1) == usize::from(self.height);
+        let c = y.checked_sub(r.saturating_add(1));
+        if let Some(c) = c.filter(|&c| within(valid, c)) {
+            self.response_row(c);
+        }
+        match c.and_then(|c| c.checked_sub(n)) {
+            Some(j) if within(valid, j) => self.nms_row(j),
+            _ => {}
+        }
+        if let (true, Some((_, r1))) = (last, valid) {
+            // The frame's end: the rows after `c` where the inner circle
+            // fits and the outer one does not (`r - radius` of them: none
+            // without an outer circle), each followed by the suppression
+            // of the row `n` above it, as in the regular order; then the
+            // `n` rows still open (rows past `r1` are absent).
+            let first = c.map_or(0, |c| c.saturating_add(1));
+            for k in first..=r1 {
+                if within(valid, k) {
+                    self.response_row(k);
+                }
+                match k.checked_sub(n) {
                     Some(j) if within(valid, j) => self.nms_row(j),
                     _ => {}
+                }
+            }
+            let formed = c.map_or(r1, |c| c.max(r1));
+            for j in formed.saturating_sub(n).saturating_add(1)..=r1 {
+                if within(valid, j) {
+                    self.nms_row(j);
                 }
             }
         }
@@ -772,7 +906,11 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
         usize::from(self.cfg.radius).saturating_add(1)
     }
 
-    /// Rows where the response is evaluated.
+    fn outer_margin(&self) -> usize {
+        usize::from(self.cfg.reach()).saturating_add(1)
+    }
+
+    /// Rows where the response is evaluated (where the inner circle fits).
     fn valid_rows(&self) -> Option<(usize, usize)> {
         span(self.height, self.margin())
     }
@@ -780,6 +918,16 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     /// Columns where the response is evaluated.
     fn valid_cols(&self) -> Option<(usize, usize)> {
         span(self.width, self.margin())
+    }
+
+    /// Rows where the outer circle fits too (none without one).
+    fn outer_rows(&self) -> Option<(usize, usize)> {
+        self.outer.and(span(self.height, self.outer_margin()))
+    }
+
+    /// Columns where the outer circle fits too.
+    fn outer_cols(&self) -> Option<(usize, usize)> {
+        self.outer.and(span(self.width, self.outer_margin()))
     }
 
     /// Box row `b` (`1 ..= h - 2`; `raw` its raw rows `b - 1 ..= b + 1`) into
@@ -815,7 +963,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     }
 
     /// Responses of row `c` (a valid row: box rows `c - r ..= c + r` are in
-    /// their slots), biased ([`RESPONSE_BIAS`]), into slot `(c + r) % L`:
+    /// their slots, `r` the larger radius), biased ([`RESPONSE_BIAS`]), the
+    /// larger of the two circles' where there is an outer one, into slot `(c + r) % L`:
     /// the low 16 bits into `lows`, the top 4 into the top bits of box row
     /// `c + r` (formed in this push: they are zero). By blocks of [`BLOCK`]
     /// columns, straight from the box-sum rows (the kernel masks the box
@@ -827,59 +976,98 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             return;
         };
         let w = usize::from(self.width);
-        let r = usize::from(self.cfg.radius);
+        let r = usize::from(self.cfg.reach());
         let m = c1.saturating_sub(c0).saturating_add(1);
         // Where the ring samples and the 3x3 neighbourhood lie: `(slot,
-        // column)` of `(dx, dy)` from the centre `(c0, c)`, box row `c + dy`
-        // in slot `(c + dy) % L` from column `c0 + dx` (`|dx|, |dy| <= r <
-        // c0, c`: never negative, the `unwrap_or` never taken), once per row.
+        // dx)` of `(dx, dy)` from the centre, box row `c + dy` in slot `(c +
+        // dy) % L` (`|dy| <= r < c`: never negative, the `unwrap_or` never
+        // taken), once per row.
         let at = |(dx, dy): (isize, isize)| {
             (
                 slot::<L>(c.checked_add_signed(dy).unwrap_or(0)).unwrap_or(0),
-                c0.checked_add_signed(dx).unwrap_or(0),
+                dx,
             )
         };
         let neg = |(dx, dy): (isize, isize)| (dx.saturating_neg(), dy.saturating_neg());
         // Per group n < 4: samples n, n + 8, n + 4, n + 12.
-        let mut ring_at = [[(0usize, 0usize); 4]; 4];
-        let pairs = &self.pairs;
-        for (g, (&p0, &p4)) in ring_at
-            .iter_mut()
-            .zip(pairs.iter().zip(pairs.iter().skip(4)))
-        {
-            *g = [at(p0), at(neg(p0)), at(p4), at(neg(p4))];
-        }
-        let mut local_at = [(0usize, 0usize); 9];
+        let groups = |pairs: &Offsets| {
+            let mut ring_at = [[(0usize, 0isize); 4]; 4];
+            let wide = |(dx, dy): (i8, i8)| (isize::from(dx), isize::from(dy));
+            for (g, (&p0, &p4)) in ring_at
+                .iter_mut()
+                .zip(pairs.iter().zip(pairs.iter().skip(4)))
+            {
+                let (p0, p4) = (wide(p0), wide(p4));
+                *g = [at(p0), at(neg(p0)), at(p4), at(neg(p4))];
+            }
+            ring_at
+        };
+        let ring_at = groups(&self.pairs);
+        let outer_at = self.outer.as_ref().map(groups);
+        let mut local_at = [(0usize, 0isize); 9];
         for (d, &o) in local_at.iter_mut().zip(LOCAL.iter()) {
             *d = at(o);
         }
         let Some(out_slot) = slot::<L>(c.saturating_add(r)) else {
             return;
         };
+        // The columns (offsets from `c0`) where the outer circle fits in
+        // this row: none in the rows and columns of the wider margin, where
+        // the inner circle's response stands alone.
+        let outer_span = match (&outer_at, self.outer_rows(), self.outer_cols()) {
+            (Some(_), Some((r0, r1)), Some((o0, o1))) if c >= r0 && c <= r1 => {
+                Some((o0.saturating_sub(c0), o1.saturating_sub(c0)))
+            }
+            _ => None,
+        };
         let mut top = [0 as BoxSum; BLOCK];
         let mut t = 0usize;
+        let mut outer_count = 0usize;
         while t < m {
             let len = m.saturating_sub(t).min(BLOCK);
             let boxes = &self.boxes;
             // The box-sum line at `(dx, dy)` from the ring centre: box row
-            // `c + dy` from column `c0 + t + dx`, `len` long (the last
-            // column read is `c1 + r = w - 2`).
-            let line = |(s, a): (usize, usize)| -> &[BoxSum] {
-                let a = a.saturating_add(t);
+            // `c + dy` from column `c0 + from + dx`, `len` long (each circle
+            // is evaluated only where it fits: the columns read lie in `1
+            // ..= w - 2`, the `unwrap_or` is never taken).
+            let line = |(s, dx): (usize, isize), from: usize, len: usize| -> &[BoxSum] {
+                let a = c0.saturating_add(from).checked_add_signed(dx).unwrap_or(0);
                 boxes
                     .get(s)
                     .and_then(|row| row.get(a..a.saturating_add(len)))
                     .unwrap_or(&[])
             };
-            let mut ring: [[&[BoxSum]; 4]; 4] = [[&[]; 4]; 4];
-            for (g, a) in ring.iter_mut().zip(&ring_at) {
-                for (l, &p) in g.iter_mut().zip(a) {
-                    *l = line(p);
+            let lines = |ring_at: &[[(usize, isize); 4]; 4], from: usize, len: usize| {
+                let mut ring: [[&[BoxSum]; 4]; 4] = [[&[]; 4]; 4];
+                for (g, a) in ring.iter_mut().zip(ring_at) {
+                    for (l, &p) in g.iter_mut().zip(a) {
+                        *l = line(p, from, len);
+                    }
                 }
-            }
+                ring
+            };
             let mut local: [&[BoxSum]; 9] = [&[]; 9];
             for (l, &p) in local.iter_mut().zip(&local_at) {
-                *l = line(p);
+                *l = line(p, t, len);
+            }
+            let mut biased = [0 as Response; BLOCK];
+            let out = biased.get_mut(..len).unwrap_or(&mut []);
+            let mut sums = [0u16; BLOCK];
+            let loc = sums.get_mut(..len).unwrap_or(&mut []);
+            local_sums(&local, loc);
+            responses(&lines(&ring_at, t, len), loc, out, false);
+            // The outer circle over this block's columns where it fits.
+            if let (Some(outer_at), Some((o0, o1))) = (&outer_at, outer_span) {
+                let (from, to) = (o0.max(t), o1.min(t.saturating_add(len).saturating_sub(1)));
+                if from <= to {
+                    let n = to.saturating_sub(from).saturating_add(1);
+                    let k = from.saturating_sub(t);
+                    let span = k..k.saturating_add(n);
+                    if let (Some(o), Some(l)) = (out.get_mut(span.clone()), loc.get(span)) {
+                        responses(&lines(outer_at, from, n), l, o, true);
+                    }
+                    outer_count = outer_count.saturating_add(n);
+                }
             }
             let at = c0.saturating_add(t);
             let to = at.saturating_add(len);
@@ -889,14 +1077,17 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
                 .and_then(|row| row.get_mut(at..to))
                 .unwrap_or(&mut []);
             let top = top.get_mut(..lo.len()).unwrap_or(&mut []);
-            responses(&ring, &local, 0, lo, top);
+            split(out, lo, top);
             let hi = self
                 .boxes
                 .get_mut(out_slot)
                 .and_then(|row| row.get_mut(at..to))
                 .unwrap_or(&mut []);
             for (h, &x) in hi.iter_mut().zip(top.iter()) {
-                *h |= x;
+                // The slot's box row keeps its 12 bits (the rows past the
+                // frame's last box row, at its end, overwrite older top
+                // bits).
+                *h = (*h & BOX_MASK) | x;
             }
             t = t.saturating_add(BLOCK);
         }
@@ -923,6 +1114,10 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             .work
             .responses
             .saturating_add(u32::try_from(m).unwrap_or(u32::MAX));
+        self.work.outer_responses = self
+            .work
+            .outer_responses
+            .saturating_add(u32::try_from(outer_count).unwrap_or(u32::MAX));
     }
 
     /// Confirm the local maxima of row `j` (a valid row; response rows up to
@@ -938,8 +1133,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
             .nms_tests
             .saturating_add(u32::try_from(count).unwrap_or(u32::MAX));
         let (boxes, lows) = (&self.boxes, &self.lows);
-        let radius = usize::from(self.cfg.radius);
-        // Response row `r` is in slot `(r + radius) % L` (biased, split).
+        let radius = usize::from(self.cfg.reach());
+        // Response row `r` is in slot `(r + reach) % L` (biased, split).
         let row = |r: usize| -> Option<Split<'_, W>> {
             if within(Some((r0, r1)), r) {
                 let s = slot::<L>(r.saturating_add(radius))?;
@@ -1215,10 +1410,9 @@ const BLOCK: usize = 128;
 /// Largest ring and suppression radius a [`Detector`] takes.
 pub const MAX_RADIUS: usize = 32;
 
-/// Responses of the columns `t .. t + lo.len()` of the lines (`lo` at most
-/// [`BLOCK`] long, `top` as long), as whole-block passes over per-column
-/// accumulators, biased ([`RESPONSE_BIAS`]): the low 16 bits into `lo`, the
-/// top 4 into the top bits of `top` (its other bits zero).
+/// Responses of the first `out.len()` columns of the lines (`out` at most
+/// [`BLOCK`] long), as whole-block passes over per-column accumulators,
+/// biased ([`RESPONSE_BIAS`]) into `out`.
 ///
 /// With `|u - v| = 2 max(u, v) - u - v`, `DR = 2 sum_k max(I_k, I_{k+8}) -
 /// ring` and `SR = 2 sum_n max(p_n, p_{n+4}) - ring` (`p_k = I_k + I_{k+8}`,
@@ -1232,34 +1426,19 @@ pub const MAX_RADIUS: usize = 32;
 /// `9 ring <= 330480`, `16 local <= 330480`, `R9` in `[-495720, 165240]`, all
 /// within `2^19`: the wrapping ops below never wrap, and the biased `R9 +
 /// 2^19` lies in `[28568, 689528]`, below `2^20`.
-fn responses<'a>(
-    ring: &[[&'a [BoxSum]; 4]; 4],
-    local: &[&'a [BoxSum]; 9],
-    t: usize,
-    lo: &mut [u16],
-    top: &mut [BoxSum],
-) {
-    let len = lo.len().min(top.len()).min(BLOCK);
-    // The lines are `m` long and `t + len <= m`: never empty.
-    fn cut(s: &[BoxSum], t: usize, len: usize) -> &[BoxSum] {
-        s.get(t..t.saturating_add(len)).unwrap_or(&[])
-    }
-    let part = |s: &'a [BoxSum]| -> &'a [BoxSum] { cut(s, t, len) };
-    let (mut half, mut sum, mut loc) = ([0i16; BLOCK], [0u16; BLOCK], [0u16; BLOCK]);
+fn responses<'a>(ring: &[[&'a [BoxSum]; 4]; 4], loc: &[u16], out: &mut [Response], widen: bool) {
+    let len = out.len().min(loc.len()).min(BLOCK);
+    // The lines are `m` long and `len <= m`: never empty.
+    let part = |s: &'a [BoxSum]| -> &'a [BoxSum] { s.get(..len).unwrap_or(&[]) };
+    let (mut half, mut sum) = ([0i16; BLOCK], [0u16; BLOCK]);
     let group = |g: &[&'a [BoxSum]; 4]| {
         let [a0, b0, a4, b4] = *g;
         part(a0).iter().zip(part(b0)).zip(part(a4)).zip(part(b4))
     };
     let [g0, g1, g2, g3] = ring;
     let ring = group(g0).zip(group(g1)).zip(group(g2)).zip(group(g3));
-    let three = |r: [&'a [BoxSum]; 3]| {
-        let [x, y, z] = r;
-        part(x).iter().zip(part(y)).zip(part(z))
-    };
-    let [l0, l1, l2] = local_rows(local);
-    let local = three(l0).zip(three(l1)).zip(three(l2));
-    let acc = half.iter_mut().zip(sum.iter_mut()).zip(loc.iter_mut());
-    for (((half, sum), loc), ((((q0, q1), q2), q3), ((l0, l1), l2))) in acc.zip(ring.zip(local)) {
+    let acc = half.iter_mut().zip(sum.iter_mut());
+    for ((half, sum), (((q0, q1), q2), q3)) in acc.zip(ring) {
         let (mut h, mut u) = (0i16, 0u16);
         for (((&a0, &b0), &a4), &b4) in [q0, q1, q2, q3] {
             // Box sums are below 2^15: exact as i16.
@@ -1277,26 +1456,46 @@ fn responses<'a>(
             // 0 <= p <= 4590: exact as u16.
             u = u.saturating_add(p0 as u16).saturating_add(p4 as u16);
         }
-        let mut l = 0u16;
-        for ((&x, &y), &z) in [l0, l1, l2] {
-            l = l
-                .saturating_add(x & BOX_MASK)
-                .saturating_add(y & BOX_MASK)
-                .saturating_add(z & BOX_MASK);
-        }
-        (*half, *sum, *loc) = (h, u, l);
+        (*half, *sum) = (h, u);
     }
-    let acc = half.iter().zip(&sum).zip(&loc);
-    for ((l, h), ((&half, &sum), &loc)) in lo.iter_mut().zip(top.iter_mut()).zip(acc) {
+    let acc = half.iter().zip(&sum).zip(loc);
+    for (o, ((&half, &sum), &loc)) in out.iter_mut().zip(acc) {
         let s9 = i32::from(half).wrapping_mul(18);
         let mr = i32::from(sum)
             .wrapping_mul(9)
             .wrapping_sub(i32::from(loc).wrapping_mul(16));
-        // R9 in [-495720, 165240]: u in [28568, 689528] < 2^20, stored as
-        // its low 16 bits and its top 4 (in the top bits of a box word).
+        // R9 in [-495720, 165240]: biased in [28568, 689528] < 2^20.
         let u = s9
             .wrapping_sub(mr.wrapping_abs())
             .wrapping_add(RESPONSE_BIAS);
+        // The outer circle: the larger of the two (biased alike).
+        *o = if widen { (*o).max(u) } else { u };
+    }
+}
+
+/// The 3x3 sums of box sums (`<= 9 * 2295 = 20655`, exact in `u16`) of the
+/// first `loc.len()` columns of the neighbourhood's lines.
+fn local_sums<'a>(local: &[&'a [BoxSum]; 9], loc: &mut [u16]) {
+    let len = loc.len().min(BLOCK);
+    let part = |s: &'a [BoxSum]| -> &'a [BoxSum] { s.get(..len).unwrap_or(&[]) };
+    let [l0, l1, l2] = local_rows(local);
+    let three = |r: [&'a [BoxSum]; 3]| {
+        let [x, y, z] = r;
+        part(x).iter().zip(part(y)).zip(part(z))
+    };
+    let lines = three(l0).zip(three(l1)).zip(three(l2));
+    for (l, ((((&a, &b), &c), ((&d, &e), &f)), ((&g, &h), &i))) in loc.iter_mut().zip(lines) {
+        *l = [a, b, c, d, e, f, g, h, i]
+            .iter()
+            .fold(0u16, |acc, &x| acc.saturating_add(x & BOX_MASK));
+    }
+}
+
+/// Biased responses `u` (in `[0, 2^20)`, see [`responses`]) stored as their
+/// low 16 bits into `lo` and their top 4 into the top bits of `top` (its
+/// other bits zero).
+fn split(u: &[Response], lo: &mut [u16], top: &mut [BoxSum]) {
+    for ((l, h), &u) in lo.iter_mut().zip(top.iter_mut()).zip(u) {
         *l = u as u16;
         *h = (u.wrapping_shr(16) as BoxSum).wrapping_shl(12);
     }
@@ -1597,16 +1796,22 @@ mod tests {
     /// The reference's response and detection in f64 (a transcription of
     /// `quadmark_host::reference::detect`, without truncation).
     fn reference(pix: &[u8], w: usize, h: usize, cfg: &DetectConfig) -> StdVec<(f64, f64, f64)> {
-        let r = cfg.radius as i64;
-        let offs: StdVec<(i64, i64)> = (0..16)
-            .map(|k| {
-                let a = k as f64 * core::f64::consts::TAU / 16.0;
-                (
-                    (r as f64 * a.cos()).round() as i64,
-                    (r as f64 * a.sin()).round() as i64,
-                )
-            })
-            .collect();
+        let circle = |r: u16| -> StdVec<(i64, i64)> {
+            (0..16)
+                .map(|k| {
+                    let a = k as f64 * core::f64::consts::TAU / 16.0;
+                    (
+                        (f64::from(r) * a.cos()).round() as i64,
+                        (f64::from(r) * a.sin()).round() as i64,
+                    )
+                })
+                .collect()
+        };
+        let mut circles = std::vec![(circle(cfg.radius), i64::from(cfg.radius) + 1)];
+        if cfg.outer_radius > 0 {
+            circles.push((circle(cfg.outer_radius), i64::from(cfg.reach()) + 1));
+        }
+        let r = i64::from(cfg.radius);
         let p: StdVec<f64> = pix.iter().map(|&v| f64::from(v) / 255.0).collect();
         let mut s = std::vec![0.0; w * h];
         for j in 0..h as i64 {
@@ -1627,19 +1832,27 @@ mod tests {
         for j in m..(h as i64 - m) {
             for i in m..(w as i64 - m) {
                 let at = |di: i64, dj: i64| s[((j + dj) as usize) * w + (i + di) as usize];
-                let ring: StdVec<f64> = offs.iter().map(|o| at(o.0, o.1)).collect();
-                let sr: f64 = (0..4)
-                    .map(|n| (ring[n] + ring[n + 8] - ring[n + 4] - ring[n + 12]).abs())
-                    .sum();
-                let dr: f64 = (0..8).map(|n| (ring[n] - ring[n + 8]).abs()).sum();
-                let mean = ring.iter().sum::<f64>() / 16.0;
                 let mut local = 0.0;
                 for dj in -1..=1 {
                     for di in -1..=1 {
                         local += at(di, dj);
                     }
                 }
-                resp[j as usize * w + i as usize] = sr - dr - 16.0 * (mean - local / 9.0).abs();
+                let chess = |offs: &StdVec<(i64, i64)>| {
+                    let ring: StdVec<f64> = offs.iter().map(|o| at(o.0, o.1)).collect();
+                    let sr: f64 = (0..4)
+                        .map(|n| (ring[n] + ring[n + 8] - ring[n + 4] - ring[n + 12]).abs())
+                        .sum();
+                    let dr: f64 = (0..8).map(|n| (ring[n] - ring[n + 8]).abs()).sum();
+                    let mean = ring.iter().sum::<f64>() / 16.0;
+                    sr - dr - 16.0 * (mean - local / 9.0).abs()
+                };
+                let fits = |m: i64| i >= m && i < w as i64 - m && j >= m && j < h as i64 - m;
+                resp[j as usize * w + i as usize] = circles
+                    .iter()
+                    .filter(|(_, m)| fits(*m))
+                    .map(|(o, _)| chess(o))
+                    .fold(f64::NEG_INFINITY, f64::max);
             }
         }
         let n = cfg.nms_radius as i64;
@@ -1716,6 +1929,11 @@ mod tests {
             let want = ((0.5 * 0.35 * d).round() as u16).max(3);
             let got = DetectConfig::for_diameters(Length::from_bits(q << 12));
             assert_eq!(got.nms_radius, got.radius.max(3));
+            // The outer circle: 0.3 d_min = 3 d_min / 10, exact in f64 at
+            // the ties (multiples of 1/16 px), rounded half away from zero.
+            let outer = (3.0 * d / 10.0).round() as u16;
+            let outer = if outer > got.radius + 1 { outer } else { 0 };
+            assert_eq!(got.outer_radius, outer, "d_min = {d}");
             if got.radius != want {
                 let tie = (7 * (i64::from(q) << 12)) % (40 << 16) == 20 << 16;
                 assert!(tie && got.radius == want + 1, "d_min = {d}");
@@ -1725,10 +1943,24 @@ mod tests {
         assert_eq!(diverged, [180.0, 340.0]);
         let c = DetectConfig::for_diameters(Length::from_bits(24 << 16));
         assert_eq!(
-            (c.radius, c.nms_radius, c.lines(), c.latency_rows()),
-            (4, 4, 9, 9)
+            (
+                c.radius,
+                c.outer_radius,
+                c.nms_radius,
+                c.lines(),
+                c.latency_rows()
+            ),
+            (4, 7, 4, 15, 12)
         );
-        assert_eq!((cfg16().radius, cfg16().lines()), (3, 7));
+        assert_eq!(
+            (cfg16().radius, cfg16().outer_radius, cfg16().lines()),
+            (3, 5, 11)
+        );
+        assert_eq!(cfg16().without_outer().lines(), 7);
+        // From d_min = 15 px on (below, 0.3 d_min is at most radius + 1).
+        let outer_of =
+            |d: i32| DetectConfig::for_diameters(Length::from_bits(d << 16)).outer_radius;
+        assert_eq!((outer_of(12), outer_of(14), outer_of(15)), (0, 0, 5));
     }
 
     #[test]
@@ -1751,7 +1983,7 @@ mod tests {
     #[test]
     fn flat_frames_give_no_candidates() {
         let (w, h) = (40usize, 30usize);
-        let mut det = Detector::<40, 7, 8>::new(w as u16, h as u16, cfg16()).unwrap();
+        let mut det = Detector::<40, 11, 8>::new(w as u16, h as u16, cfg16()).unwrap();
         for v in [0u8, 255, 128] {
             run(&mut det, &std::vec![v; w * h], w);
             assert!(det.candidates().is_empty(), "value {v}");
@@ -1765,7 +1997,7 @@ mod tests {
         let (w, h) = (33usize, 33usize);
         let mut pix = std::vec![128u8; w * h];
         saddle(&mut pix, w, 16, 16, 12, 200);
-        let mut det = Detector::<33, 7, 8>::new(33, 33, cfg16()).unwrap();
+        let mut det = Detector::<33, 11, 8>::new(33, 33, cfg16()).unwrap();
         run(&mut det, &pix, w);
         let c = det.candidates();
         assert_eq!(c.len(), 1, "{c:?}");
@@ -1789,7 +2021,7 @@ mod tests {
             for v in pix.iter_mut() {
                 *v = v.saturating_add(lcg(&mut st) % 40).saturating_sub(20);
             }
-            let mut det = Detector::<64, 7, 16>::new(w as u16, h as u16, cfg16()).unwrap();
+            let mut det = Detector::<64, 11, 16>::new(w as u16, h as u16, cfg16()).unwrap();
             run(&mut det, &pix, w);
             let want = reference(&pix, w, h, &cfg16());
             let got = det.candidates();
@@ -1813,7 +2045,7 @@ mod tests {
         saddle(&mut pix, w, 16, 16, 10, 120);
         saddle(&mut pix, w, 48, 16, 10, 250);
         saddle(&mut pix, w, 80, 16, 10, 180);
-        let mut all = Detector::<96, 7, 3>::new(96, 32, cfg16()).unwrap();
+        let mut all = Detector::<96, 11, 3>::new(96, 32, cfg16()).unwrap();
         run(&mut all, &pix, w);
         assert_eq!(all.candidates().len(), 3);
         assert_eq!(all.dropped(), 0);
@@ -1821,7 +2053,7 @@ mod tests {
             .candidates()
             .windows(2)
             .all(|p| p[0].response > p[1].response));
-        let mut few = Detector::<96, 7, 2>::new(96, 32, cfg16()).unwrap();
+        let mut few = Detector::<96, 11, 2>::new(96, 32, cfg16()).unwrap();
         run(&mut few, &pix, w);
         assert_eq!(few.candidates(), &all.candidates()[..2]);
         assert_eq!(few.dropped(), 1);
@@ -1830,12 +2062,12 @@ mod tests {
         let mut twin = std::vec![128u8; w * h];
         saddle(&mut twin, w, 16, 16, 10, 200);
         saddle(&mut twin, w, 80, 16, 10, 200);
-        let mut one = Detector::<96, 7, 1>::new(96, 32, cfg16()).unwrap();
+        let mut one = Detector::<96, 11, 1>::new(96, 32, cfg16()).unwrap();
         run(&mut one, &twin, w);
         assert_eq!(one.candidates().len(), 1);
         assert_eq!(one.candidates()[0].x, Coord::from_num(16));
         assert_eq!(one.dropped(), 1);
-        let mut none = Detector::<96, 7, 0>::new(96, 32, cfg16()).unwrap();
+        let mut none = Detector::<96, 11, 0>::new(96, 32, cfg16()).unwrap();
         run(&mut none, &twin, w);
         assert!(none.candidates().is_empty());
         assert_eq!(none.dropped(), 2);
@@ -1843,7 +2075,7 @@ mod tests {
 
     #[test]
     fn rows_of_the_wrong_length_and_extra_rows_are_refused() {
-        let mut det = Detector::<16, 7, 4>::new(12, 3, cfg16()).unwrap();
+        let mut det = Detector::<16, 11, 4>::new(12, 3, cfg16()).unwrap();
         assert_eq!(
             det.push_row(&Frame(&[0; 11], 11, 1)),
             Err(Error::RowLength {
@@ -1871,10 +2103,10 @@ mod tests {
         assert_eq!(det.rows_pushed(), 0);
         assert!(det.push_row(&Frame(&frame, 12, 1)).is_ok());
         // A source that no longer holds the rows a response row reads.
-        let mut det = Detector::<16, 7, 4>::new(12, 20, cfg16()).unwrap();
-        let frame = [7u8; 12 * 20];
+        let mut det = Detector::<16, 11, 4>::new(16, 20, cfg16()).unwrap();
+        let frame = [7u8; 16 * 20];
         for y in 0..8 {
-            det.push_row(&Frame(&frame, 12, y + 1)).unwrap();
+            det.push_row(&Frame(&frame, 16, y + 1)).unwrap();
         }
         struct Newest<'a>(&'a [u8]);
         impl RowSource for Newest<'_> {
@@ -1882,27 +2114,44 @@ mod tests {
                 (y == 8).then_some(self.0)
             }
         }
-        assert_eq!(det.push_row(&Newest(&[7; 12])), Err(Error::NotBuffered));
+        assert_eq!(det.push_row(&Newest(&[7; 16])), Err(Error::NotBuffered));
         assert_eq!(det.rows_pushed(), 8);
     }
 
     #[test]
     fn configurations_outside_the_build_are_refused() {
         let c = cfg16();
-        assert!(Detector::<16, 7, 4>::new(17, 10, c).is_err());
-        assert!(Detector::<16, 7, 4>::new(0, 10, c).is_err());
-        assert!(Detector::<16, 7, 4>::new(16, 0, c).is_err());
+        assert!(Detector::<16, 11, 4>::new(17, 10, c).is_err());
+        assert!(Detector::<16, 11, 4>::new(0, 10, c).is_err());
+        assert!(Detector::<16, 11, 4>::new(16, 0, c).is_err());
         assert!(Detector::<16, 5, 4>::new(16, 10, c).is_err(), "L < 2r + 1");
-        let big_nms = DetectConfig { nms_radius: 4, ..c };
+        let big_nms = DetectConfig { nms_radius: 6, ..c };
         assert!(
-            Detector::<16, 7, 4>::new(16, 10, big_nms).is_err(),
+            Detector::<16, 11, 4>::new(16, 10, big_nms).is_err(),
             "L < 2n + 1"
         );
-        assert!(Detector::<16, 7, 4>::new(16, 10, DetectConfig { threshold: 0, ..c }).is_err());
-        assert!(Detector::<16, 7, 4>::new(16, 10, DetectConfig { radius: 0, ..c }).is_err());
-        assert!(Detector::<16, 7, 4>::new(16, 10, DetectConfig { nms_radius: 0, ..c }).is_err());
+        let wide = DetectConfig {
+            outer_radius: 6,
+            ..c
+        };
+        assert!(
+            Detector::<16, 11, 4>::new(16, 10, wide).is_err(),
+            "L < 2 outer + 1"
+        );
+        let huge = DetectConfig {
+            outer_radius: 33,
+            ..c
+        };
+        assert!(
+            Detector::<16, 67, 4>::new(16, 10, huge).is_err(),
+            "above MAX_RADIUS"
+        );
+        assert!(Detector::<16, 7, 4>::new(16, 10, c.without_outer()).is_ok());
+        assert!(Detector::<16, 11, 4>::new(16, 10, DetectConfig { threshold: 0, ..c }).is_err());
+        assert!(Detector::<16, 11, 4>::new(16, 10, DetectConfig { radius: 0, ..c }).is_err());
+        assert!(Detector::<16, 11, 4>::new(16, 10, DetectConfig { nms_radius: 0, ..c }).is_err());
         // Frames smaller than the ring: no response, no candidate, no error.
-        let mut tiny = Detector::<16, 7, 4>::new(5, 5, c).unwrap();
+        let mut tiny = Detector::<16, 11, 4>::new(5, 5, c).unwrap();
         run(&mut tiny, &[255; 25], 5);
         assert!(tiny.candidates().is_empty());
         assert_eq!(tiny.work().responses, 0);
@@ -1930,26 +2179,18 @@ mod tests {
             }
             s
         };
-        let pairs = ring_pairs(cfg.radius);
+        let mut circles = std::vec![(ring_pairs(cfg.radius), i64::from(cfg.radius) + 1)];
+        if cfg.outer_radius > 0 {
+            circles.push((ring_pairs(cfg.outer_radius), i64::from(cfg.reach()) + 1));
+        }
+        let fits = |x: i64, y: i64, m: i64| x >= m && x <= wi - 1 - m && y >= m && y <= hi - 1 - m;
         let m = i64::from(cfg.radius) + 1;
-        let valid = |x: i64, y: i64| x >= m && x <= wi - 1 - m && y >= m && y <= hi - 1 - m;
+        let valid = |x: i64, y: i64| fits(x, y, m);
         let mut resp = std::vec![0i64; w * h];
         for y in 0..hi {
             for x in 0..wi {
                 if !valid(x, y) {
                     continue;
-                }
-                let (mut sr, mut dr, mut ring) = (0, 0, 0);
-                let mut p = [0i64; 8];
-                for (k, &(dx, dy)) in pairs.iter().enumerate() {
-                    let (dx, dy) = (dx as i64, dy as i64);
-                    let (a, b) = (bx(x + dx, y + dy), bx(x - dx, y - dy));
-                    dr += (a - b).abs();
-                    p[k] = a + b;
-                    ring += a + b;
-                }
-                for k in 0..4 {
-                    sr += (p[k] - p[k + 4]).abs();
                 }
                 let mut loc = 0;
                 for dy in -1..=1 {
@@ -1957,7 +2198,29 @@ mod tests {
                         loc += bx(x + dx, y + dy);
                     }
                 }
-                resp[(y * wi + x) as usize] = 9 * sr - 9 * dr - (9 * ring - 16 * loc).abs();
+                let chess = |pairs: &[(isize, isize); 8]| {
+                    let (mut sr, mut dr, mut ring) = (0, 0, 0);
+                    let mut p = [0i64; 8];
+                    for (k, &(dx, dy)) in pairs.iter().enumerate() {
+                        let (dx, dy) = (dx as i64, dy as i64);
+                        let (a, b) = (bx(x + dx, y + dy), bx(x - dx, y - dy));
+                        dr += (a - b).abs();
+                        p[k] = a + b;
+                        ring += a + b;
+                    }
+                    for k in 0..4 {
+                        sr += (p[k] - p[k + 4]).abs();
+                    }
+                    9 * sr - 9 * dr - (9 * ring - 16 * loc).abs()
+                };
+                // Each circle where it fits (the inner one wherever a
+                // response is evaluated).
+                resp[(y * wi + x) as usize] = circles
+                    .iter()
+                    .filter(|(_, m)| fits(x, y, *m))
+                    .map(|(p, _)| chess(p))
+                    .max()
+                    .unwrap_or(0);
             }
         }
         let at = |x: i64, y: i64| -> i64 {
@@ -2062,6 +2325,12 @@ mod tests {
             let h = 5 + (lcg(&mut st) as usize * 40) / 256;
             let radius = 1 + u16::from(lcg(&mut st) % 5);
             let nms_radius = 1 + u16::from(lcg(&mut st) % 6);
+            // Half the cases with an outer circle, wider or narrower
+            // (the larger response wins either way).
+            let outer_radius = match lcg(&mut st) % 4 {
+                0 | 1 => 0,
+                _ => 1 + u16::from(lcg(&mut st) % 6),
+            };
             let threshold = match case % 3 {
                 0 => DetectConfig::DEFAULT_THRESHOLD,
                 1 => 1,
@@ -2069,6 +2338,7 @@ mod tests {
             };
             let cfg = DetectConfig {
                 radius,
+                outer_radius,
                 threshold,
                 nms_radius,
                 adaptive: None,
@@ -2105,7 +2375,7 @@ mod tests {
                     }
                 }
             }
-            let mut det = Detector::<80, 13, 24>::new(w as u16, h as u16, cfg).unwrap();
+            let mut det = Detector::<80, 18, 24>::new(w as u16, h as u16, cfg).unwrap();
             run(&mut det, &pix, w);
             let (want, dropped) = oracle::<24>(&pix, w, h, &cfg);
             assert_eq!(det.candidates(), &want[..], "case {case}: {w}x{h} {cfg:?}");
@@ -2144,6 +2414,7 @@ mod tests {
             }
             let base = DetectConfig {
                 radius: 4,
+                outer_radius: 0,
                 threshold: DetectConfig::DEFAULT_THRESHOLD,
                 nms_radius: 4,
                 adaptive: Some(Adaptive::DEFAULT),
@@ -2167,9 +2438,13 @@ mod tests {
                     ..base
                 },
                 capped,
+                DetectConfig {
+                    outer_radius: 6,
+                    ..base
+                },
             ];
             for cfg in variants {
-                let mut det = Detector::<640, 9, 400>::new(w as u16, h as u16, cfg).unwrap();
+                let mut det = Detector::<640, 13, 400>::new(w as u16, h as u16, cfg).unwrap();
                 run(&mut det, &pix, w);
                 let (want, dropped) = oracle::<400>(&pix, w, h, &cfg);
                 assert_eq!(det.candidates(), &want[..], "case {case} {cfg:?}");

@@ -16,38 +16,58 @@
 //! # Work bound
 //! Per frame: the detector's fixed per-row work ([`DetectWork::bound`]),
 //! plus a grid search ([`candidate_work`]'s `grid_evals`) for every
-//! candidate the detector confirms (at most `CAP`: its list's capacity),
-//! plus, for at most `max_estimates` of them, the scale ladder and the
-//! refinement, and for each accepted fit the junction and blur stages
-//! ([`candidate_work`]'s model evaluations over their boxes).
+//! candidate the detector confirms (at most `CAP`: its list's capacity) and
+//! a scale ladder for every one that passes the grid screen, plus, for at
+//! most `max_estimates` of them, the refinement, and for each accepted fit
+//! the junction and blur stages ([`candidate_work`]'s model evaluations
+//! over their boxes).
 //!
-//! The grid is the screen, as in the reference's first early exit: a
-//! candidate whose grid window leaves the frame, holds no contrast, or fits
-//! the two crossing lines with `r2` below [`AcceptConfig::min_screen_r2`]
-//! (half the final `min_r2`) is no marker and spends no estimate. Only the
-//! candidates that pass take a place in the `max_estimates` budget, first
-//! come (in band order) first served; the rest are counted (`over_budget`).
-//! With the grid cheap against the later stages (about a fifth of a
-//! candidate's instructions), a frame full of noise or clutter candidates no
-//! longer exhausts the budget before the markers lower in the frame. A
-//! candidate inside the mask disk (1.3 of the smaller semi-axis: the outer
-//! edge of the quiet zone) of a marker already reported this frame is that
-//! marker again, or a response of its ring or quiet-zone edge, and costs
-//! nothing (as in the reference): printed markers do not overlap, so no
-//! other marker's centre lies there. Every
-//! estimated candidate does the full work of every stage it reaches; one
-//! whose scale ladder finds no rung, or whose start fits with `r2` below
-//! the screen (the reference's second early exit) or shows a ring contrast
-//! below [`AcceptConfig::min_screen_ring`] (half the final `min_ring`, the
-//! reference's third), stops before the refinement, so the bound is never
-//! exceeded. The ring screen turns away most ring-less look-alikes before
-//! they cost a refinement: on the robustness scenes (10 frames each, the f64
-//! engine) every marker's start shows a ring contrast of at least 0.50 (a
-//! 16–24 px marker under a 2 px blur; 0.94 and more without blur), while
-//! the other candidates that pass the `r2` screen show at most 0.57, and
-//! 0.3 turns away 78 % of them (262 of 334). Per row, finding the
-//! candidates of the band that became ready scans the candidate list once
-//! (at most `CAP`).
+//! # Screens and budget
+//! The grid and the scale ladder are the screens, as the reference's early
+//! exits: a candidate whose grid window leaves the frame, holds no
+//! contrast, or fits the two crossing lines with `r2` below
+//! [`AcceptConfig::min_screen_r2`] (half the final `min_r2`) is no marker;
+//! nor is one whose scale ladder finds no rung, or whose start fits with
+//! `r2` below the screen or shows a ring contrast below
+//! [`AcceptConfig::min_screen_ring`] (half the final `min_ring`). Only the
+//! candidates that pass both take a place in the `max_estimates` budget,
+//! first come (in band order) first served; the rest are counted
+//! (`over_budget`). The screens cost about a third of an estimate's
+//! instructions (the grid a fifth, the ladder a fourteenth), so a frame
+//! full of noise, clutter or a checkerboard's crossings (saddles that pass
+//! the grid screen but have no ring around them) no longer exhausts the
+//! budget before the markers lower in the frame. The ring screen turns
+//! away most ring-less look-alikes: on the robustness scenes (10 frames
+//! each, the f64 engine) every marker's start shows a ring contrast of at
+//! least 0.50 (a 16–24 px marker under a 2 px blur; 0.94 and more without
+//! blur), while the other candidates that pass the `r2` screen show at most
+//! 0.57, and 0.3 turns away 78 % of them (262 of 334). Every estimated
+//! candidate does the full work of every stage it reaches, so the bound is
+//! never exceeded.
+//!
+//! # Repeats and shadowed candidates
+//! A candidate inside the mask disk (1.3 of the smaller semi-axis: the
+//! outer edge of the quiet zone) of a marker already reported this frame
+//! is that marker again, or a response of its ring, quiet-zone edge or
+//! sector lines' ends, and costs nothing (as in the reference): printed
+//! markers do not overlap, so no other marker's centre lies there. The
+//! reference estimates its candidates strongest first, so a marker's centre
+//! comes before those responses; here they come in band order, and the
+//! ones above the centre come first. A candidate with a candidate at least
+//! twice as strong within [`PipelineConfig::shadow`] (`0.65 d_min`, the
+//! smallest marker's mask radius) in a later band is *shadowed*: not
+//! estimated, counted (`shadowed`). Within that radius of a marker's centre
+//! lies nothing but the marker (its quiet zone is clear), so a shadowed
+//! candidate is part of a marker whose centre is the stronger one, or of
+//! some other structure. On the bench frame the detector's outer circle
+//! makes 26 such candidates at the ends of the sector lines: 13 are repeats,
+//! 12 shadowed, none costs a grid search; without the rule the frame took
+//! 25 % longer. A twice-as-strong partner is required because under a
+//! heavy motion blur a marker's own sector-line ends can respond about as
+//! strongly as its smeared centre (with any stronger partner, 3 more of the
+//! 80 markers smeared by 8 px were lost). Checking a candidate scans the
+//! candidate list once (at most `CAP`); per row, finding the candidates of
+//! the band that became ready scans it once too.
 //!
 //! # Acceptance
 //! A refined fit is reported when ([`AcceptConfig`]) its contrast `yw - yb`,
@@ -68,30 +88,36 @@
 //! `u16` lines a slot, and one scratch line; it reads its raw rows from the ring,
 //! so nothing the ring holds is stored twice) and candidate list, the
 //! grid window and the list of accepted centres. For 640x480 frames and
-//! diameters 16–96 px (`Pipeline<640, 162, 7, 64, 51>`): 131,000 bytes
-//! (ring 103,688; detector 21,568, of which line buffers 20,480,
-//! candidates 768 and the noise histogram of the adaptive threshold 132;
-//! grid window 4,760; accepted centres, counters and configuration 960),
-//! at most 128 KiB (tested: 72 bytes to spare; the stages' normal
-//! equations live on the stack, the blur stage's two 10 x 10 systems
-//! about 1.8 KiB); it was 143,584 with the
-//! detector's own raw rows, box-sum rows and a second scratch line.
+//! diameters 16–96 px without the detector's outer circle
+//! ([`DetectConfig::without_outer`], `Pipeline<640, 162, 7, 64, 51>`):
+//! 130,920 bytes (ring 103,688; detector about 21,500, of which line
+//! buffers 20,480, candidates 768 and the noise histogram of the adaptive
+//! threshold 132; grid window 4,760; accepted centres, counters and
+//! configuration), at most 128 KiB (tested: 152 bytes to spare; the
+//! stages' normal equations live on the stack, the blur stage's two 10 x 10
+//! systems about 1.8 KiB); it was 143,584 with the detector's own raw
+//! rows, box-sum rows and a second scratch line. The default configuration
+//! adds the outer circle (radius 5 at `d_min` 16): 11 detector lines,
+//! `Pipeline<640, 162, 11, 64, 51>`, 141,160 bytes, 10,088 over 128 KiB.
 
 use crate::blur::{blur_work, deblur, BlurConfig, BlurOutcome};
 use crate::capture::RowRing;
 use crate::detect::{line_buffer_bytes, Candidate, DetectConfig, DetectWork, Detector};
 use crate::error::Error;
 use crate::format::{Coord, Length, Level, Ratio, Sample};
-use crate::grid::{grid_work, Grid, GridConfig, GridResult};
+use crate::grid::{grid_work, Grid, GridConfig};
 use crate::junction::{junction, junction_work, JunctionConfig, JunctionOutcome};
 use crate::refine::{refine, refine_work, Fit, RefineConfig, WorkCount};
-use crate::scale::{scale_work, search_scale, ScaleConfig, ScaleSeed};
+use crate::scale::{scale_work, search_scale, ScaleConfig, ScaleSeed, Start};
 use heapless::Vec;
 
 /// The sector disk's radius in semi-axes (MARKER.md §1): an accepted fit
 /// whose centre lies within it of a reported marker's (either one's) is a
 /// repeat.
 const SECTOR_SHARE: Length = Length::lit("0.7");
+/// How much stronger a later candidate must respond to shadow one
+/// ([`PipelineConfig::shadow`]).
+const SHADOW_RATIO: i32 = 2;
 /// The mask disk's radius in semi-axes (MARKER.md §1): a candidate within
 /// it of a reported marker's centre is skipped.
 const MASK_SHARE: Length = Length::lit("1.3");
@@ -162,6 +188,11 @@ pub struct PipelineConfig {
     pub accept: AcceptConfig,
     /// Most candidates estimated per frame (the work budget).
     pub max_estimates: u16,
+    /// Radius of the candidates' wide suppression, px (`0.65 d_min`, the
+    /// smallest marker's mask radius; module docs, *Shadowed candidates*): a
+    /// candidate with a stronger one within it, in a band not yet estimated,
+    /// is not estimated. 0 turns it off.
+    pub shadow: Length,
 }
 
 impl PipelineConfig {
@@ -179,6 +210,7 @@ impl PipelineConfig {
             blur: BlurConfig::for_s_max(RefineConfig::for_diameters(d_min, d_max).s_max),
             accept: AcceptConfig::default(),
             max_estimates,
+            shadow: d_min.saturating_mul(Length::lit("0.65")),
         }
     }
 
@@ -272,6 +304,9 @@ pub struct FrameStats {
     pub rejected: u16,
     /// Candidates or accepted estimates that repeated a reported marker.
     pub duplicates: u16,
+    /// Candidates not estimated for a stronger one nearby in a later band
+    /// ([`PipelineConfig::shadow`]).
+    pub shadowed: u16,
     /// Markers reported.
     pub reported: u16,
     /// Grid evaluations done.
@@ -452,7 +487,11 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
                 self.stats.duplicates = self.stats.duplicates.saturating_add(1);
                 continue;
             }
-            let Some(g) = self.screen(c) else {
+            if self.shadowed(c, band) {
+                self.stats.shadowed = self.stats.shadowed.saturating_add(1);
+                continue;
+            }
+            let Some(start) = self.screen(c) else {
                 self.stats.screened = self.stats.screened.saturating_add(1);
                 continue;
             };
@@ -461,42 +500,44 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
                 continue;
             }
             self.stats.estimated = self.stats.estimated.saturating_add(1);
-            match self.estimate(c, &g) {
+            match self.estimate(c, &start) {
                 Some((fit, outcome, blur)) => self.report(c, fit, outcome, blur, emit),
                 None => self.stats.rejected = self.stats.rejected.saturating_add(1),
             }
         }
     }
 
-    /// The grid search of one candidate, and its screen: `None` when the
-    /// window is missing, flat, or fits with `r2 < min_screen_r2`.
+    /// The screens of one candidate: its grid search, then (where the grid
+    /// window is in the frame, holds contrast and fits with `r2 >=
+    /// min_screen_r2`) the scale ladder, whose start must fit with `r2 >=
+    /// min_screen_r2` and show a ring contrast of `min_screen_ring`. The
+    /// start, or `None`.
     ///
     /// # Work bound
-    /// At most [`grid_work`] evaluations.
-    fn screen(&mut self, c: &Candidate) -> Option<GridResult> {
+    /// At most [`grid_work`] evaluations and one scale ladder
+    /// ([`scale_work`]).
+    fn screen(&mut self, c: &Candidate) -> Option<Start> {
         let before = self.grid.evaluations();
         let g = self.grid.search(&self.ring, c.x, c.y).ok().flatten();
         let done = self.grid.evaluations().wrapping_sub(before);
         self.stats.grid_evals = self.stats.grid_evals.saturating_add(done);
-        g.filter(|g| g.r2 >= self.cfg.accept.min_screen_r2)
-    }
-
-    /// Scale ladder, refinement and acceptance of a candidate that passed
-    /// the grid screen with `g`.
-    fn estimate(
-        &mut self,
-        c: &Candidate,
-        g: &GridResult,
-    ) -> Option<(Fit, JunctionOutcome, BlurOutcome)> {
-        let start = search_scale(&self.ring, &ScaleSeed::from(g), &self.cfg.scale);
+        let g = g.filter(|g| g.r2 >= self.cfg.accept.min_screen_r2)?;
+        let start = search_scale(&self.ring, &ScaleSeed::from(&g), &self.cfg.scale);
         if let Ok(s) = &start {
             self.stats.model_evals = self.stats.model_evals.saturating_add(s.work.model_evals);
         }
-        let start = start.ok()?;
         let a = &self.cfg.accept;
-        if start.r2 < a.min_screen_r2 || start.ring < a.min_screen_ring {
-            return None;
-        }
+        start
+            .ok()
+            .filter(|s| s.r2 >= a.min_screen_r2 && s.ring >= a.min_screen_ring)
+    }
+
+    /// Refinement and acceptance of a candidate whose screens gave `start`.
+    fn estimate(
+        &mut self,
+        c: &Candidate,
+        start: &Start,
+    ) -> Option<(Fit, JunctionOutcome, BlurOutcome)> {
         let fit = refine(&self.ring, &start.params, &self.cfg.refine).ok()?;
         self.stats.model_evals = self.stats.model_evals.saturating_add(fit.work.model_evals);
         let a = &self.cfg.accept;
@@ -567,6 +608,35 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
 
     /// Whether `(x, y)` lies within `share` of the smaller semi-axis of a
     /// marker reported this frame, or within `r` of its centre.
+    /// Whether a stronger candidate than `c` (of band `band`) lies within
+    /// [`PipelineConfig::shadow`] of it in a later band: that one is
+    /// estimated after `c`, and `c` lies inside its mask disk if it is a
+    /// marker.
+    ///
+    /// # Work bound
+    /// One pass over the candidate list (at most `CAP`).
+    fn shadowed(&self, c: &Candidate, band: u32) -> bool {
+        let lim = i64::from(self.cfg.shadow.to_bits());
+        if lim <= 0 {
+            return false;
+        }
+        let lim2 = lim.saturating_mul(lim);
+        // Strongest first (ties: earlier in raster order first): the
+        // stronger candidates are the ones before `c`.
+        self.detector
+            .candidates()
+            .iter()
+            .take_while(|o| *o != c)
+            .any(|o| {
+                let strong = o.response >= c.response.saturating_mul(SHADOW_RATIO);
+                let later =
+                    strong && u32::try_from(o.y.floor().to_num::<i32>()).is_ok_and(|k| k > band);
+                let dx = i64::from(o.x.to_bits()).saturating_sub(i64::from(c.x.to_bits()));
+                let dy = i64::from(o.y.to_bits()).saturating_sub(i64::from(c.y.to_bits()));
+                later && dx.saturating_mul(dx).saturating_add(dy.saturating_mul(dy)) < lim2
+            })
+    }
+
     fn repeats_reported(&self, x: Coord, y: Coord, share: Length, r: Length) -> bool {
         self.reported.iter().any(|&(rx, ry, rs)| {
             let dx = i64::from(rx.to_bits()).saturating_sub(i64::from(x.to_bits()));
@@ -621,15 +691,22 @@ mod tests {
     /// 128 KiB of state.
     #[test]
     fn ram_of_640x480_d16_96_is_at_most_128_kib() {
-        let cfg = PipelineConfig::new(640, 480, Length::lit("16"), Length::lit("96"), 64);
+        let mut cfg = PipelineConfig::new(640, 480, Length::lit("16"), Length::lit("96"), 64);
         assert_eq!(cfg.ring_rows(), Ok(162));
+        // The default's outer circle (radius 5) needs 11 lines: 10,240
+        // bytes more than the 128 KiB build holds.
+        assert_eq!(cfg.detect.lines(), 11);
+        type Wide = Pipeline<640, 162, 11, 64, 51>;
+        assert!(Wide::new(cfg).is_ok());
+        assert_eq!(Wide::RAM_BYTES, 141_160);
+        cfg.detect = cfg.detect.without_outer();
         assert_eq!(cfg.detect.lines(), 7);
         assert_eq!(crate::grid::window_capacity(cfg.grid.window), 51);
         type P = Pipeline<640, 162, 7, 64, 51>;
         assert!(P::new(cfg).is_ok());
         // Ring 103,680, detector line buffers 640 * (4 * 7 + 4) = 20,480.
         assert_eq!(P::detector_ram(), 20_480);
-        assert_eq!(P::RAM_BYTES, 131_000);
+        assert_eq!(P::RAM_BYTES, 130_920);
         const { assert!(P::RAM_BYTES <= 131_072) };
     }
 }

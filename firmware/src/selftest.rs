@@ -49,9 +49,9 @@ pub const VECTOR: &[u8] = include_bytes!("../vectors/marker96.raw");
 /// 97): its marker runs the blur stage's every pass and is refitted.
 pub const VECTOR_BLUR: &[u8] = include_bytes!("../vectors/marker96_blur.raw");
 
-/// The pipeline type of the self-test: 96 wide, a 136-row ring, 9 detector
+/// The pipeline type of the self-test: 96 wide, a 136-row ring, 15 detector
 /// lines, 8 candidates, a 200-pixel grid window (about 20 KiB of state).
-pub type SelftestPipeline = Pipeline<96, 136, 9, 8, 200>;
+pub type SelftestPipeline = Pipeline<96, 136, 15, 8, 200>;
 
 /// Run the pipeline on [`VECTOR`] (diameters 24–48 px) and digest every
 /// reported marker's raw bits (pose, contrast, `l2`, `r2`, ring contrast,
@@ -128,10 +128,10 @@ fn vector_digest(vector: &[u8]) -> Result<(u32, u32, u32), Error> {
 }
 
 /// [`pipeline_digest`] as computed on x86-64 (pinned by a test).
-pub const PIPELINE_DIGEST: u32 = 0x2e57_1215;
+pub const PIPELINE_DIGEST: u32 = 0x9826_f89a;
 
 /// [`pipeline_blur_digest`] as computed on x86-64 (pinned by a test).
-pub const PIPELINE_BLUR_DIGEST: u32 = 0x4459_bb7d;
+pub const PIPELINE_BLUR_DIGEST: u32 = 0x3f6f_1a36;
 
 #[cfg(test)]
 mod tests {

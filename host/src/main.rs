@@ -125,14 +125,20 @@ pub(crate) struct ThresholdArgs {
     pub fixed_threshold: bool,
     /// Radius of the detector's circle of samples, pixels, 3 to 11 (default:
     /// half the smallest marker's sector-disk radius, round(0.175 * d-min),
-    /// at least 3). Larger survives motion blur (a smear up to about twice
-    /// the radius) but loses markers whose sector disk is smaller than the
-    /// circle: keep it at most a quarter of the smallest diameter. Under 8
-    /// px of motion blur, 6 finds 75 of 80 markers of 24-48 px where the
-    /// default 4 (d-min 20) finds 29; on markers of 16-24 px it finds 84 of
-    /// 120 where the default 3 finds all.
+    /// at least 3). Keep it at most a quarter of the smallest diameter: a
+    /// circle larger than a marker's sector disk loses the marker.
     #[arg(long, value_name = "PX")]
     pub detector_radius: Option<u16>,
+    /// Radius of the detector's second, wider circle, pixels: 0 (none) or 3
+    /// to 11 (default: round(0.3 * d-min) where that exceeds the radius by
+    /// 2 or more, else none). A pixel's response is the larger of the two
+    /// circles': the wide one still sees the sectors of a marker smeared by
+    /// motion blur (up to about twice its radius) where the small one sees
+    /// a blend, and the small one keeps the small markers. Under 8 px of
+    /// motion blur, the default (circles of 4 and 6 px at d-min 20) finds
+    /// 78 of 80 markers of 24-48 px where one circle finds 41.
+    #[arg(long, value_name = "PX")]
+    pub detector_outer_radius: Option<u16>,
 }
 
 /// Largest `--detector-radius`: the fixed engine's host build holds
@@ -145,6 +151,7 @@ impl Default for ThresholdArgs {
             threshold: 0.6,
             fixed_threshold: false,
             detector_radius: None,
+            detector_outer_radius: None,
         }
     }
 }
@@ -169,12 +176,25 @@ impl ThresholdArgs {
         }
     }
 
+    /// The outer radius, if set, or an error naming the option.
+    fn outer_radius(&self) -> Result<Option<u16>, String> {
+        match self.detector_outer_radius {
+            Some(r) if r != 0 && !(3..=MAX_DETECTOR_RADIUS).contains(&r) => Err(format!(
+                "--detector-outer-radius {r}: must be 0 or lie in 3..={MAX_DETECTOR_RADIUS}"
+            )),
+            r => Ok(r),
+        }
+    }
+
     /// Apply to the f64 reference's detector settings.
     fn apply_float(&self, cfg: &mut DetectConfig) -> Result<(), String> {
         let t = f64::from(self.thousandths()?) / 1000.0;
         if let Some(r) = self.radius()? {
             cfg.radius = usize::from(r);
             cfg.nms_radius = usize::from(r);
+        }
+        if let Some(r) = self.outer_radius()? {
+            cfg.outer_radius = usize::from(r);
         }
         cfg.threshold = t;
         cfg.adaptive = cfg
@@ -194,6 +214,9 @@ impl ThresholdArgs {
         if let Some(r) = self.radius()? {
             cfg.radius = r;
             cfg.nms_radius = r;
+        }
+        if let Some(r) = self.outer_radius()? {
+            cfg.outer_radius = r;
         }
         cfg.threshold = t;
         cfg.adaptive = cfg
@@ -257,6 +280,7 @@ impl Engine {
             Engine::Fixed => {
                 th.thousandths()?;
                 th.radius()?;
+                th.outer_radius()?;
                 let (est, stats) = fixed_engine::estimate_frame_fixed_with(
                     img,
                     d_min,

@@ -278,11 +278,12 @@ fn a_lower_threshold_finds_weak_markers() {
     }
 }
 
-/// `--detector-radius`: a larger circle of samples finds markers smeared by
-/// motion blur that the default misses, in both engines; values outside
-/// 3..=11 are refused with an error naming the option.
+/// The detector's outer circle (the default) finds markers smeared by
+/// motion blur that one circle misses (`--detector-outer-radius 0`), in both
+/// engines; values outside 3..=11 (or 0) are refused with an error naming
+/// the option, as are `--detector-radius` values outside 3..=11.
 #[test]
-fn a_larger_detector_radius_survives_motion_blur() {
+fn the_outer_detector_circle_survives_motion_blur() {
     let dir = TempDir::new("cli", "radius");
     let file = dir.path("motion.pgm");
     let scene = synth::render(&synth::SceneConfig {
@@ -317,13 +318,27 @@ fn a_larger_detector_radius_survives_motion_blur() {
     };
     for engine in ["fixed", "float"] {
         let default = found(engine, &[]);
-        let wide = found(engine, &["--detector-radius", "6"]);
+        let one = found(engine, &["--detector-outer-radius", "0"]);
         eprintln!(
-            "{engine}: {} markers under 8 px of motion blur: {default} found at radius 4, {wide} at 6",
+            "{engine}: {} markers under 8 px of motion blur: {default} found with circles of \
+             4 and 6 px, {one} with the 4 px one alone",
             scene.truth.len()
         );
-        assert!(wide > default, "{engine}: {wide} vs {default}");
-        assert!(wide + 1 >= scene.truth.len(), "{engine}: {wide}");
+        assert!(default > one, "{engine}: {default} vs {one}");
+        assert!(default + 1 >= scene.truth.len(), "{engine}: {default}");
+    }
+    for bad in ["1", "2", "12", "-1"] {
+        let arg = format!("--detector-outer-radius={bad}");
+        let out = quadmark(&["detect", &arg, s(&file)]);
+        assert!(
+            !out.status.success(),
+            "--detector-outer-radius {bad} accepted"
+        );
+        assert!(
+            text(&out.stderr).contains("--detector-outer-radius"),
+            "{}",
+            text(&out.stderr)
+        );
     }
     for bad in ["0", "2", "12", "-1"] {
         let arg = format!("--detector-radius={bad}");

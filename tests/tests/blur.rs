@@ -210,7 +210,7 @@ fn accepted_fits_count_the_whole_work() {
             seed: 4,
             ..SceneConfig::default()
         });
-        let mut p: Box<Pipeline<320, 136, 9, 64, 200>> = Box::new(Pipeline::new(cfg).unwrap());
+        let mut p: Box<Pipeline<320, 136, 15, 64, 200>> = Box::new(Pipeline::new(cfg).unwrap());
         let mut out: Vec<Marker> = Vec::new();
         for row in scene.image.data.chunks_exact(320) {
             p.push_row(row, |m| out.push(*m)).unwrap();

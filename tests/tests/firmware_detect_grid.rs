@@ -22,7 +22,7 @@ use rand_chacha::ChaCha8Rng;
 const W: usize = 640;
 const H: usize = 480;
 /// Line buffers for `d_min = 24` (`radius = nms_radius = 4`: `2 * 4 + 1`).
-const LINES: usize = 9;
+const LINES: usize = 15;
 /// The reference's `max_candidates`.
 const CAP: usize = 1000;
 type Det = Detector<W, LINES, CAP>;
@@ -87,6 +87,8 @@ fn detector_candidates_equal_the_reference() {
     let mut det = new_detector();
     let cfg_ref = DetectConfig::for_diameters(24.0, 48.0);
     assert_eq!(usize::from(det.config().radius), cfg_ref.radius);
+    assert_eq!(usize::from(det.config().outer_radius), cfg_ref.outer_radius);
+    assert_eq!((cfg_ref.radius, cfg_ref.outer_radius), (4, 7));
     assert_eq!(usize::from(det.config().nms_radius), cfg_ref.nms_radius);
     assert_eq!(
         f64::from(det.config().threshold),
@@ -105,7 +107,7 @@ fn detector_candidates_equal_the_reference() {
         // The adaptive threshold: the same integer bookkeeping in both (the
         // firmware's last rows use the whole frame's histogram).
         let thr = row_thresholds(&response(&img.to_f64(), W, H, &cfg_ref), W, H, &cfg_ref);
-        let last = H - 2 - cfg_ref.radius;
+        let last = H - 2 - cfg_ref.reach();
         assert_eq!(i64::from(det.threshold()), thr[last], "{name}");
         if det.threshold() > det.config().threshold {
             raised += 1;
@@ -215,7 +217,10 @@ fn detector_work_does_not_depend_on_the_pixels() {
     let bound = DetectWork::bound(W as u16, H as u16, det.config());
     // Each box sum a ring reads once: columns and rows 1 ..= 638 / 478.
     assert_eq!(bound.box_sums, 638 * 478);
+    // Where the inner circle (radius 4) fits, a margin of 5; where the
+    // outer one (radius 7) fits too, a margin of 8.
     assert_eq!(bound.responses, (640 - 10) * (480 - 10));
+    assert_eq!(bound.outer_responses, (640 - 16) * (480 - 16));
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let noise = Gray8 {
         width: W,
@@ -622,6 +627,6 @@ fn line_buffer_ram() {
             line_buffer_bytes(w, lines)
         ));
     }
-    assert_eq!(Det::LINE_BUFFER_BYTES, 640 * (4 * 9 + 4));
+    assert_eq!(Det::LINE_BUFFER_BYTES, 640 * (4 * 15 + 4));
     println!("detector line buffers: {}", rows.join("; "));
 }

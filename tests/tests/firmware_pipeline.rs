@@ -9,7 +9,7 @@ use quadmark_host::reference::estimator::{estimate_frame, EstimatorConfig};
 use quadmark_host::synth::{render, SceneConfig};
 use quadmark_tests::{assert_border_case, checkerboard, nearest};
 
-type Small = Pipeline<320, 136, 9, 64, 200>;
+type Small = Pipeline<320, 136, 15, 64, 200>;
 
 fn config(w: u16, h: u16) -> PipelineConfig {
     PipelineConfig::new(w, h, Length::from_num(24), Length::from_num(48), 32)
@@ -131,7 +131,11 @@ fn flat_frames_at_the_extremes_cost_no_estimate() {
 
 #[test]
 fn the_estimate_budget_bounds_the_work() {
-    // A checkerboard: dozens of look-alike crossings, a budget of 5.
+    let per = candidate_work(&config(200, 150)).unwrap();
+    // A checkerboard: dozens of look-alike crossings. They pass the grid
+    // screen (they are saddles) but not the scale ladder's start (no ring
+    // and quiet zone around them): none takes a place in the budget or
+    // costs a refinement.
     let (w, h) = (200usize, 150usize);
     let img = checkerboard(w, h).data;
     let mut cfg = config(200, 150);
@@ -142,20 +146,34 @@ fn the_estimate_budget_bounds_the_work() {
             .unwrap();
     }
     let st = p.stats();
-    // The crossings pass the grid screen (they are saddles): the budget, not
-    // the screen, stops them.
-    assert_eq!(st.estimated, 5);
-    assert!(st.over_budget > 10, "{st:?}");
-    let per = candidate_work(&cfg).unwrap();
+    assert_eq!((st.estimated, st.over_budget), (0, 0), "{st:?}");
+    assert!(st.screened > 10, "{st:?}");
     // Every candidate is screened by one grid search (none when its window
-    // leaves the frame); only the budgeted ones go on to the scale ladder
-    // and the refinement.
-    let passed = u32::from(st.estimated + st.over_budget);
-    let all = passed + u32::from(st.screened);
-    assert!(st.grid_evals >= passed * per.grid_evals, "{st:?}");
+    // leaves the frame) and, where that passes, one scale ladder.
+    let all = u32::from(st.screened);
     assert!(st.grid_evals <= all * per.grid_evals, "{st:?}");
     assert_eq!(st.grid_evals % per.grid_evals, 0, "{st:?}");
-    assert!(st.model_evals <= 5 * (per.scale.0 + per.refine.0));
+    assert!(st.grid_evals >= 10 * per.grid_evals, "{st:?}");
+    assert!(st.model_evals <= all * per.scale.0, "{st:?}");
+    // Four markers and a budget of 2: the first two that pass the screens
+    // are estimated (and reported), the others counted over the budget.
+    let s = scene(3, 0.05);
+    let mut cfg = config(320, 240);
+    cfg.max_estimates = 2;
+    let mut p: Box<Small> = Box::new(Pipeline::new(cfg).unwrap());
+    let mut reported = 0;
+    for row in s.image.data.chunks_exact(320) {
+        p.push_row(row, |_| reported += 1).unwrap();
+    }
+    let st = p.stats();
+    assert_eq!(s.truth.len(), 4);
+    assert_eq!((st.estimated, reported), (2, 2), "{st:?}");
+    assert_eq!(st.over_budget, 2, "{st:?}");
+    let passed = u32::from(st.estimated + st.over_budget + st.screened);
+    assert!(
+        st.model_evals <= passed * per.scale.0 + 2 * (per.refine.0 + per.junction.0 + per.blur.0),
+        "{st:?}"
+    );
 }
 
 #[test]
@@ -274,8 +292,10 @@ fn noise_candidates_do_not_exhaust_the_budget() {
         }
         eprintln!("adaptive {adaptive}: {candidates} candidates, {screened} screened");
         if adaptive {
-            // 38 against 181 on these two frames.
-            assert!(3 * candidates < fixed_candidates, "{candidates}");
+            // 93 against 265 on these two frames (38 against 181 with the
+            // inner circle alone: the outer one adds the noise's wider
+            // saddles and the sector lines' ends).
+            assert!(5 * candidates < 2 * fixed_candidates, "{candidates}");
         } else {
             assert!(screened > 20, "{screened}");
             fixed_candidates = candidates;
@@ -318,9 +338,14 @@ fn large_markers_up_to_96_px_are_measured() {
 
 /// Candidates on a reported marker's ring or quiet-zone edge (inside its
 /// mask disk, 1.3 of the smaller semi-axis) are repeats: skipped before any
-/// work, counted, and no marker is lost or added (the bench frame has three
-/// such candidates, 9.5 to 10.3 px from centres of 13.4 and 14.1 px
-/// semi-axes, outside the sector disks).
+/// work, counted, and no marker is lost or added. The bench frame has 26
+/// candidates at 0.64 to 0.74 semi-axes from a centre: the ends of the
+/// sector lines, where the outer circle sees the white sector, the black
+/// ring and the white quiet zone as four alternating regions (3 of them
+/// with the inner circle alone). Those below their marker's centre come
+/// after it (repeats); those above come first and are shadowed by their
+/// stronger centre, in a later band and within 0.65 `d_min`: neither costs
+/// a grid search.
 #[test]
 fn ring_candidates_of_reported_markers_cost_nothing() {
     let s = render(&SceneConfig {
@@ -339,10 +364,27 @@ fn ring_candidates_of_reported_markers_cost_nothing() {
         let (_, pos, ..) = nearest(t, &fixed).expect("fixed found it");
         assert!(pos < 0.1, "{pos}");
     }
-    // Every candidate is accounted for: estimated, screened or a repeat.
+    assert!(stats.shadowed >= 8, "{stats:?}");
+    // Every candidate is accounted for: estimated, screened, a repeat or
+    // shadowed; only the first two cost a grid search.
     assert_eq!(
-        u32::from(stats.estimated) + u32::from(stats.screened) + u32::from(stats.duplicates),
-        15,
+        u32::from(stats.estimated)
+            + u32::from(stats.screened)
+            + u32::from(stats.duplicates)
+            + u32::from(stats.shadowed),
+        38,
+        "{stats:?}"
+    );
+    let per = candidate_work(&PipelineConfig::new(
+        640,
+        480,
+        Length::from_num(24),
+        Length::from_num(48),
+        64,
+    ))
+    .unwrap();
+    assert!(
+        stats.grid_evals <= u32::from(stats.estimated + stats.screened) * per.grid_evals,
         "{stats:?}"
     );
 }
@@ -466,7 +508,7 @@ fn look_alikes_that_fit_well_fail_the_ring_test() {
         ..SceneConfig::default()
     });
     let cfg = PipelineConfig::new(640, 480, Length::from_num(20), Length::from_num(56), 64);
-    let mut det: Box<Detector<640, 9, 1000>> =
+    let mut det: Box<Detector<640, 15, 1000>> =
         Box::new(Detector::new(640, 480, cfg.detect).unwrap());
     let mut ring: Box<RowRing<640, 16>> = Box::new(RowRing::new(640).unwrap());
     for row in s.image.data.chunks_exact(640) {

@@ -6,7 +6,7 @@
 //!
 //! What each entry times:
 //! - `detect 640x480`: the reference `detect` on the frame's intensities, and
-//!   the firmware `Detector<640, 9, 1000>` (boxed, reset each frame, its raw rows read from a 16-row `RowRing`) fed its
+//!   the firmware `Detector<640, 15, 1000>` (boxed, reset each frame, its raw rows read from a 16-row `RowRing`) fed its
 //!   480 rows; and the firmware on a checkerboard of 8 px squares with
 //!   random levels (its worst case: thousands of candidates for 1000
 //!   places);
@@ -101,12 +101,12 @@ fn bench_detect(c: &mut Criterion) {
     let cfg = DetectConfig::for_diameters(24.0, 48.0);
     let fcfg = FixedDetectConfig::for_diameters(Length::from_num(24));
     // About 53 KB of line buffers and candidates: on the heap.
-    let mut det: Box<Detector<640, 9, 1000>> =
+    let mut det: Box<Detector<640, 15, 1000>> =
         Box::new(Detector::new(640, 480, fcfg).expect("the detector takes 640x480"));
     // Its raw rows: a ring of 16 rows (it reads the last 3), as the
     // pipeline's ring provides them.
     let mut ring: Box<Ring> = Box::new(Ring::new(640).expect("640 wide"));
-    let run_fixed = |det: &mut Detector<640, 9, 1000>, ring: &mut Ring| {
+    let run_fixed = |det: &mut Detector<640, 15, 1000>, ring: &mut Ring| {
         det.reset();
         ring.reset();
         for row in scene.image.data.chunks_exact(640) {
@@ -148,7 +148,7 @@ fn bench_detect(c: &mut Criterion) {
     let board: Vec<u8> = (0..640 * 480)
         .map(|k| levels[(k / 640 / 8) * 80 + (k % 640) / 8])
         .collect();
-    let run_board = |det: &mut Detector<640, 9, 1000>, ring: &mut Ring| {
+    let run_board = |det: &mut Detector<640, 15, 1000>, ring: &mut Ring| {
         det.reset();
         ring.reset();
         for row in board.chunks_exact(640) {

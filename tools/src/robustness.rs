@@ -58,9 +58,9 @@ pub struct Scenario {
     pub scene: SceneConfig,
     /// The diameters the engines look for, px.
     pub range: (f64, f64),
-    /// The detector's circle of samples, px, where not the engines' default
-    /// for `range` (the host's `--detector-radius`).
-    pub detector_radius: Option<u16>,
+    /// The detector's outer circle of samples, px (0: none), where not the
+    /// engines' default for `range` (the host's `--detector-outer-radius`).
+    pub outer_radius: Option<u16>,
 }
 
 /// The standard set: a baseline (sigma 0.05, 20 clutter objects and 8
@@ -81,7 +81,7 @@ pub fn standard() -> Vec<Scenario> {
             name,
             scene,
             range: D_RANGE,
-            detector_radius: None,
+            outer_radius: None,
         }
     };
     // Twelve markers of 16–24 px under a blur of `blur` px.
@@ -95,7 +95,7 @@ pub fn standard() -> Vec<Scenario> {
             ..base.clone()
         },
         range: D_RANGE_SMALL,
-        detector_radius: None,
+        outer_radius: None,
     };
     vec![
         with("baseline", |_| {}),
@@ -113,8 +113,8 @@ pub fn standard() -> Vec<Scenario> {
             s.motion_angle = 30f64.to_radians();
         }),
         Scenario {
-            detector_radius: Some(6),
-            ..with("motion blur 8 px at 30 deg, detector radius 6", |s| {
+            outer_radius: Some(0),
+            ..with("motion blur 8 px at 30 deg, one detector circle", |s| {
                 s.motion_blur = 8.0;
                 s.motion_angle = 30f64.to_radians();
             })
@@ -289,13 +289,12 @@ pub fn run(sc: &Scenario, engine: Engine, frames: usize) -> Result<Outcome, Tool
             });
             let (w, h) = (scene.image.width, scene.image.height);
             let t0 = Instant::now();
-            let r = sc.detector_radius;
+            let r = sc.outer_radius;
             let est = match engine {
                 Engine::Fixed => {
                     estimate_frame_fixed_with(&scene.image, d_min, d_max, MAX_ESTIMATES, |c| {
                         if let Some(r) = r {
-                            c.detect.radius = r;
-                            c.detect.nms_radius = r;
+                            c.detect.outer_radius = r;
                         }
                     })?
                     .0
@@ -303,8 +302,7 @@ pub fn run(sc: &Scenario, engine: Engine, frames: usize) -> Result<Outcome, Tool
                 Engine::Float => {
                     let mut cfg = EstimatorConfig::for_diameters(d_min, d_max);
                     if let Some(r) = r {
-                        cfg.detect.radius = usize::from(r);
-                        cfg.detect.nms_radius = usize::from(r);
+                        cfg.detect.outer_radius = usize::from(r);
                     }
                     estimate_frame(&scene.image, &cfg)
                 }

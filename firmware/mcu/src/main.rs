@@ -66,7 +66,7 @@ impl Window for Vector {
 fn stage_ticks() -> Option<[u64; 4]> {
     let (d_min, d_max) = (Length::lit("24"), Length::lit("48"));
     let mut ring: RowRing<96, 16> = RowRing::new(VECTOR_WIDTH).ok()?;
-    let mut det: Detector<96, 9, 8> = Detector::new(
+    let mut det: Detector<96, 15, 8> = Detector::new(
         VECTOR_WIDTH,
         VECTOR_HEIGHT,
         DetectConfig::for_diameters(d_min),
@@ -105,7 +105,7 @@ fn stage_ticks() -> Option<[u64; 4]> {
 fn vga_detector_ticks() -> Option<u64> {
     const W: usize = 640;
     let mut ring: RowRing<W, 16> = RowRing::new(640).ok()?;
-    let mut det: Detector<W, 9, 64> =
+    let mut det: Detector<W, 11, 64> =
         Detector::new(640, 480, DetectConfig::for_diameters(Length::lit("16"))).ok()?;
     let mut row = [0u8; W];
     let t0 = ticks();

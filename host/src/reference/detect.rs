@@ -18,6 +18,9 @@
 pub struct DetectConfig {
     /// Radius of the sampling circle, pixels.
     pub radius: usize,
+    /// Radius of a second, wider circle (0: none): the response is the
+    /// larger of the two circles' (see [`response`]).
+    pub outer_radius: usize,
     /// Smallest response kept, in intensity units (`0..1` per sample).
     pub threshold: f64,
     /// A candidate must be the largest response within this many pixels.
@@ -133,13 +136,23 @@ impl DetectConfig {
     /// smallest sector-disk radius (`0.7 d_min / 2`), at least 3 px.
     pub fn for_diameters(d_min: f64, _d_max: f64) -> Self {
         let radius = ((0.5 * 0.35 * d_min).round() as usize).max(3);
+        let outer = (3.0 * d_min / 10.0).round() as usize;
         DetectConfig {
             radius,
+            outer_radius: if outer > radius + 1 { outer } else { 0 },
             threshold: 0.6,
             nms_radius: radius.max(3),
             max_candidates: 1000,
             adaptive: Some(AdaptiveThreshold::DEFAULT),
         }
+    }
+}
+
+impl DetectConfig {
+    /// The larger circle's radius: where the frame holds `reach + 1` px
+    /// around a pixel, both circles give its response.
+    pub fn reach(&self) -> usize {
+        self.radius.max(self.outer_radius)
     }
 }
 
@@ -187,32 +200,44 @@ fn box3(pix: &[f64], w: usize, h: usize) -> Vec<f64> {
 }
 
 /// The response image; zero where the circle does not fit in the frame.
+/// With an outer circle, each pixel's response is the larger of the two
+/// circles' ChESS responses (the same 3x3 neighbourhood for both) where the
+/// outer one fits too, the inner one's elsewhere.
 pub fn response(pix: &[f64], w: usize, h: usize, cfg: &DetectConfig) -> Vec<f64> {
     let mut out = vec![0.0; w * h];
     if pix.len() != w * h {
         return out;
     }
     let s = box3(pix, w, h);
-    let r = cfg.radius as i64;
-    let offs = ring_offsets(cfg.radius);
-    let m = r + 1;
+    let inner = ring_offsets(cfg.radius);
+    let outer = (cfg.outer_radius > 0).then(|| ring_offsets(cfg.outer_radius));
+    let m = cfg.radius as i64 + 1;
+    let mo = cfg.reach() as i64 + 1;
     for j in m..(h as i64 - m) {
         for i in m..(w as i64 - m) {
             let at = |di: i64, dj: i64| s[((j + dj) as usize) * w + (i + di) as usize];
-            let ring: [f64; 16] = std::array::from_fn(|k| at(offs[k].0, offs[k].1));
-            let sr: f64 = (0..4)
-                .map(|n| (ring[n] + ring[n + 8] - ring[n + 4] - ring[n + 12]).abs())
-                .sum();
-            let dr: f64 = (0..8).map(|n| (ring[n] - ring[n + 8]).abs()).sum();
-            let ring_mean = ring.iter().sum::<f64>() / 16.0;
             let mut local = 0.0;
             for dj in -1..=1 {
                 for di in -1..=1 {
                     local += at(di, dj);
                 }
             }
-            let mr = (ring_mean - local / 9.0).abs();
-            out[j as usize * w + i as usize] = sr - dr - 16.0 * mr;
+            let chess = |offs: &[(i64, i64); 16]| {
+                let ring: [f64; 16] = std::array::from_fn(|k| at(offs[k].0, offs[k].1));
+                let sr: f64 = (0..4)
+                    .map(|n| (ring[n] + ring[n + 8] - ring[n + 4] - ring[n + 12]).abs())
+                    .sum();
+                let dr: f64 = (0..8).map(|n| (ring[n] - ring[n + 8]).abs()).sum();
+                let ring_mean = ring.iter().sum::<f64>() / 16.0;
+                let mr = (ring_mean - local / 9.0).abs();
+                sr - dr - 16.0 * mr
+            };
+            let v = chess(&inner);
+            let fits = i >= mo && i < w as i64 - mo && j >= mo && j < h as i64 - mo;
+            out[j as usize * w + i as usize] = match &outer {
+                Some(o) if fits => v.max(chess(o)),
+                _ => v,
+            };
         }
     }
     out
