@@ -54,18 +54,23 @@
 //! reference estimates its candidates strongest first, so a marker's centre
 //! comes before those responses; here they come in band order, and the
 //! ones above the centre come first. A candidate with a candidate at least
-//! twice as strong within [`PipelineConfig::shadow`] (`0.65 d_min`, the
-//! smallest marker's mask radius) in a later band is *shadowed*: not
-//! estimated, counted (`shadowed`). Within that radius of a marker's centre
-//! lies nothing but the marker (its quiet zone is clear), so a shadowed
-//! candidate is part of a marker whose centre is the stronger one, or of
-//! some other structure. On the bench frame the detector's outer circle
-//! makes 26 such candidates at the ends of the sector lines: 13 are repeats,
-//! 12 shadowed, none costs a grid search; without the rule the frame took
-//! 25 % longer. A twice-as-strong partner is required because under a
-//! heavy motion blur a marker's own sector-line ends can respond about as
-//! strongly as its smeared centre (with any stronger partner, 3 more of the
-//! 80 markers smeared by 8 px were lost). Checking a candidate scans the
+//! twice as strong within [`PipelineConfig::shadow`] in a later band is
+//! *shadowed*: not estimated, counted (`shadowed`). The radius, `min(0.45
+//! d_max, 1.3 d_min)`, reaches the sector lines' ends of the largest
+//! marker (0.74 of a semi-axis up to `0.6 d_max`) and stays below the
+//! closest another marker's centre can lie (`1.3 (s_a + s_b) >= 1.3
+//! d_min`) and the closest another marker's sector-line end can lie (`1.3
+//! s_a + 0.56 s_b >= 0.93 d_min`); only clutter outside the quiet zone, at
+//! least `0.65 d_min` from the centre, can lie closer, and it shadows the
+//! marker only by answering twice as strongly as its centre (never in the
+//! robustness scenes). On the bench frame the detector's outer circle
+//! makes 26 candidates at the ends of the sector lines: 13 are repeats, 13
+//! shadowed, none costs a grid search (without the rule the frame took
+//! 25 % longer; on one 48 px marker, with the radius at `0.65 d_min`, 49 %).
+//! A twice-as-strong partner is required because under a heavy motion blur
+//! a marker's own sector-line ends can respond about as strongly as its
+//! smeared centre (with any stronger partner, 2 more of the 80 markers
+//! smeared by 8 px were lost). Checking a candidate scans the
 //! candidate list once (at most `CAP`); per row, finding the candidates of
 //! the band that became ready scans it once too.
 //!
@@ -188,10 +193,10 @@ pub struct PipelineConfig {
     pub accept: AcceptConfig,
     /// Most candidates estimated per frame (the work budget).
     pub max_estimates: u16,
-    /// Radius of the candidates' wide suppression, px (`0.65 d_min`, the
-    /// smallest marker's mask radius; module docs, *Shadowed candidates*): a
-    /// candidate with a stronger one within it, in a band not yet estimated,
-    /// is not estimated. 0 turns it off.
+    /// Radius of the candidates' wide suppression, px (`min(0.45 d_max, 1.3
+    /// d_min)`; module docs, *Repeats and shadowed candidates*): a candidate
+    /// with one at least twice as strong within it, in a band not yet
+    /// estimated, is not estimated. 0 turns it off.
     pub shadow: Length,
 }
 
@@ -210,7 +215,9 @@ impl PipelineConfig {
             blur: BlurConfig::for_s_max(RefineConfig::for_diameters(d_min, d_max).s_max),
             accept: AcceptConfig::default(),
             max_estimates,
-            shadow: d_min.saturating_mul(Length::lit("0.65")),
+            shadow: d_max
+                .saturating_mul(Length::lit("0.45"))
+                .min(d_min.saturating_mul(Length::lit("1.3"))),
         }
     }
 

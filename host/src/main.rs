@@ -126,7 +126,8 @@ pub(crate) struct ThresholdArgs {
     /// Radius of the detector's circle of samples, pixels, 3 to 11 (default:
     /// half the smallest marker's sector-disk radius, round(0.175 * d-min),
     /// at least 3). Keep it at most a quarter of the smallest diameter: a
-    /// circle larger than a marker's sector disk loses the marker.
+    /// circle larger than a marker's sector disk loses the marker. The
+    /// default outer circle is dropped where it is not 2 px wider.
     #[arg(long, value_name = "PX")]
     pub detector_radius: Option<u16>,
     /// Radius of the detector's second, wider circle, pixels: 0 (none) or 3
@@ -192,6 +193,10 @@ impl ThresholdArgs {
         if let Some(r) = self.radius()? {
             cfg.radius = usize::from(r);
             cfg.nms_radius = usize::from(r);
+            // The default outer circle only where it is wider by 2 or more.
+            if cfg.outer_radius <= cfg.radius + 1 {
+                cfg.outer_radius = 0;
+            }
         }
         if let Some(r) = self.outer_radius()? {
             cfg.outer_radius = usize::from(r);
@@ -214,6 +219,10 @@ impl ThresholdArgs {
         if let Some(r) = self.radius()? {
             cfg.radius = r;
             cfg.nms_radius = r;
+            // The default outer circle only where it is wider by 2 or more.
+            if cfg.outer_radius <= r.saturating_add(1) {
+                cfg.outer_radius = 0;
+            }
         }
         if let Some(r) = self.outer_radius()? {
             cfg.outer_radius = r;

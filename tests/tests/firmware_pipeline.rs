@@ -344,7 +344,8 @@ fn large_markers_up_to_96_px_are_measured() {
 /// ring and the white quiet zone as four alternating regions (3 of them
 /// with the inner circle alone). Those below their marker's centre come
 /// after it (repeats); those above come first and are shadowed by their
-/// stronger centre, in a later band and within 0.65 `d_min`: neither costs
+/// stronger centre, in a later band and within `min(0.45 d_max, 1.3
+/// d_min)`: neither costs
 /// a grid search.
 #[test]
 fn ring_candidates_of_reported_markers_cost_nothing() {
@@ -689,4 +690,57 @@ fn foreshortened_markers_at_the_range_ends_are_measured_or_refused() {
             }
         }
     }
+}
+
+/// One marker alone in a window, the bench's (`tools/benches`, `one marker`:
+/// the same seeds, poses, contrasts and noise): its sector lines' ends
+/// (found by the detector's outer circle) are repeats or shadowed, so the
+/// marker costs exactly one grid search, however large; with the
+/// suppression off, the ends above the centre cost a grid search (and a
+/// scale ladder) each. The shadow radius is `min(0.45 d_max, 1.3 d_min)`.
+#[test]
+fn a_lone_marker_costs_one_grid_search() {
+    use quadmark_host::reference::model::{Params, Pose};
+    use quadmark_host::synth::ContrastRange;
+    use rand::{Rng, SeedableRng};
+    let cfg = PipelineConfig::new(75, 75, Length::from_num(24), Length::from_num(48), 8);
+    assert!(
+        (cfg.shadow.to_num::<f64>() - 21.6).abs() < 1e-3,
+        "{}",
+        cfg.shadow
+    );
+    let narrow = PipelineConfig::new(640, 480, Length::from_num(16), Length::from_num(96), 8);
+    assert!(
+        (narrow.shadow.to_num::<f64>() - 20.8).abs() < 1e-3,
+        "{}",
+        narrow.shadow
+    );
+    let per = candidate_work(&cfg).unwrap();
+    let (mut extra, mut shadowed) = (0, 0);
+    for d in [24.0, 36.0, 48.0, 56.0] {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(d as u64);
+        let t = Params {
+            pose: Pose {
+                x: 37.3,
+                y: 36.8,
+                theta: rng.gen_range(0.0..3.1),
+                sx: 0.5 * d,
+                sy: 0.5 * d,
+            },
+            contrast: ContrastRange::PROTOCOL.sample(&mut rng),
+        };
+        let img = quadmark_host::synth::render_single(&mut rng, &t, 75, 75, 0.2);
+        let (found, st) = estimate_frame_fixed(&img, 24.0, 48.0, 8).unwrap();
+        assert_eq!(found.len(), 1, "d {d}: {st:?}");
+        assert_eq!(st.grid_evals, per.grid_evals, "d {d}: {st:?}");
+        shadowed += st.shadowed;
+        let (_, off) = estimate_frame_fixed_with(&img, 24.0, 48.0, 8, |c| {
+            c.shadow = Length::ZERO;
+        })
+        .unwrap();
+        assert_eq!(off.shadowed, 0);
+        extra += off.grid_evals / per.grid_evals - 1;
+    }
+    eprintln!("{shadowed} shadowed; {extra} more grid searches without the suppression");
+    assert!(shadowed >= 2 && extra >= 2, "{shadowed} {extra}");
 }
