@@ -2120,36 +2120,33 @@ mod tests {
 
     #[test]
     fn configurations_outside_the_build_are_refused() {
+        /// Whether a 16-wide detector of `L` lines refuses `c` for 16 x 10.
+        fn refused<const L: usize>(c: DetectConfig) -> bool {
+            Detector::<16, L, 4>::new(16, 10, c).is_err()
+        }
         let c = cfg16();
         assert!(Detector::<16, 11, 4>::new(17, 10, c).is_err());
         assert!(Detector::<16, 11, 4>::new(0, 10, c).is_err());
         assert!(Detector::<16, 11, 4>::new(16, 0, c).is_err());
-        assert!(Detector::<16, 5, 4>::new(16, 10, c).is_err(), "L < 2r + 1");
-        let big_nms = DetectConfig { nms_radius: 6, ..c };
+        assert!(refused::<5>(c), "L < 2r + 1");
         assert!(
-            Detector::<16, 11, 4>::new(16, 10, big_nms).is_err(),
+            refused::<11>(DetectConfig { nms_radius: 6, ..c }),
             "L < 2n + 1"
         );
         let wide = DetectConfig {
             outer_radius: 6,
             ..c
         };
-        assert!(
-            Detector::<16, 11, 4>::new(16, 10, wide).is_err(),
-            "L < 2 outer + 1"
-        );
+        assert!(refused::<11>(wide), "L < 2 outer + 1");
         let huge = DetectConfig {
             outer_radius: 33,
             ..c
         };
-        assert!(
-            Detector::<16, 67, 4>::new(16, 10, huge).is_err(),
-            "above MAX_RADIUS"
-        );
-        assert!(Detector::<16, 7, 4>::new(16, 10, c.without_outer()).is_ok());
-        assert!(Detector::<16, 11, 4>::new(16, 10, DetectConfig { threshold: 0, ..c }).is_err());
-        assert!(Detector::<16, 11, 4>::new(16, 10, DetectConfig { radius: 0, ..c }).is_err());
-        assert!(Detector::<16, 11, 4>::new(16, 10, DetectConfig { nms_radius: 0, ..c }).is_err());
+        assert!(refused::<67>(huge), "above MAX_RADIUS");
+        assert!(!refused::<7>(c.without_outer()));
+        assert!(refused::<11>(DetectConfig { threshold: 0, ..c }));
+        assert!(refused::<11>(DetectConfig { radius: 0, ..c }));
+        assert!(refused::<11>(DetectConfig { nms_radius: 0, ..c }));
         // Frames smaller than the ring: no response, no candidate, no error.
         let mut tiny = Detector::<16, 11, 4>::new(5, 5, c).unwrap();
         run(&mut tiny, &[255; 25], 5);

@@ -233,6 +233,26 @@ pub fn render(cfg: &SceneConfig) -> Scene {
     }
 }
 
+/// The one-marker benchmark's window (`tools/benches`, `one marker`): a
+/// marker of diameter `d` centred at `(37.3, 36.8)` in a 75x75 window, its
+/// angle in `[0, 3.1)` rad and its contrast from [`ContrastRange::PROTOCOL`]
+/// drawn by a generator seeded with `d` (truncated), noise `sigma`.
+pub fn single_window(d: f64, sigma: f64) -> (Params, Gray8) {
+    let mut rng = ChaCha8Rng::seed_from_u64(d as u64);
+    let truth = Params {
+        pose: Pose {
+            x: 37.3,
+            y: 36.8,
+            theta: rng.gen_range(0.0..3.1),
+            sx: 0.5 * d,
+            sy: 0.5 * d,
+        },
+        contrast: ContrastRange::PROTOCOL.sample(&mut rng),
+    };
+    let img = render_single(&mut rng, &truth, 75, 75, sigma);
+    (truth, img)
+}
+
 /// Render one marker with the given parameters on a white background, the
 /// Monte Carlo case: `I = C(m + n)` on every pixel, 8-bit.
 pub fn render_single<R: Rng>(

@@ -700,9 +700,6 @@ fn foreshortened_markers_at_the_range_ends_are_measured_or_refused() {
 /// scale ladder) each. The shadow radius is `min(0.45 d_max, 1.3 d_min)`.
 #[test]
 fn a_lone_marker_costs_one_grid_search() {
-    use quadmark_host::reference::model::{Params, Pose};
-    use quadmark_host::synth::ContrastRange;
-    use rand::{Rng, SeedableRng};
     let cfg = PipelineConfig::new(75, 75, Length::from_num(24), Length::from_num(48), 8);
     assert!(
         (cfg.shadow.to_num::<f64>() - 21.6).abs() < 1e-3,
@@ -718,18 +715,7 @@ fn a_lone_marker_costs_one_grid_search() {
     let per = candidate_work(&cfg).unwrap();
     let (mut extra, mut shadowed) = (0, 0);
     for d in [24.0, 36.0, 48.0, 56.0] {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(d as u64);
-        let t = Params {
-            pose: Pose {
-                x: 37.3,
-                y: 36.8,
-                theta: rng.gen_range(0.0..3.1),
-                sx: 0.5 * d,
-                sy: 0.5 * d,
-            },
-            contrast: ContrastRange::PROTOCOL.sample(&mut rng),
-        };
-        let img = quadmark_host::synth::render_single(&mut rng, &t, 75, 75, 0.2);
+        let (_, img) = quadmark_host::synth::single_window(d, 0.2);
         let (found, st) = estimate_frame_fixed(&img, 24.0, 48.0, 8).unwrap();
         assert_eq!(found.len(), 1, "d {d}: {st:?}");
         assert_eq!(st.grid_evals, per.grid_evals, "d {d}: {st:?}");

@@ -49,9 +49,7 @@ use quadmark_host::fixed_engine::{estimate_frame_fixed, estimate_frame_fixed_wit
 use quadmark_host::gray::Gray8;
 use quadmark_host::reference::detect::{detect, DetectConfig};
 use quadmark_host::reference::estimator::{estimate_at, estimate_frame, EstimatorConfig};
-use quadmark_host::reference::model::{Params, Pose};
-use quadmark_host::synth::{render, render_single, ContrastRange, SceneConfig};
-use rand::{Rng, SeedableRng};
+use quadmark_host::synth::{render, single_window, SceneConfig};
 use std::hint::black_box;
 
 const FLOAT: &str = "f64 reference";
@@ -175,18 +173,7 @@ fn bench_marker(c: &mut Criterion) {
     // refinement's box allows (semi-axes 0.6 d_max): the most edge pixels a
     // candidate of this configuration can meet, so its worst case.
     for d in [24.0, 36.0, 48.0, 56.0] {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(d as u64);
-        let truth = Params {
-            pose: Pose {
-                x: 37.3,
-                y: 36.8,
-                theta: rng.gen_range(0.0..3.1),
-                sx: 0.5 * d,
-                sy: 0.5 * d,
-            },
-            contrast: ContrastRange::PROTOCOL.sample(&mut rng),
-        };
-        let img = render_single(&mut rng, &truth, 75, 75, 0.2);
+        let (_, img) = single_window(d, 0.2);
         let pix = img.to_f64();
         let (est, stats) = estimate_frame_fixed(&img, 24.0, 48.0, 8).expect("75x75, d 24..48");
         eprintln!(
