@@ -120,8 +120,17 @@ pub struct JunctionConfig {
 
 impl JunctionConfig {
     /// Defaults for markers whose semi-axes reach `s_max` px (the
-    /// refinement's box): 3 trials, disk 0.55, thresholds 13.8, 10.8 and
+    /// refinement's box): 6 trials, disk 0.55, thresholds 13.8, 10.8 and
     /// 18.5 (0.1 % each), moves up to 1.5 px.
+    ///
+    /// The trials: from the refined pose the crossing under a strong tilt
+    /// lies a few tenths of a pixel away with a shear `psi` to find too, and
+    /// 3 trials left some fits short of it (robustness scenes, 10 frames,
+    /// fixed engine, mean / largest position error: tilt up to 35 degrees
+    /// 0.0242 / 0.347 px with 3, 0.0192 / 0.060 with 4, 0.0189 / 0.045 with
+    /// 5, 6 and 8; up to 55 degrees 0.0384 / 0.386, 0.0262 / 0.205, 0.0240 /
+    /// 0.115, 0.0231 / 0.089 with 6 and 8); the untilted and blurred scenes
+    /// are the same with any of them.
     ///
     /// # Work bound
     /// Constant.
@@ -134,7 +143,7 @@ impl JunctionConfig {
             .saturating_add(1)
             .clamp(1, 200);
         JunctionConfig {
-            iters: 3,
+            iters: 6,
             radius,
             half: u16::try_from(half).unwrap_or(1),
             chi2_pos: Length::lit("13.8"),

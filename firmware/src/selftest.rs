@@ -128,10 +128,10 @@ fn vector_digest(vector: &[u8]) -> Result<(u32, u32, u32), Error> {
 }
 
 /// [`pipeline_digest`] as computed on x86-64 (pinned by a test).
-pub const PIPELINE_DIGEST: u32 = 0x9826_f89a;
+pub const PIPELINE_DIGEST: u32 = 0x6f8e_4488;
 
 /// [`pipeline_blur_digest`] as computed on x86-64 (pinned by a test).
-pub const PIPELINE_BLUR_DIGEST: u32 = 0x3f6f_1a36;
+pub const PIPELINE_BLUR_DIGEST: u32 = 0xe569_3648;
 
 #[cfg(test)]
 mod tests {

@@ -539,7 +539,7 @@ fn work_is_the_configured_count_on_very_different_images() {
     // flat grey frame with the marker's start (the refinement alone).
     let t = run_trial(0.2, 3, 0, &cfg).expect("a trial");
     let jw = junction_work(&JunctionConfig::for_s_max(cfg.s_max));
-    assert!(jw.model_evals == 4 && jw.pixel_visits > 0, "{jw:?}");
+    assert!(jw.model_evals == 7 && jw.pixel_visits > 0, "{jw:?}");
     assert_eq!(
         t.firmware.work.model_evals,
         want.model_evals + jw.model_evals

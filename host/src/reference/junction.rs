@@ -38,10 +38,11 @@ pub struct JunctionConfig {
 }
 
 impl JunctionConfig {
-    /// Defaults for semi-axes up to `s_max` px.
+    /// Defaults for semi-axes up to `s_max` px (the firmware's: 6 trials,
+    /// `firmware::junction::JunctionConfig::for_s_max`).
     pub fn for_s_max(s_max: f64) -> Self {
         JunctionConfig {
-            iters: 3,
+            iters: 6,
             radius: 0.55,
             half: ((s_max * 0.55).ceil() as i64 + 1).clamp(1, 200),
             chi2_pos: 13.8,
