@@ -434,13 +434,15 @@ pub const fn line_buffer_bytes(w: usize, lines: usize) -> usize {
 ///
 /// # Work bound
 /// Per row pushed: `width - 2` box sums (6 adds each; none in frames too
-/// small for a response); for rows `r+1..=h-r-2` (`r` the larger radius),
-/// `width - 2r - 2` responses (25 box-sum reads, 13 absolute values, about 50
-/// adds and 4 multiplies each; with the outer circle 16 reads, 12 maxima
-/// and about 30 adds more, and one maximum) and, `n` rows later, as many suppression tests
-/// (per column about `2n + 1` maxima for `D`, `2 ceil(log3(2n + 1))` for its
-/// window and, for `n <= 4`, 8 comparisons for the test); the last row adds
-/// the suppression of `n` rows (the suppression's maxima and test are skipped
+/// small for a response); for rows `r+1..=h-r-2` (`r` the inner radius),
+/// `width - 2r - 2` responses (25 box-sum reads, 13 absolute values, about
+/// 50 adds and 4 multiplies each; where the outer circle of radius `R`
+/// fits, rows and columns `R+1..=len-R-2`, 16 reads, 12 maxima, about 30
+/// adds and one maximum more) and, `n` rows later, as many suppression
+/// tests (per column about `2n + 1` maxima for `D`, `2 ceil(log3(2n + 1))`
+/// for its window and, for `n <= 4`, 8 comparisons for the test); the last
+/// row adds the `R - r` response rows left and the suppression of `R - r +
+/// n` rows (the suppression's maxima and test are skipped
 /// in the chunks of `CHUNK` columns with no response above the threshold
 /// minus one: the bound is that of a frame where none is skipped). Each
 /// candidate found adds one quadratic peak (2 divisions) and one ordered
@@ -827,7 +829,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
     /// is unchanged in both cases.
     ///
     /// # Work bound
-    /// See [`Detector`]: fixed per row, the last row adds `n` suppression rows.
+    /// See [`Detector`]: fixed per row, the last row adds `R - r` response
+    /// rows and `R - r + n` suppression rows.
     pub fn push_row<R: RowSource + ?Sized>(&mut self, rows: &R) -> Result<(), Error> {
         let w = usize::from(self.width);
         if self.rows >= self.height {
@@ -891,8 +894,8 @@ impl<const W: usize, const L: usize, const CAP: usize> Detector<W, L, CAP> {
                     _ => {}
                 }
             }
-            let formed = c.map_or(r1, |c| c.max(r1));
-            for j in formed.saturating_sub(n).saturating_add(1)..=r1 {
+            // Suppressed so far: the rows up to `r1 - n` (`c <= r1` always).
+            for j in r1.saturating_sub(n).saturating_add(1)..=r1 {
                 if within(valid, j) {
                     self.nms_row(j);
                 }

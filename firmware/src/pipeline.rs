@@ -613,12 +613,11 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         Some((out, outcome, blur))
     }
 
-    /// Whether `(x, y)` lies within `share` of the smaller semi-axis of a
-    /// marker reported this frame, or within `r` of its centre.
-    /// Whether a stronger candidate than `c` (of band `band`) lies within
-    /// [`PipelineConfig::shadow`] of it in a later band: that one is
-    /// estimated after `c`, and `c` lies inside its mask disk if it is a
-    /// marker.
+    /// Whether a candidate at least [`SHADOW_RATIO`] times as strong as
+    /// `c` (of band `band`) lies within [`PipelineConfig::shadow`] of it in
+    /// a later band: that one is estimated after `c`, and `c` lies inside
+    /// its mask disk if it is a marker (module docs, *Repeats and shadowed
+    /// candidates*).
     ///
     /// # Work bound
     /// One pass over the candidate list (at most `CAP`).
@@ -644,6 +643,8 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
             })
     }
 
+    /// Whether `(x, y)` lies within `share` of the smaller semi-axis of a
+    /// marker reported this frame, or within `r` of its centre.
     fn repeats_reported(&self, x: Coord, y: Coord, share: Length, r: Length) -> bool {
         self.reported.iter().any(|&(rx, ry, rs)| {
             let dx = i64::from(rx.to_bits()).saturating_sub(i64::from(x.to_bits()));
