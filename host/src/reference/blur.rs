@@ -583,32 +583,52 @@ mod tests {
         (p, out)
     }
 
+    /// The blur-recovery tests' marker: centre (40.37, 39.71), angle 0.9
+    /// rad, semi-axes `sx` and 12 px, contrast curve through `(xb, 0.1)`
+    /// and `(xw, 0.9)`.
+    fn recovery_marker(sx: f64, (xb, xw): (f64, f64)) -> Params {
+        Params {
+            pose: Pose {
+                x: 40.37,
+                y: 39.71,
+                theta: 0.9,
+                sx,
+                sy: 12.0,
+            },
+            contrast: crate::reference::model::Contrast {
+                xb,
+                yb: 0.1,
+                xw,
+                yw: 0.9,
+            },
+        }
+    }
+
+    /// `truth` blurred by a lens of `sigma` over a surround of `bg`
+    /// ([`deblur_blurred`]): the stage accepts its fit and finds the lens'
+    /// sigma, the centre and both semi-axes within `tol` (sigma, centre
+    /// distance, semi-axis, px).
+    fn assert_recovers(truth: &Params, (sigma, bg): (f64, f64), tol: (f64, f64, f64)) {
+        let (p, out) = deblur_blurred(truth, sigma, bg);
+        assert!(out.accepted);
+        assert!((out.sigma_lens - sigma).abs() < tol.0, "{}", out.sigma_lens);
+        let q = p.pose;
+        assert!((q.x - truth.pose.x).hypot(q.y - truth.pose.y) < tol.1);
+        assert!(
+            (q.sx - truth.pose.sx).abs() < tol.2 && (q.sy - truth.pose.sy).abs() < tol.2,
+            "{} {}",
+            q.sx,
+            q.sy
+        );
+    }
+
     #[test]
     fn recovers_the_lens_blur_and_the_pose() {
         // An area-sampled marker blurred by a sampled Gaussian of 1.2 px,
         // no noise; the stage starts from the true pose with the exact
         // model's fit and finds the lens' sigma and keeps the pose.
-        let truth = Params {
-            pose: Pose {
-                x: 40.37,
-                y: 39.71,
-                theta: 0.9,
-                sx: 15.0,
-                sy: 12.0,
-            },
-            contrast: crate::reference::model::Contrast {
-                xb: 0.05,
-                yb: 0.1,
-                xw: 0.95,
-                yw: 0.9,
-            },
-        };
-        let (p, out) = deblur_blurred(&truth, 1.2, 0.0);
-        assert!(out.accepted);
-        assert!((out.sigma_lens - 1.2).abs() < 0.06, "{}", out.sigma_lens);
-        let q = p.pose;
-        assert!((q.x - truth.pose.x).hypot(q.y - truth.pose.y) < 0.005);
-        assert!((q.sx - truth.pose.sx).abs() < 0.02 && (q.sy - truth.pose.sy).abs() < 0.02);
+        let truth = recovery_marker(15.0, (0.05, 0.95));
+        assert_recovers(&truth, (1.2, 0.0), (0.06, 0.005, 0.02));
     }
 
     /// The same marker under a 2 px blur on a background of 0.4 beyond the
@@ -616,31 +636,7 @@ mod tests {
     /// stage finds the lens' sigma, the background and the pose.
     #[test]
     fn recovers_the_background_beyond_the_quiet_zone() {
-        let truth = Params {
-            pose: Pose {
-                x: 40.37,
-                y: 39.71,
-                theta: 0.9,
-                sx: 14.0,
-                sy: 12.0,
-            },
-            contrast: crate::reference::model::Contrast {
-                xb: 0.0,
-                yb: 0.1,
-                xw: 1.0,
-                yw: 0.9,
-            },
-        };
-        let (p, out) = deblur_blurred(&truth, 2.0, 0.4);
-        assert!(out.accepted);
-        assert!((out.sigma_lens - 2.0).abs() < 0.1, "{}", out.sigma_lens);
-        let q = p.pose;
-        assert!((q.x - truth.pose.x).hypot(q.y - truth.pose.y) < 0.01);
-        assert!(
-            (q.sx - truth.pose.sx).abs() < 0.03 && (q.sy - truth.pose.sy).abs() < 0.03,
-            "{} {}",
-            q.sx,
-            q.sy
-        );
+        let truth = recovery_marker(14.0, (0.0, 1.0));
+        assert_recovers(&truth, (2.0, 0.4), (0.1, 0.01, 0.03));
     }
 }
