@@ -115,8 +115,9 @@ pub(crate) struct ThresholdArgs {
     /// steps of 0.001): the lowest the noise-following threshold goes, and
     /// its value until it has its samples (the first rows of a frame, and
     /// every row of a frame under about 100 px wide). Lower finds weaker
-    /// (smaller, more blurred) markers for more clutter candidates.
-    #[arg(long, default_value_t = 0.6, value_name = "R")]
+    /// (smaller, more blurred) markers for more clutter candidates: on 12
+    /// markers of 16-24 px under a 2 px blur, 0.6 finds 9 and 0.4 12.
+    #[arg(long, default_value_t = 0.4, value_name = "R")]
     pub threshold: f64,
     /// Keep the threshold at --threshold everywhere instead of raising it
     /// to 1.2 times the median response magnitude of the frame's rows so
@@ -149,7 +150,7 @@ const MAX_DETECTOR_RADIUS: u16 = (fixed_engine::LINES as u16 - 1) / 2;
 impl Default for ThresholdArgs {
     fn default() -> Self {
         ThresholdArgs {
-            threshold: 0.6,
+            threshold: 0.4,
             fixed_threshold: false,
             detector_radius: None,
             detector_outer_radius: None,

@@ -215,9 +215,9 @@ fn demo_writes_its_files_and_finds_the_markers() {
 }
 
 /// `--threshold` sets the detector's threshold for both engines: on small
-/// markers under a 2 px blur a lower one finds markers whose detector
-/// response lies below the default 0.6 (with no false positive), and a
-/// threshold outside 0.001..=1000 is refused with a message naming it.
+/// markers under a 2 px blur the default 0.4 finds markers whose detector
+/// response lies below 0.6 (with no false positive), and a threshold
+/// outside 0.001..=1000 is refused with a message naming it.
 #[test]
 fn a_lower_threshold_finds_weak_markers() {
     let dir = TempDir::new("cli", "threshold");
@@ -255,15 +255,15 @@ fn a_lower_threshold_finds_weak_markers() {
         rec.markers.len()
     };
     let default = found(&[]);
-    let low = found(&["--threshold", "0.4"]);
-    let fixed_low = found(&["--threshold", "0.4", "--fixed-threshold"]);
+    let high = found(&["--threshold", "0.6"]);
+    let fixed = found(&["--fixed-threshold"]);
     eprintln!(
-        "{} markers: {default} found at 0.6, {low} at 0.4, {fixed_low} at a fixed 0.4",
+        "{} markers: {default} found at the default 0.4, {high} at 0.6, {fixed} at a fixed 0.4",
         scene.truth.len()
     );
-    assert!(low > default, "{low} vs {default}");
+    assert!(default > high, "{default} vs {high}");
     assert_eq!(
-        fixed_low, low,
+        fixed, default,
         "low noise: the threshold stays at its floor"
     );
     for bad in ["0", "-1", "nan", "2000"] {

@@ -21,7 +21,7 @@
 //!   (diameters 24..48, at most 64 estimates);
 //! - `frame 640x480, 8 markers, noise sigma 0.2`: the firmware pipeline on
 //!   the same scene under heavy noise, with its default (noise-following)
-//!   detector threshold and with the fixed 0.6;
+//!   detector threshold and with it fixed at its floor (0.4);
 //! - `frame 640x480, 8 markers, blur 1.5 px`: the same scene through a
 //!   Gaussian lens blur, both engines (every marker takes the blur stage's
 //!   full ten-parameter fit), and the firmware with the stage off.
@@ -214,11 +214,11 @@ fn bench_frame(c: &mut Criterion) {
 
 /// The same frame under noise sigma 0.2: the noise's own saddles are
 /// detector candidates; the default threshold follows the noise, the
-/// fixed 0.6 lets dozens of them through to the grid screen.
+/// fixed 0.4 lets dozens of them through to the grid screen.
 fn bench_noisy_frame(c: &mut Criterion) {
     let scene = frame_with(|s| s.sigma = 0.2);
     let fixed_threshold = |cfg: &mut PipelineConfig| cfg.detect.adaptive = None;
-    for (name, adaptive) in [("adaptive threshold", true), ("fixed threshold 0.6", false)] {
+    for (name, adaptive) in [("adaptive threshold", true), ("fixed threshold 0.4", false)] {
         let (est, st) = estimate_frame_fixed_with(&scene.image, 24.0, 48.0, 64, |c| {
             if !adaptive {
                 fixed_threshold(c)
@@ -240,7 +240,7 @@ fn bench_noisy_frame(c: &mut Criterion) {
     g.bench_function("fixed firmware, adaptive threshold", |b| {
         b.iter(|| estimate_frame_fixed(black_box(&scene.image), 24.0, 48.0, 64))
     });
-    g.bench_function("fixed firmware, fixed threshold 0.6", |b| {
+    g.bench_function("fixed firmware, fixed threshold 0.4", |b| {
         b.iter(|| {
             estimate_frame_fixed_with(black_box(&scene.image), 24.0, 48.0, 64, fixed_threshold)
         })

@@ -46,10 +46,10 @@ pub struct AdaptiveThreshold {
 }
 
 impl AdaptiveThreshold {
-    /// The defaults: floor 0.6 (the fixed threshold's), cap 2.0, gain 1.2
+    /// The defaults: floor 0.4 (the fixed threshold's), cap 2.0, gain 1.2
     /// (the firmware's `Adaptive::DEFAULT`, where the measurements are).
     pub const DEFAULT: AdaptiveThreshold = AdaptiveThreshold {
-        floor: 0.6,
+        floor: 0.4,
         cap: 2.0,
         gain: 1.2,
     };
@@ -140,7 +140,7 @@ impl DetectConfig {
         DetectConfig {
             radius,
             outer_radius: if outer > radius + 1 { outer } else { 0 },
-            threshold: 0.6,
+            threshold: 0.4,
             nms_radius: radius.max(3),
             max_candidates: 1000,
             adaptive: Some(AdaptiveThreshold::DEFAULT),
