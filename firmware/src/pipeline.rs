@@ -28,8 +28,10 @@
 //! contrast, or fits the two crossing lines with `r2` below
 //! [`AcceptConfig::min_screen_r2`] (half the final `min_r2`) is no marker;
 //! nor is one whose scale ladder finds no rung, or whose start fits with
-//! `r2` below the screen or shows a ring contrast below
-//! [`AcceptConfig::min_screen_ring`] (half the final `min_ring`). Only the
+//! `r2` below [`AcceptConfig::min_start_r2`] (0.2, a little below the
+//! grid's screen: strongly tilted markers start there) or
+//! shows a ring contrast below [`AcceptConfig::min_screen_ring`] (half the
+//! final `min_ring`). Only the
 //! candidates that pass both take a place in the `max_estimates` budget,
 //! first come (in band order) first served; the rest are counted
 //! (`over_budget`). The screens cost about a third of an estimate's
@@ -134,9 +136,22 @@ pub struct AcceptConfig {
     pub min_contrast: Level,
     /// Smallest `r2` of the fit.
     pub min_r2: Ratio,
-    /// Smallest `r2` of the grid window and of the scale ladder's start: the
-    /// screens before the budgeted stages (the reference's early exits).
+    /// Smallest `r2` of the grid window: the screen before the scale ladder
+    /// (the reference's first early exit).
     pub min_screen_r2: Ratio,
+    /// Smallest `r2` of the scale ladder's start, with the ring screen the
+    /// one before the budgeted stages: 0.2. The start is the affine model at
+    /// the ladder's rung, and under a strong tilt (55 degrees) the
+    /// perspective marker's ring and quiet zone lie off it by a pixel or
+    /// more, so a start within 10 % of the true semi-axes fits with `r2`
+    /// 0.05–0.24 where the refined fit reaches 0.64–0.81. Measured on the
+    /// robustness scenes (fixed engine, 10 frames each): at 0.25 (half
+    /// `min_r2`, the grid's screen) 76 of 80 markers tilted up to 55
+    /// degrees were found, at 0.2 and 0.15 78, at 0 79; the estimates spent
+    /// on other candidates, summed over the 22 scenes, grow by 8 at 0.2, 19
+    /// at 0.15 and 323 at 0 (+54 in 10 frames of 48–96 px markers alone,
+    /// each with the largest box); no false positive with any of them.
+    pub min_start_r2: Ratio,
     /// Smallest ring contrast of the scale ladder's start
     /// ([`Start::ring`](crate::scale::Start::ring)), half `min_ring`: the
     /// screen before the refinement, as the reference's third early exit.
@@ -153,13 +168,14 @@ pub struct AcceptConfig {
 
 impl Default for AcceptConfig {
     /// The reference's thresholds: contrast 0.15 of full scale, `r2 >= 0.5`
-    /// (`0.25` for the screens), ring contrast 0.6 (0.3 for the start's
-    /// screen), 60 % visible, 3 px.
+    /// (`0.25` for the grid's screen, `0.2` for the start's), ring contrast
+    /// 0.6 (0.3 for the start's screen), 60 % visible, 3 px.
     fn default() -> Self {
         AcceptConfig {
             min_contrast: Level::lit("38.25"),
             min_r2: Ratio::lit("0.5"),
             min_screen_r2: Ratio::lit("0.25"),
+            min_start_r2: Ratio::lit("0.2"),
             min_screen_ring: Ratio::lit("0.3"),
             min_visible: Ratio::lit("0.6"),
             min_ring: Ratio::lit("0.6"),
@@ -517,7 +533,7 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
     /// The screens of one candidate: its grid search, then (where the grid
     /// window is in the frame, holds contrast and fits with `r2 >=
     /// min_screen_r2`) the scale ladder, whose start must fit with `r2 >=
-    /// min_screen_r2` and show a ring contrast of `min_screen_ring`. The
+    /// min_start_r2` and show a ring contrast of `min_screen_ring`. The
     /// start, or `None`.
     ///
     /// # Work bound
@@ -536,7 +552,7 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         let a = &self.cfg.accept;
         start
             .ok()
-            .filter(|s| s.r2 >= a.min_screen_r2 && s.ring >= a.min_screen_ring)
+            .filter(|s| s.r2 >= a.min_start_r2 && s.ring >= a.min_screen_ring)
     }
 
     /// Refinement and acceptance of a candidate whose screens gave `start`.

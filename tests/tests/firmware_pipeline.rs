@@ -538,7 +538,8 @@ fn look_alikes_that_fit_well_fail_the_ring_test() {
             height: 480,
         };
         // The start's ring contrast (the screen before the refinement) is
-        // the reference's statistic at the start's pose.
+        // the reference's statistic at the start's pose, where the start
+        // fits with an `r2` of at least the grid's screen.
         let start_ring = st.ring.to_num::<f64>();
         let start_ref = ring_contrast(&view, &params_from_fixed(&st.params));
         assert!(

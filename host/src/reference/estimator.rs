@@ -62,6 +62,11 @@ pub struct AcceptConfig {
     pub min_contrast: f64,
     /// Smallest share of the mask pixels' variance the model explains (R^2).
     pub min_r2: f64,
+    /// Smallest R^2 of the scale search's start (the second early exit),
+    /// 0.2, a little below the grid's 0.25: the firmware's
+    /// `AcceptConfig::min_start_r2` (under a 55 degree tilt a start near
+    /// the truth fits with 0.05–0.24).
+    pub min_start_r2: f64,
     /// Smallest share of the mask pixels (at the fitted pose) that lie in the frame.
     pub min_visible: f64,
     /// Smallest ring contrast on the sectors' scale ([`ring_contrast`]): a
@@ -74,6 +79,7 @@ impl Default for AcceptConfig {
         AcceptConfig {
             min_contrast: 0.15,
             min_r2: 0.5,
+            min_start_r2: 0.2,
             min_visible: 0.6,
             min_ring: 0.6,
         }
@@ -153,13 +159,14 @@ pub fn estimate_at(
     let g = grid::search(&img, x0, y0, &cfg.grid)?;
     // Early exits, each at half the final threshold so that they only drop
     // what refinement could not rescue: no saddle in the window, then no
-    // marker model that explains the window's ring and quiet zone, then no
-    // ring darker than the quiet zone (a ring-less look-alike).
+    // marker model that explains the window's ring and quiet zone (a little
+    // lower, `min_start_r2`: a strongly tilted marker's start fits poorly),
+    // then no ring darker than the quiet zone (a ring-less look-alike).
     if g.r2 < 0.5 * cfg.accept.min_r2 {
         return None;
     }
     let start = grid::search_scale(&img, &g, cfg.d_min, cfg.d_max, &cfg.grid)?;
-    if start.r2 < 0.5 * cfg.accept.min_r2
+    if start.r2 < cfg.accept.min_start_r2
         || ring_contrast(&img, &start.params) < 0.5 * cfg.accept.min_ring
     {
         return None;
