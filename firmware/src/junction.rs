@@ -48,6 +48,18 @@
 //! an edge crosses (where the curve is linear: the flat pixels' noise is
 //! clipped by the contrast curve and would understate it).
 //!
+//! # Under a lens blur
+//! Where the blur stage's fit wins ([`crate::pipeline`]), its centre is
+//! the blurred affine model's, as far off the junction's image under a
+//! tilt as the exact fit's, and the exact lines misfit the blurred
+//! crossing. [`junction_blurred`] then fits the crossing on the blur
+//! stage's fit with the blur stage's own lines: each line's share is
+//! `Phi(d / w)` for the fitted footprint `w` ([`crate::normal_table`]),
+//! the white share `1 - a - b + 2ab` as before (exact for perpendicular
+//! lines under an isotropic Gaussian, whose blur of the product of two
+//! half-planes is the product of the blurred half-planes), the tests the
+//! same against the blur stage's `std`.
+//!
 //! # Arithmetic
 //! Offsets from the crossing are [`Coord`] bits; their projections on the
 //! line normals ([`Trig`], Q2.30) are rounded half up to Q.30 px, the
@@ -67,6 +79,7 @@ use crate::capture::{RowReader, Window};
 use crate::format::{sin_cos_fine, Coord, Degrees, FineAngle, Length, Trig};
 use crate::grid::Rotation;
 use crate::model::{isqrt_u128, sat64, shr_round, Curve, ONE_Q30};
+use crate::normal_table::normal;
 use crate::refine::{
     bits32, prod_acc, scale_system, stat8, symmetrize, system_covariance, system_step, Fit,
     WorkCount,
@@ -219,8 +232,33 @@ fn normals(v: &[i64; K]) -> ((i64, i64), (i64, i64)) {
     (na, (m.1.saturating_neg(), m.0))
 }
 
+/// A line's share of the pixel at signed distance `d` (Q.30 px) and its
+/// derivative along `d` (Q.30 per px): the pixel square's exact coverage
+/// and chord ([`Rotation::cover_and_chord`]), or, with `inv_w`, the
+/// blurred edge of a Gaussian footprint `w` (pixel included, the blur
+/// stage's model: [`crate::blur`]), `Phi(d / w)` and `phi(d / w) / w`, the
+/// derivative at least one LSB wherever the density is not 0 (so that a
+/// pixel with no derivative has a share of exactly 0 or 1, as the pass's
+/// clear branch takes it).
+///
+/// # Work bound
+/// Constant: one table evaluation ([`crate::normal_table`]) or the exact
+/// coverage.
+fn share(r: &Rotation, d: i64, inv_w: Option<i64>) -> (i64, i64) {
+    match inv_w {
+        None => r.cover_and_chord(d),
+        Some(k) => {
+            let (p, f) = normal(mul30(d, k));
+            (p, if f > 0 { mul30(f, k).max(1) } else { 0 })
+        }
+    }
+}
+
 /// The pass at `v` over the disk of `r2` (Q16.16 px squared, Q.32) around
 /// `(cx, cy)` ([`Coord`] bits) within the box of `half` around `(bx, by)`.
+/// With `inv_w` (`1 / w` in Q.30) the lines are those of the blur stage: a
+/// line's share is `Phi(d / w)` and its derivative `phi(d / w) / w`
+/// ([`share`]) instead of the pixel square's exact share and chord.
 #[allow(clippy::too_many_arguments)]
 fn pass<W: Window>(
     win: &W,
@@ -230,6 +268,7 @@ fn pass<W: Window>(
     r2: i64,
     origin: (i32, i32),
     half: i32,
+    inv_w: Option<i64>,
 ) -> Sums {
     let mut s = Sums {
         a: [[0; K]; K],
@@ -279,8 +318,8 @@ fn pass<W: Window>(
             };
             let da = q30(na.0, na.1, dx, dy);
             let db = q30(nb.0, nb.1, dx, dy);
-            let (ca, cha) = ra.cover_and_chord(da);
-            let (cb, chb) = rb.cover_and_chord(db);
+            let (ca, cha) = share(&ra, da, inv_w);
+            let (cb, chb) = share(&rb, db, inv_w);
             if cha == 0 && chb == 0 {
                 // Clear of both lines: coverages 0 or 1, white share 1 where
                 // they agree (the formula below gives the same), no
@@ -357,6 +396,46 @@ fn pass<W: Window>(
 /// [`junction_work`] (the passes run whatever the pixels), two scaled
 /// LDL^T solves per trial and one covariance.
 pub fn junction<W: Window>(win: &W, fit: &Fit, cfg: &JunctionConfig) -> (Fit, JunctionOutcome) {
+    junction_with(win, fit, cfg, None)
+}
+
+/// [`junction`] with the lines blurred by a Gaussian footprint of `w` px
+/// (the blur stage's [`BlurOutcome::w`](crate::blur::BlurOutcome::w), the
+/// pixel included), on the blur stage's fit: a tilted marker's crossing
+/// under a lens blur. The exact lines misfit a blurred crossing (on the
+/// robustness markers under a 1.5 px blur and tilts up to 35 degrees the
+/// crossing they find lies 0.095 px from the truth on average, the blurred
+/// affine fit 0.108 px); the blurred lines' crossing, with the same tests,
+/// 0.046 px, and on untilted blurred markers it moves nothing (f64
+/// reference, 48 markers each). A footprint of `w <= 0` gives [`junction`].
+///
+/// # Work bound
+/// As [`junction`], plus one table evaluation of the normal distribution
+/// per line and pixel.
+pub fn junction_blurred<W: Window>(
+    win: &W,
+    fit: &Fit,
+    cfg: &JunctionConfig,
+    w: Length,
+) -> (Fit, JunctionOutcome) {
+    // 1 / w in Q.30: 2^46 / (w in Q16.16 bits), rounded; w >= 2^-16 px.
+    let bits = i64::from(w.to_bits());
+    let inv_w = (bits > 0)
+        .then(|| (1i64 << 46).saturating_add(bits >> 1).checked_div(bits))
+        .flatten();
+    junction_with(win, fit, cfg, inv_w)
+}
+
+/// [`junction`] with the lines of [`share`] (`inv_w`: see there).
+///
+/// # Work bound
+/// As [`junction`].
+fn junction_with<W: Window>(
+    win: &W,
+    fit: &Fit,
+    cfg: &JunctionConfig,
+    inv_w: Option<i64>,
+) -> (Fit, JunctionOutcome) {
     let mut out = *fit;
     let none = JunctionOutcome::default();
     if cfg.iters == 0 {
@@ -382,7 +461,7 @@ pub fn junction<W: Window>(win: &W, fit: &Fit, cfg: &JunctionConfig) -> (Fit, Ju
     let origin = (round(p.x), round(p.y));
     let half = i32::from(cfg.half);
     let mut v = [centre.0, centre.1, i64::from(p.theta.0), 0];
-    let mut cur = pass(win, &v, &curve, centre, r2, origin, half);
+    let mut cur = pass(win, &v, &curve, centre, r2, origin, half, inv_w);
     let ss_start = cur.ss;
     let mut lambda = LAMBDA_START;
     let lim = i64::from(cfg.max_move.to_bits());
@@ -402,7 +481,7 @@ pub fn junction<W: Window>(win: &W, fit: &Fit, cfg: &JunctionConfig) -> (Fit, Ju
                 ps.clamp(-PSI_MAX, PSI_MAX),
             ];
         }
-        let t = pass(win, &trial, &curve, centre, r2, origin, half);
+        let t = pass(win, &trial, &curve, centre, r2, origin, half, inv_w);
         if step.is_some() && t.ss < cur.ss {
             v = trial;
             cur = t;
@@ -496,4 +575,51 @@ pub fn junction<W: Window>(win: &W, fit: &Fit, cfg: &JunctionConfig) -> (Fit, Ju
     }
     out.std = Some(std);
     (out, outcome)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The blurred lines' share: symmetric, increasing, 1/2 on the line
+    /// with the density `phi(0) / w` there, its derivative the central
+    /// difference of the share (so the `1 / w` scaling holds), and exactly
+    /// 0 or 1 with no derivative from `6 w` on.
+    #[test]
+    fn the_blurred_share_is_the_normal_distribution_of_the_distance() {
+        let r = Rotation::from_normal(ONE_Q30, 0);
+        let q = f64::from(1u32 << 30);
+        for w_px in [0.3f64, 0.8, 1.5, 3.0] {
+            let bits = (w_px * 65536.0).round() as i64;
+            let inv_w = ((1i64 << 46) + bits / 2) / bits;
+            let w = bits as f64 / 65536.0;
+            let (mid, slope) = share(&r, 0, Some(inv_w));
+            assert!((mid - (1 << 29)).abs() <= 1, "{mid}");
+            let want = (2.0 * core::f64::consts::PI).sqrt().recip() / w;
+            assert!((slope as f64 / q - want).abs() < 1e-6, "{w_px}: {slope}");
+            let mut last = mid;
+            for k in 1..200 {
+                let d = (f64::from(k) * 0.05 * w * q) as i64;
+                let (p, f) = share(&r, d, Some(inv_w));
+                let (n, g) = share(&r, -d, Some(inv_w));
+                assert!((p + n - ONE_Q30).abs() <= 2, "{w_px} {k}: {p} {n}");
+                assert_eq!(f, g);
+                assert!(p >= last, "{w_px} {k}");
+                last = p;
+                let h = (0.01 * w * q) as i64;
+                let (hi, _) = share(&r, d + h, Some(inv_w));
+                let (lo, _) = share(&r, d - h, Some(inv_w));
+                let diff = (hi - lo) as f64 / (2 * h) as f64;
+                assert!((diff - f as f64 / q).abs() < 1e-4 / w, "{w_px} {k}");
+                // `z = d / w` is rounded (`1 / w` in Q.30): no test within
+                // 0.1 % of 6 itself.
+                let z = d as f64 / q / w;
+                if z >= 6.006 {
+                    assert_eq!((p, f, n), (ONE_Q30, 0, 0));
+                } else if z < 5.994 {
+                    assert!(f > 0);
+                }
+            }
+        }
+    }
 }

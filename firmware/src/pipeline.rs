@@ -19,8 +19,9 @@
 //! candidate the detector confirms (at most `CAP`: its list's capacity) and
 //! a scale ladder for every one that passes the grid screen, plus, for at
 //! most `max_estimates` of them, the refinement, and for each accepted fit
-//! the junction and blur stages ([`candidate_work`]'s model evaluations
-//! over their boxes).
+//! the junction stage twice (the exact lines, and the blurred lines where
+//! the blur stage's fit wins) and the blur stage ([`candidate_work`]'s model
+//! evaluations over their boxes).
 //!
 //! # Screens and budget
 //! The grid and the scale ladder are the screens, as the reference's early
@@ -113,7 +114,7 @@ use crate::detect::{line_buffer_bytes, Candidate, DetectConfig, DetectWork, Dete
 use crate::error::Error;
 use crate::format::{Coord, Length, Level, Ratio, Sample};
 use crate::grid::{grid_work, Grid, GridConfig};
-use crate::junction::{junction, junction_work, JunctionConfig, JunctionOutcome};
+use crate::junction::{junction, junction_blurred, junction_work, JunctionConfig, JunctionOutcome};
 use crate::refine::{refine, refine_work, Fit, RefineConfig, WorkCount};
 use crate::scale::{scale_work, search_scale, ScaleConfig, ScaleSeed, Start};
 use heapless::Vec;
@@ -267,7 +268,9 @@ pub struct CandidateWork {
     pub scale: (u32, u32),
     /// Refinement model evaluations and pixel visits.
     pub refine: (u32, u32),
-    /// Junction passes and pixel visits (of an accepted fit only).
+    /// Junction passes and pixel visits (of an accepted fit only): twice
+    /// [`junction_work`], the exact lines' fit and the blurred lines' (run
+    /// where the blur stage's fit wins, counted on every accepted fit).
     pub junction: (u32, u32),
     /// Blur-stage model evaluations and pixel visits (of an accepted fit
     /// only).
@@ -281,7 +284,13 @@ pub struct CandidateWork {
 pub fn candidate_work(cfg: &PipelineConfig) -> Result<CandidateWork, Error> {
     let s: WorkCount = scale_work(&cfg.scale)?;
     let r: WorkCount = refine_work(&cfg.refine)?;
-    let j: WorkCount = junction_work(&cfg.junction);
+    // The exact lines' fit and the blurred lines' (run where the blur
+    // stage's fit wins, counted on every accepted fit).
+    let j1: WorkCount = junction_work(&cfg.junction);
+    let j = WorkCount {
+        model_evals: j1.model_evals.saturating_mul(2),
+        pixel_visits: j1.pixel_visits.saturating_mul(2),
+    };
     let b: WorkCount = blur_work(&cfg.blur);
     Ok(CandidateWork {
         grid_evals: grid_work(&cfg.grid),
@@ -586,7 +595,9 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         // whole); where both would change it, the blurred fit wins only
         // with a likelihood ratio above 8 times the junction's (the
         // reference's rule and measurements, `host::reference::estimator`):
-        // under blur the blurred model's wins, in perspective the lines'.
+        // under blur the blurred model's wins, in perspective the lines';
+        // where the blurred model's wins, its crossing is fitted again with
+        // blurred lines.
         let (jfit, junction_outcome) = junction(&self.ring, &fit, &self.cfg.junction);
         let (bfit, blur) = deblur(&self.ring, &fit, &self.cfg.blur);
         let extra = bfit.work.model_evals.wrapping_sub(before);
@@ -594,12 +605,11 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         let blur_wins =
             blur.accepted && !(moved && blur.lr <= junction_outcome.lr.saturating_mul(8));
         let (mut out, outcome, blur) = if blur_wins {
-            let unmoved = JunctionOutcome {
-                moved_centre: false,
-                moved_theta: false,
-                ..junction_outcome
-            };
-            (bfit, unmoved, blur)
+            // The blurred fit's crossing: the blur stage's lines
+            // ([`junction_blurred`]), so that a tilted marker under a lens
+            // blur keeps the junction's position.
+            let (bj, bo) = junction_blurred(&self.ring, &bfit, &self.cfg.junction, blur.w);
+            (bj, bo, blur)
         } else {
             (
                 jfit,
@@ -610,12 +620,20 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
                 },
             )
         };
+        // The blurred lines' fit is counted whole on every accepted fit
+        // (run where the blur stage's fit wins), as the blur stage's.
+        let jw = junction_work(&self.cfg.junction);
         out.work = jfit.work;
-        out.work.model_evals = out.work.model_evals.saturating_add(extra);
+        out.work.model_evals = out
+            .work
+            .model_evals
+            .saturating_add(extra)
+            .saturating_add(jw.model_evals);
         out.work.pixel_visits = out
             .work
             .pixel_visits
-            .saturating_add(bfit.work.pixel_visits.wrapping_sub(fit.work.pixel_visits));
+            .saturating_add(bfit.work.pixel_visits.wrapping_sub(fit.work.pixel_visits))
+            .saturating_add(jw.pixel_visits);
         self.stats.model_evals = self
             .stats
             .model_evals

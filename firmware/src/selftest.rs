@@ -131,7 +131,7 @@ fn vector_digest(vector: &[u8]) -> Result<(u32, u32, u32), Error> {
 pub const PIPELINE_DIGEST: u32 = 0x6f8e_4488;
 
 /// [`pipeline_blur_digest`] as computed on x86-64 (pinned by a test).
-pub const PIPELINE_BLUR_DIGEST: u32 = 0xe569_3648;
+pub const PIPELINE_BLUR_DIGEST: u32 = 0x5712_6c2c;
 
 #[cfg(test)]
 mod tests {

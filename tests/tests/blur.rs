@@ -181,11 +181,12 @@ fn the_firmware_keeps_sharp_fits() {
     }
 }
 
-/// Every accepted fit counts the refinement's, the junction's and the blur
-/// stage's whole work, on a sharp marker (which the gate stops after its
-/// first pass) as on a blurred one (which runs every trial); every blurred
-/// marker is refitted with the blur or moved by the junction stage, no
-/// sharp one is refitted.
+/// Every accepted fit counts the refinement's, the junction's (twice: the
+/// exact lines and the blurred ones) and the blur stage's whole work, on a
+/// sharp marker (which the gate stops after its first pass) as on a
+/// blurred one (which runs every trial); every blurred marker is refitted
+/// with the blur, no sharp one is, and the junction moves none of these
+/// untilted markers.
 #[test]
 fn accepted_fits_count_the_whole_work() {
     let (d0, d1) = (Length::from_num(24), Length::from_num(48));
@@ -197,8 +198,10 @@ fn accepted_fits_count_the_whole_work() {
         blur_work(&BlurConfig::for_s_max(r.s_max)),
     );
     assert_eq!(b.model_evals, 7);
-    let evals = want.model_evals + j.model_evals + b.model_evals;
-    let visits = want.pixel_visits + j.pixel_visits + b.pixel_visits;
+    // The junction twice: the exact lines' and the blurred lines' (run
+    // where the blur stage's fit wins, counted on every accepted fit).
+    let evals = want.model_evals + 2 * j.model_evals + b.model_evals;
+    let visits = want.pixel_visits + 2 * j.pixel_visits + b.pixel_visits;
     let mut accepted = [0usize; 2];
     for blur in [0.0, 1.5] {
         let scene = render(&SceneConfig {
@@ -219,10 +222,12 @@ fn accepted_fits_count_the_whole_work() {
         for m in &out {
             assert_eq!(m.fit.work.model_evals, evals, "blur {blur}");
             assert_eq!(m.fit.work.pixel_visits, visits, "blur {blur}");
-            // A fit the junction moved keeps the junction's result.
+            // Sharp: neither stage changes an untilted marker; blurred: the
+            // blur stage's fit, whose blurred lines move nothing on an
+            // untilted marker either.
             let moved = m.junction.moved_centre || m.junction.moved_theta;
             accepted[usize::from(blur > 0.0)] += usize::from(m.blur.accepted || moved);
-            assert!(!(m.blur.accepted && moved));
+            assert!(!moved, "blur {blur}: {:?}", m.junction);
         }
     }
     assert_eq!(accepted, [0, 3]);

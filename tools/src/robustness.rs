@@ -127,6 +127,10 @@ pub fn standard() -> Vec<Scenario> {
         with("perspective, tilt up to 55 deg (f 600 px)", |s| {
             s.tilt_deg = 55.0
         }),
+        with("perspective 35 deg and blur 1.5 px", |s| {
+            s.tilt_deg = 35.0;
+            s.blur = 1.5;
+        }),
         with("light fall-off 0.5", |s| s.light_gradient = 0.5),
         with("light fall-off 0.8", |s| s.light_gradient = 0.8),
         with("gamma 2.2 output encoding", |s| s.gamma = 2.2),

@@ -212,7 +212,10 @@ pub fn estimate_at(
     let (bparams, bstd, b) = blur::deblur(&img, &fit.params, std, &cfg.blur);
     let moved = jo.moved_centre || jo.moved_theta;
     let (params, std, blur_px) = if b.accepted && !(moved && b.lr <= 8.0 * jo.lr) {
-        (bparams, bstd, Some(b.sigma_lens))
+        // The blurred fit's crossing, with the blur stage's lines: a tilted
+        // marker under a lens blur keeps the junction's position.
+        let (bj, bjs, _) = junction::junction_blurred(&img, &bparams, bstd, &cfg.junction, b.w);
+        (bj, bjs, Some(b.sigma_lens))
     } else {
         (jparams, jstd, None)
     };

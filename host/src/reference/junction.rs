@@ -11,6 +11,7 @@
 //! same damped Gauss–Newton on the Jacobi-scaled normal equations, and the
 //! same Hausman and likelihood-ratio tests; only the arithmetic differs.
 
+use super::blur::{cdf, phi};
 use super::crlb::PoseStd;
 use super::grid::halfplane_coverage;
 use super::model::{Contrast, Params};
@@ -96,8 +97,20 @@ fn chord(d: f64, nx: f64, ny: f64) -> f64 {
     }
 }
 
+/// The coverage of a line at signed distance `d` (normal `(nx, ny)`) and
+/// its derivative along `d`: the pixel square's exact share and chord, or,
+/// for a footprint `fw > 0` (the blur stage's Gaussian, pixel included),
+/// `Phi(d / fw)` and `phi(d / fw) / fw`.
+fn line_share(d: f64, nx: f64, ny: f64, fw: f64) -> (f64, f64) {
+    if fw > 0.0 {
+        (cdf(d / fw), phi(d / fw) / fw)
+    } else {
+        (halfplane_coverage(d, nx, ny), chord(d, nx, ny))
+    }
+}
+
 /// The Jacobian and cost of one pass; parameters `[x, y, theta, psi]`.
-fn pass(pixels: &[(f64, f64, f64)], v: &[f64; 4], c: &Contrast) -> Sums {
+fn pass(pixels: &[(f64, f64, f64)], v: &[f64; 4], c: &Contrast, fw: f64) -> Sums {
     let [x, y, theta, psi] = *v;
     let (ta, tb) = (theta - 0.5 * psi, theta + 0.5 * psi);
     let na = (ta.cos(), ta.sin());
@@ -118,16 +131,13 @@ fn pass(pixels: &[(f64, f64, f64)], v: &[f64; 4], c: &Contrast) -> Sums {
         let (dx, dy) = (i - x, j - y);
         let (da, la) = (na.0 * dx + na.1 * dy, -na.1 * dx + na.0 * dy);
         let (db, lb) = (nb.0 * dx + nb.1 * dy, -nb.1 * dx + nb.0 * dy);
-        let (ca, cb) = (
-            halfplane_coverage(da, na.0, na.1),
-            halfplane_coverage(db, nb.0, nb.1),
-        );
-        let (cha, chb) = (chord(da, na.0, na.1), chord(db, nb.0, nb.1));
+        let (ca, cha) = line_share(da, na.0, na.1, fw);
+        let (cb, chb) = line_share(db, nb.0, nb.1, fw);
         let w = (1.0 - ca - cb + 2.0 * ca * cb).clamp(0.0, 1.0);
         let r = c.apply(w) - o;
         s.ss += r * r;
         let k = if w > c.xb && w < c.xw { slope } else { 0.0 };
-        if (cha == 0.0 && chb == 0.0) || k == 0.0 {
+        if (cha < 1e-9 && chb < 1e-9) || k == 0.0 {
             continue;
         }
         s.ss_edge += r * r;
@@ -169,6 +179,18 @@ pub fn junction(
     std: Option<PoseStd>,
     cfg: &JunctionConfig,
 ) -> (Params, Option<PoseStd>, JunctionOutcome) {
+    junction_blurred(img, params, std, cfg, 0.0)
+}
+
+/// [`junction`] with the lines blurred by a Gaussian footprint of `fw` px
+/// (0: the exact pixel squares).
+pub fn junction_blurred(
+    img: &ImageView,
+    params: &Params,
+    std: Option<PoseStd>,
+    cfg: &JunctionConfig,
+    fw: f64,
+) -> (Params, Option<PoseStd>, JunctionOutcome) {
     let none = (*params, std, JunctionOutcome::default());
     let Some(std_a) = std else {
         return none;
@@ -193,7 +215,7 @@ pub fn junction(
     }
     let c = &params.contrast;
     let mut v = [p.x, p.y, p.theta, 0.0];
-    let mut cur = pass(&pixels, &v, c);
+    let mut cur = pass(&pixels, &v, c, fw);
     let ss_start = cur.ss;
     let mut lambda = 2f64.powi(-10);
     for _ in 0..cfg.iters {
@@ -207,7 +229,7 @@ pub fn junction(
             trial[1] = trial[1].clamp(p.y - cfg.max_move, p.y + cfg.max_move);
             trial[3] = trial[3].clamp(-PSI_MAX, PSI_MAX);
         }
-        let t = pass(&pixels, &trial, c);
+        let t = pass(&pixels, &trial, c, fw);
         if st.is_some() && t.ss < cur.ss {
             v = trial;
             cur = t;
