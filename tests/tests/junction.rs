@@ -59,6 +59,38 @@ fn float(img: &quadmark_host::gray::Gray8, on: bool) -> Vec<Estimate> {
     estimate_frame(img, &cfg)
 }
 
+/// Position errors of both engines with the junction stage and without it.
+#[derive(Default)]
+struct OnOff {
+    on_fx: Vec<f64>,
+    off_fx: Vec<f64>,
+    on_fl: Vec<f64>,
+    off_fl: Vec<f64>,
+}
+
+impl OnOff {
+    /// Scene `s`, whose fixed-engine estimates with the stage are `on`.
+    fn add(&mut self, s: &Scene, on: &[Estimate]) {
+        self.on_fx.extend(errors(on, &s.truth));
+        self.off_fx
+            .extend(errors(&fixed(&s.image, false).0, &s.truth));
+        self.on_fl.extend(errors(&float(&s.image, true), &s.truth));
+        self.off_fl
+            .extend(errors(&float(&s.image, false), &s.truth));
+    }
+
+    /// At least 20 markers in each engine, whose mean errors with the stage
+    /// lie below `max` and below a third of those without it.
+    fn check(&self, label: &str, max: f64) {
+        let (a, b) = (mean(&self.on_fx), mean(&self.off_fx));
+        let (c, d) = (mean(&self.on_fl), mean(&self.off_fl));
+        eprintln!("{label}: fixed {a:.4} px with the stage, {b:.4} without; float {c:.4} / {d:.4}");
+        assert!(self.on_fx.len() >= 20 && self.on_fl.len() >= 20);
+        assert!(a < max && c < max, "{a} {c}");
+        assert!(3.0 * a < b && 3.0 * c < d, "{a} {b} {c} {d}");
+    }
+}
+
 /// Tilted up to 40 degrees at f = 600 px (the ring's ellipse centre lies up
 /// to half a pixel from the junction's image): with the stage, both engines
 /// place the centre within a few hundredths of a pixel of the junction on
@@ -66,26 +98,17 @@ fn float(img: &quadmark_host::gray::Gray8, on: bool) -> Vec<Estimate> {
 /// centres move.
 #[test]
 fn tilted_markers_are_placed_at_the_junction() {
-    let (mut on_fx, mut off_fx, mut on_fl, mut off_fl) = (vec![], vec![], vec![], vec![]);
+    let mut e = OnOff::default();
     let (mut moves, mut found) = (0u32, 0usize);
     for seed in 0..3 {
         let s = scene(40.0, seed);
-        let (e, m) = fixed(&s.image, true);
+        let (on, m) = fixed(&s.image, true);
         moves += u32::from(m);
-        found += e.len();
-        on_fx.extend(errors(&e, &s.truth));
-        off_fx.extend(errors(&fixed(&s.image, false).0, &s.truth));
-        on_fl.extend(errors(&float(&s.image, true), &s.truth));
-        off_fl.extend(errors(&float(&s.image, false), &s.truth));
+        found += on.len();
+        e.add(&s, &on);
     }
-    let (a, b, c, d) = (mean(&on_fx), mean(&off_fx), mean(&on_fl), mean(&off_fl));
-    eprintln!(
-        "tilt 40: fixed {a:.4} px with the stage, {b:.4} without; float {c:.4} / {d:.4}; \
-         {moves} of {found} centres moved"
-    );
-    assert!(on_fx.len() >= 20 && on_fl.len() >= 20);
-    assert!(a < 0.04 && c < 0.04, "{a} {c}");
-    assert!(3.0 * a < b && 3.0 * c < d, "{a} {b} {c} {d}");
+    e.check("tilt 40", 0.04);
+    eprintln!("tilt 40: {moves} of {found} centres moved");
     assert!(2 * moves as usize > found, "{moves} of {found}");
 }
 
@@ -97,7 +120,7 @@ fn tilted_markers_are_placed_at_the_junction() {
 /// and most markers are refitted with the blur.
 #[test]
 fn tilted_blurred_markers_keep_the_junction() {
-    let (mut on_fx, mut off_fx, mut on_fl, mut off_fl) = (vec![], vec![], vec![], vec![]);
+    let mut e = OnOff::default();
     let mut blurred = 0usize;
     for seed in 0..3 {
         let s = render(&SceneConfig {
@@ -107,23 +130,16 @@ fn tilted_blurred_markers_keep_the_junction() {
             seed,
             ..SceneConfig::default()
         });
-        let e = fixed(&s.image, true).0;
-        blurred += e.iter().filter(|e| e.blur_px.is_some()).count();
-        on_fx.extend(errors(&e, &s.truth));
-        off_fx.extend(errors(&fixed(&s.image, false).0, &s.truth));
-        on_fl.extend(errors(&float(&s.image, true), &s.truth));
-        off_fl.extend(errors(&float(&s.image, false), &s.truth));
+        let on = fixed(&s.image, true).0;
+        blurred += on.iter().filter(|e| e.blur_px.is_some()).count();
+        e.add(&s, &on);
     }
-    let (a, b, c, d) = (mean(&on_fx), mean(&off_fx), mean(&on_fl), mean(&off_fl));
+    e.check("tilt 35, blur 1.5", 0.05);
     eprintln!(
-        "tilt 35, blur 1.5: fixed {a:.4} px with the stage, {b:.4} without; float {c:.4} / \
-         {d:.4}; {blurred} of {} refitted with the blur",
-        on_fx.len()
+        "tilt 35, blur 1.5: {blurred} of {} refitted with the blur",
+        e.on_fx.len()
     );
-    assert!(on_fx.len() >= 20 && on_fl.len() >= 20);
-    assert!(2 * blurred > on_fx.len(), "{blurred}");
-    assert!(a < 0.05 && c < 0.05, "{a} {c}");
-    assert!(3.0 * a < b && 3.0 * c < d, "{a} {b} {c} {d}");
+    assert!(2 * blurred > e.on_fx.len(), "{blurred}");
 }
 
 /// Untilted markers fit the affine model: the tests move none of them, at
