@@ -149,9 +149,10 @@ pub struct AcceptConfig {
     /// robustness scenes (fixed engine, 10 frames each): at 0.25 (half
     /// `min_r2`, the grid's screen) 76 of 80 markers tilted up to 55
     /// degrees were found, at 0.2 and 0.15 78, at 0 79; the estimates spent
-    /// on other candidates, summed over the 22 scenes, grow by 8 at 0.2, 19
-    /// at 0.15 and 323 at 0 (+54 in 10 frames of 48–96 px markers alone,
-    /// each with the largest box); no false positive with any of them.
+    /// on other candidates, summed over the 22 scenes of the time, grow by 8
+    /// at 0.2, 19 at 0.15 and 323 at 0 (+54 in 10 frames of 48–96 px
+    /// markers alone, each with the largest box); no false positive with
+    /// any of them.
     pub min_start_r2: Ratio,
     /// Smallest ring contrast of the scale ladder's start
     /// ([`Start::ring`](crate::scale::Start::ring)), half `min_ring`: the
