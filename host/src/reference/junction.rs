@@ -100,10 +100,16 @@ fn chord(d: f64, nx: f64, ny: f64) -> f64 {
 /// The coverage of a line at signed distance `d` (normal `(nx, ny)`) and
 /// its derivative along `d`: the pixel square's exact share and chord, or,
 /// for a footprint `fw > 0` (the blur stage's Gaussian, pixel included),
-/// `Phi(d / fw)` and `phi(d / fw) / fw`.
+/// `Phi(d / fw)` and `phi(d / fw) / fw`, exactly 0 or 1 with no derivative
+/// from `|d / fw| = 6` on (the firmware's `normal_table` reach).
 fn line_share(d: f64, nx: f64, ny: f64, fw: f64) -> (f64, f64) {
     if fw > 0.0 {
-        (cdf(d / fw), phi(d / fw) / fw)
+        let z = d / fw;
+        if z.abs() >= 6.0 {
+            (if z > 0.0 { 1.0 } else { 0.0 }, 0.0)
+        } else {
+            (cdf(z), phi(z) / fw)
+        }
     } else {
         (halfplane_coverage(d, nx, ny), chord(d, nx, ny))
     }
@@ -137,7 +143,7 @@ fn pass(pixels: &[(f64, f64, f64)], v: &[f64; 4], c: &Contrast, fw: f64) -> Sums
         let r = c.apply(w) - o;
         s.ss += r * r;
         let k = if w > c.xb && w < c.xw { slope } else { 0.0 };
-        if (cha < 1e-9 && chb < 1e-9) || k == 0.0 {
+        if (cha == 0.0 && chb == 0.0) || k == 0.0 {
             continue;
         }
         s.ss_edge += r * r;
