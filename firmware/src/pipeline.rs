@@ -107,6 +107,18 @@
 //! rows, box-sum rows and a second scratch line. The default configuration
 //! adds the outer circle (radius 5 at `d_min` 16): 11 detector lines,
 //! `Pipeline<640, 162, 11, 64, 51>`, 141,160 bytes, 10,088 over 128 KiB.
+//!
+//! The stack comes on top. Measured on the emulated Cortex-M4
+//! (`firmware/mcu`: the free stack painted, the VGA self-test frame
+//! [`crate::selftest::vga_digest`] run, 9 markers of which 4 blurred, the
+//! deepest overwritten word found): 24,620 bytes below the caller's frame,
+//! the same for either detector, the scale ladder's deepest (its radial
+//! profile, 321 bins of 32 bytes, about 21.8 KiB of its frame) just above
+//! the refinement's (24,068: its fit-pixel bitmaps and the exact
+//! coverage's polygons); the detector alone takes 3,700. On the 32-bit
+//! target the state is 16 bytes smaller: 141,144 + 24,620 = 165,764 bytes
+//! in all for the default configuration, 130,904 + 24,620 = 155,524 for
+//! the 7-line detector.
 
 use crate::blur::{blur_work, deblur, BlurConfig, BlurOutcome};
 use crate::capture::RowRing;

@@ -4,7 +4,7 @@
 
 use crate::error::Error;
 use crate::format::{sin_cos, Angle, Length};
-use crate::pipeline::{Pipeline, PipelineConfig};
+use crate::pipeline::{Marker, Pipeline, PipelineConfig};
 
 /// FNV-1a offset basis.
 pub const FNV_START: u32 = 0x811c_9dc5;
@@ -92,40 +92,185 @@ fn vector_digest(vector: &[u8]) -> Result<(u32, u32, u32), Error> {
         8,
     );
     let mut p = SelftestPipeline::new(cfg)?;
-    let mut h = FNV_START;
-    let (mut n, mut blurred) = (0u32, 0u32);
+    let mut d = Digest::new();
     for row in vector.chunks_exact(usize::from(VECTOR_WIDTH)) {
-        p.push_row(row, |m| {
-            let f = &m.fit;
-            let q = &f.params;
-            for w in [
-                q.pose.x.to_bits() as u32,
-                q.pose.y.to_bits() as u32,
-                q.pose.theta.0,
-                q.pose.sx.to_bits() as u32,
-                q.pose.sy.to_bits() as u32,
-                q.contrast.xb.to_bits() as u32,
-                q.contrast.yb.to_bits() as u32,
-                q.contrast.xw.to_bits() as u32,
-                q.contrast.yw.to_bits() as u32,
-                f.l2.to_bits(),
-                f.r2.to_bits() as u32,
-                f.ring.to_bits() as u32,
-                m.junction.h_pos,
-                m.junction.h_theta,
-                m.junction.lr,
-                m.blur.w.to_bits() as u32,
-                m.blur.lr,
-                u32::from(m.emitted_at_row),
-            ] {
-                h = fnv(h, w);
-            }
-            n = n.saturating_add(1);
-            blurred = blurred.saturating_add(u32::from(m.blur.accepted));
-        })?;
+        p.push_row(row, |m| d.add(m))?;
     }
-    Ok((h, n, blurred))
+    Ok((d.h, d.markers, d.blurred))
 }
+
+/// An FNV-1a digest of reported markers' raw bits, with their count and
+/// the blur stage's refits among them.
+struct Digest {
+    h: u32,
+    markers: u32,
+    blurred: u32,
+}
+
+impl Digest {
+    const fn new() -> Self {
+        Digest {
+            h: FNV_START,
+            markers: 0,
+            blurred: 0,
+        }
+    }
+
+    /// Digest `m`: pose, contrast, `l2`, `r2`, ring contrast, the junction
+    /// stage's three statistics, the blur stage's footprint and statistic,
+    /// emission row.
+    ///
+    /// # Work bound
+    /// Constant: 18 FNV steps.
+    fn add(&mut self, m: &Marker) {
+        let f = &m.fit;
+        let q = &f.params;
+        for w in [
+            q.pose.x.to_bits() as u32,
+            q.pose.y.to_bits() as u32,
+            q.pose.theta.0,
+            q.pose.sx.to_bits() as u32,
+            q.pose.sy.to_bits() as u32,
+            q.contrast.xb.to_bits() as u32,
+            q.contrast.yb.to_bits() as u32,
+            q.contrast.xw.to_bits() as u32,
+            q.contrast.yw.to_bits() as u32,
+            f.l2.to_bits(),
+            f.r2.to_bits() as u32,
+            f.ring.to_bits() as u32,
+            m.junction.h_pos,
+            m.junction.h_theta,
+            m.junction.lr,
+            m.blur.w.to_bits() as u32,
+            m.blur.lr,
+            u32::from(m.emitted_at_row),
+        ] {
+            self.h = fnv(self.h, w);
+        }
+        self.markers = self.markers.saturating_add(1);
+        self.blurred = self.blurred.saturating_add(u32::from(m.blur.accepted));
+    }
+}
+
+/// Width of the VGA self-test frame ([`vga_row`]).
+pub const VGA_WIDTH: u16 = 640;
+/// Height of the VGA self-test frame.
+pub const VGA_HEIGHT: u16 = 480;
+
+/// The pipeline of the 640x480 configuration for diameters 16–96 px
+/// ([`vga_config`]): its default detector (both circles, 11 lines), a
+/// 162-row ring, 64 candidates, the 51-pixel grid window of `d_min` 16.
+pub type VgaPipeline = Pipeline<640, 162, 11, 64, 51>;
+
+/// [`VgaPipeline`] with the detector's inner circle alone
+/// ([`crate::detect::DetectConfig::without_outer`]: 7 lines), the build
+/// whose state fits 128 KiB.
+pub type VgaPipeline7 = Pipeline<640, 162, 7, 64, 51>;
+
+/// The default configuration of 640x480 frames with markers of 16–96 px
+/// and at most 64 estimates (with `outer = false`, the inner detector
+/// circle alone, for [`VgaPipeline7`]).
+pub fn vga_config(outer: bool) -> PipelineConfig {
+    let mut cfg = PipelineConfig::new(
+        VGA_WIDTH,
+        VGA_HEIGHT,
+        Length::lit("16"),
+        Length::lit("96"),
+        64,
+    );
+    if !outer {
+        cfg.detect = cfg.detect.without_outer();
+    }
+    cfg
+}
+
+/// The VGA frame's background level outside the tiles.
+pub const VGA_BACKGROUND: u8 = 160;
+
+/// The tiles of the VGA frame: the vector (`true`: [`VECTOR_BLUR`]) and
+/// its top-left corner. Six whole tiles (three sharp, three blurred), two
+/// whose marker the left and the right border cut 8 px from its centre,
+/// one the bottom border.
+pub const VGA_TILES: [(bool, i32, i32); 9] = [
+    (false, 40, 48),
+    (true, 272, 48),
+    (false, 504, 48),
+    (true, 40, 336),
+    (false, 272, 336),
+    (true, 504, 336),
+    (false, -64, 192),
+    (true, 580, 192),
+    (false, 150, 424),
+];
+
+/// Row `y` of the VGA self-test frame into `row`: [`VGA_BACKGROUND`] with
+/// the rows of the [`VGA_TILES`] that cross it (their columns inside the
+/// frame). Rows past the frame are background.
+///
+/// # Work bound
+/// One fill and at most 9 tile rows of 96 samples.
+pub fn vga_row(y: u16, row: &mut [u8; VGA_WIDTH as usize]) {
+    row.fill(VGA_BACKGROUND);
+    let w = usize::from(VECTOR_WIDTH);
+    for (blur, x0, y0) in VGA_TILES {
+        let tile = if blur { VECTOR_BLUR } else { VECTOR };
+        let Ok(ty) = usize::try_from(i32::from(y).saturating_sub(y0)) else {
+            continue;
+        };
+        if ty >= usize::from(VECTOR_HEIGHT) {
+            continue;
+        }
+        // Tile columns 0..96 land on frame columns x0..x0 + 96; ty, tx < 96:
+        // the index cannot wrap.
+        for tx in 0..w {
+            let Ok(x) = usize::try_from(x0.saturating_add(tx as i32)) else {
+                continue;
+            };
+            if let (Some(p), Some(v)) = (
+                row.get_mut(x),
+                tile.get(ty.wrapping_mul(w).wrapping_add(tx)),
+            ) {
+                *p = *v;
+            }
+        }
+    }
+}
+
+/// Run `p` (reset first) on the VGA self-test frame, row by row as
+/// [`vga_row`] makes them, with `cfg` ([`vga_config`]); returns the digest
+/// of the reported markers (as [`pipeline_digest`]'s), their count and the
+/// blur stage's refits.
+///
+/// # Errors
+/// As [`Pipeline::push_row`] (none for the built-in frame), and
+/// [`Error::BadConfig`] when `p` was built for another configuration.
+///
+/// # Work bound
+/// One 640x480 frame: the detector's fixed work plus at most 64 estimates.
+pub fn vga_digest<const L: usize>(
+    p: &mut Pipeline<640, 162, L, 64, 51>,
+    cfg: &PipelineConfig,
+) -> Result<(u32, u32, u32), Error> {
+    if p.config() != cfg {
+        return Err(Error::BadConfig);
+    }
+    p.reset();
+    let mut d = Digest::new();
+    let mut row = [0u8; VGA_WIDTH as usize];
+    for y in 0..VGA_HEIGHT {
+        vga_row(y, &mut row);
+        p.push_row(&row, |m| d.add(m))?;
+    }
+    Ok((d.h, d.markers, d.blurred))
+}
+
+/// [`vga_digest`] of [`VgaPipeline`] as computed on x86-64 (pinned by a
+/// test).
+pub const VGA_DIGEST: u32 = 0x9b3f_89b1;
+
+/// [`vga_digest`] of [`VgaPipeline7`] as computed on x86-64 (pinned by a
+/// test).
+pub const VGA7_DIGEST: u32 = 0x34d4_7236;
 
 /// [`pipeline_digest`] as computed on x86-64 (pinned by a test).
 pub const PIPELINE_DIGEST: u32 = 0x6f8e_4488;

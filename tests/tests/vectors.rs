@@ -57,3 +57,92 @@ fn the_pipeline_digest_is_pinned() {
     assert_eq!(markers, 1);
     assert_eq!(digest, selftest::PIPELINE_DIGEST, "got {digest:#010x}");
 }
+
+/// The two vectors' true markers.
+fn vector_truths() -> [quadmark_host::reference::model::Params; 2] {
+    let truth = |blur: f64, seed: u64| {
+        render(&SceneConfig {
+            width: selftest::VECTOR_WIDTH as usize,
+            height: selftest::VECTOR_HEIGHT as usize,
+            markers: 1,
+            d_min: 28.0,
+            d_max: 40.0,
+            sigma: 0.05,
+            blur,
+            seed,
+            ..SceneConfig::default()
+        })
+        .truth[0]
+    };
+    [truth(0.0, 96), truth(1.5, 97)]
+}
+
+/// A reported centre and whether the blur stage refitted it.
+type Found = (f64, f64, bool);
+
+/// The VGA self-test frame through a pipeline of either detector, its
+/// reported centres and blur refits, and `vga_digest`'s digest, marker
+/// count and refits.
+fn vga_run<const L: usize>(outer: bool) -> (Vec<Found>, (u32, u32, u32)) {
+    let cfg = selftest::vga_config(outer);
+    let mut p =
+        Box::new(quadmark_firmware::pipeline::Pipeline::<640, 162, L, 64, 51>::new(cfg).unwrap());
+    let mut row = [0u8; 640];
+    let mut found = Vec::new();
+    for y in 0..selftest::VGA_HEIGHT {
+        selftest::vga_row(y, &mut row);
+        p.push_row(&row, |m| {
+            let q = &m.fit.params.pose;
+            found.push((q.x.to_num::<f64>(), q.y.to_num::<f64>(), m.blur.accepted));
+        })
+        .unwrap();
+    }
+    let digest = selftest::vga_digest(&mut p, &cfg).unwrap();
+    (found, digest)
+}
+
+/// The VGA frame (640x480, diameters 16–96 px, the configuration the RAM
+/// figures are for, which the emulated Cortex-M4 runs too), with either
+/// detector: each of its six whole tiles gives its marker within 0.05 px
+/// of the truth, the three whose marker the frame's border cuts 8 px from
+/// its centre (about 73 % of its mask inside, above the 60 % the pipeline
+/// asks for) within 0.1 px, the blurred ones refitted with the blur,
+/// nothing else is reported, and the digests are pinned.
+#[test]
+fn the_vga_frame_gives_its_tiles_markers() {
+    let [sharp, blurred] = vector_truths();
+    // (blurred, x0, y0, cut)
+    let tiles = [
+        (false, 40, 48, false),
+        (true, 272, 48, false),
+        (false, 504, 48, false),
+        (true, 40, 336, false),
+        (false, 272, 336, false),
+        (true, 504, 336, false),
+        (false, -64, 192, true),
+        (true, 580, 192, true),
+        (false, 150, 424, true),
+    ];
+    for (outer, pinned) in [(true, selftest::VGA_DIGEST), (false, selftest::VGA7_DIGEST)] {
+        let (found, digest) = if outer {
+            vga_run::<11>(true)
+        } else {
+            vga_run::<7>(false)
+        };
+        assert_eq!(found.len(), tiles.len(), "outer {outer}: {found:?}");
+        for (blur, x0, y0, cut) in tiles {
+            let t = if blur { &blurred } else { &sharp }.pose;
+            let (tx, ty) = (t.x + f64::from(x0), t.y + f64::from(y0));
+            let hit = found
+                .iter()
+                .find(|f| (f.0 - tx).hypot(f.1 - ty) < 1.0)
+                .unwrap_or_else(|| panic!("outer {outer}: no marker at ({tx}, {ty})"));
+            let err = (hit.0 - tx).hypot(hit.1 - ty);
+            let tol = if cut { 0.1 } else { 0.05 };
+            assert!(err < tol, "outer {outer}: ({tx}, {ty}) off by {err}");
+            assert_eq!(hit.2, blur, "outer {outer}: blur refit at ({tx}, {ty})");
+        }
+        assert_eq!((digest.1, digest.2), (9, 4), "outer {outer}");
+        assert_eq!(digest.0, pinned, "outer {outer}: got {:#010x}", digest.0);
+    }
+}

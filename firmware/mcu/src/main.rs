@@ -11,6 +11,14 @@
 //! known length (`cortex_m::asm::delay(n)`: `n + 1` iterations of `subs` and
 //! `bne`) calibrates ticks to instructions. Instructions, not cycles: QEMU
 //! models no pipeline, flash wait states or caches.
+//!
+//! It runs the 640x480 configuration for diameters 16–96 px too (both
+//! detector builds, `selftest::VgaPipeline` and `selftest::VgaPipeline7`,
+//! on the VGA self-test frame), checks their digests, and measures the
+//! stack they take: the free stack is painted with a pattern before the
+//! frame and scanned for the deepest overwritten word after it. The state
+//! (`RAM_BYTES`) plus that stack is the RAM the configuration needs. The
+//! stages on the 96x96 vector report their own stack the same way.
 #![no_std]
 #![no_main]
 
@@ -22,9 +30,12 @@ use quadmark_firmware::capture::{RowRing, Window};
 use quadmark_firmware::detect::{DetectConfig, Detector};
 use quadmark_firmware::format::Length;
 use quadmark_firmware::grid::{Grid, GridConfig};
+use quadmark_firmware::pipeline::{Pipeline, PipelineConfig};
 use quadmark_firmware::refine::{refine, RefineConfig};
 use quadmark_firmware::scale::{search_scale, ScaleConfig, ScaleSeed};
-use quadmark_firmware::selftest::{self, VECTOR, VECTOR_HEIGHT, VECTOR_WIDTH};
+use quadmark_firmware::selftest::{
+    self, VgaPipeline, VgaPipeline7, VECTOR, VECTOR_HEIGHT, VECTOR_WIDTH,
+};
 
 /// SysTick wraps (24-bit down-counter) since it was started.
 static WRAPS: AtomicU32 = AtomicU32::new(0);
@@ -63,7 +74,7 @@ impl Window for Vector {
 /// Ticks of each stage on the test vector, run one by one: the detector over
 /// the 96 rows, then the grid, the scale ladder and the refinement of its
 /// strongest candidate (the stages the pipeline runs per candidate).
-fn stage_ticks() -> Option<[u64; 4]> {
+fn stage_ticks() -> Option<([u64; 4], [usize; 4])> {
     let (d_min, d_max) = (Length::lit("24"), Length::lit("48"));
     let mut ring: RowRing<96, 16> = RowRing::new(VECTOR_WIDTH).ok()?;
     let mut det: Detector<96, 15, 8> = Detector::new(
@@ -73,22 +84,31 @@ fn stage_ticks() -> Option<[u64; 4]> {
     )
     .ok()?;
     let mut grid: Grid<200> = Grid::new(GridConfig::for_diameters(d_min)).ok()?;
+    // Each stage's stack below this frame: paint, run, scan.
+    let sp = cortex_m::register::msp::read() as usize;
+    let depth = |(lo, hi): (usize, usize)| sp.saturating_sub(stack_floor(lo, hi));
+    let painted = paint_stack();
     let t0 = ticks();
     for row in VECTOR.chunks_exact(usize::from(VECTOR_WIDTH)) {
         ring.push(row).ok()?;
         det.push_row(&ring).ok()?;
     }
     let t1 = ticks();
+    let s0 = depth(painted);
     let c = *det.candidates().first()?;
+    let painted = paint_stack();
+    let t1g = ticks();
     let g = grid.search(&Vector, c.x, c.y).ok()??;
     let t2 = ticks();
-    let start = search_scale(
-        &Vector,
-        &ScaleSeed::from(&g),
-        &ScaleConfig::for_diameters(d_min, d_max),
-    )
-    .ok()?;
+    let s1 = depth(painted);
+    let seed = ScaleSeed::from(&g);
+    let painted = paint_stack();
+    let t2s = ticks();
+    let start = search_scale(&Vector, &seed, &ScaleConfig::for_diameters(d_min, d_max)).ok()?;
     let t3 = ticks();
+    let s2 = depth(painted);
+    let painted = paint_stack();
+    let t3s = ticks();
     refine(
         &Vector,
         &start.params,
@@ -96,7 +116,8 @@ fn stage_ticks() -> Option<[u64; 4]> {
     )
     .ok()?;
     let t4 = ticks();
-    Some([t1 - t0, t2 - t1, t3 - t2, t4 - t3])
+    let s3 = depth(painted);
+    Some(([t1 - t0, t2 - t1g, t3 - t2s, t4 - t3s], [s0, s1, s2, s3]))
 }
 
 /// Ticks of the detector over a 640x480 frame generated row by row (a
@@ -122,6 +143,66 @@ fn vga_detector_ticks() -> Option<u64> {
         det.push_row(&ring).ok()?;
     }
     Some(ticks() - t0)
+}
+
+/// The word the free stack is painted with ([`paint_stack`]).
+const PAINT: u32 = 0x5aa5_c33c;
+
+extern "C" {
+    /// The lowest address the stack may reach: the end of `.bss` and
+    /// `.uninit` (cortex-m-rt's `link.x`).
+    static _stack_end: u32;
+}
+
+/// Paints the free stack, from `_stack_end` up to 1 KiB below the current
+/// stack pointer (the margin leaves the exception frames SysTick pushes
+/// meanwhile alone), with [`PAINT`]; returns the painted range.
+fn paint_stack() -> (usize, usize) {
+    // Only the address of the linker symbol is taken (no read).
+    let lo = core::ptr::addr_of!(_stack_end) as usize;
+    let hi = (cortex_m::register::msp::read() as usize).saturating_sub(1024);
+    let mut a = lo;
+    while a < hi {
+        // SAFETY: `lo..hi` is RAM below the live stack (the stack grows
+        // down from the top of RAM, nothing above `_stack_end` but the
+        // stack lives there); nothing reads it until `stack_floor`.
+        unsafe { (a as *mut u32).write_volatile(PAINT) };
+        a += 4;
+    }
+    (lo, hi)
+}
+
+/// The lowest address in `lo..hi` whose painted word has been overwritten
+/// since [`paint_stack`]: the deepest the stack has reached (`hi` if it
+/// never reached the painted range).
+fn stack_floor(lo: usize, hi: usize) -> usize {
+    let mut a = lo;
+    // SAFETY: reads of the RAM `paint_stack` painted, word-aligned.
+    while a < hi && unsafe { (a as *const u32).read_volatile() } == PAINT {
+        a += 4;
+    }
+    a
+}
+
+/// Runs the VGA self-test frame through `p` ([`selftest::vga_digest`]),
+/// measuring its instructions and the stack it takes below this call's
+/// frame (the pipeline's state lives in the caller's).
+fn vga_run<const L: usize>(
+    p: &mut Pipeline<640, 162, L, 64, 51>,
+    cfg: &PipelineConfig,
+    cal: (u64, u64),
+) -> (Option<(u32, u32, u32)>, usize, u64) {
+    let (lo, hi) = paint_stack();
+    let sp = cortex_m::register::msp::read() as usize;
+    let t0 = ticks();
+    let r = selftest::vga_digest(p, cfg).ok();
+    let t1 = ticks();
+    let floor = stack_floor(lo, hi);
+    (
+        r,
+        sp.saturating_sub(floor),
+        t1.saturating_sub(t0) * cal.0 / cal.1,
+    )
 }
 
 /// Instructions of the calibration loop.
@@ -154,16 +235,20 @@ fn main() -> ! {
         cal_insns / cal_ticks
     );
     match stage_ticks() {
-        Some(st) => {
+        Some((st, stack)) => {
             let [d, g, sc, r] = st.map(|t| t * cal_insns / cal_ticks);
             hprintln!(
-                "stages on the 96x96 vector, Cortex-M4 instructions: detector {} ({} per pixel), grid {}, scale {}, refine {} (one candidate: {})",
+                "stages on the 96x96 vector, Cortex-M4 instructions: detector {} ({} per pixel), grid {}, scale {}, refine {} (one candidate: {}); stack: detector {} B, grid {} B, scale {} B, refine {} B",
                 d,
                 d / (96 * 96),
                 g,
                 sc,
                 r,
-                g + sc + r
+                g + sc + r,
+                stack[0],
+                stack[1],
+                stack[2],
+                stack[3]
             );
         }
         None => hprintln!("stages: the vector's candidate did not run through"),
@@ -178,6 +263,56 @@ fn main() -> ! {
             );
         }
         None => hprintln!("detector on 640x480: refused"),
+    }
+    let mut vga_ok = true;
+    for outer in [true, false] {
+        let cfg = selftest::vga_config(outer);
+        let (run, state) = if outer {
+            match VgaPipeline::new(cfg) {
+                Ok(mut p) => (
+                    vga_run(&mut p, &cfg, (cal_insns, cal_ticks)),
+                    VgaPipeline::RAM_BYTES,
+                ),
+                Err(_) => ((None, 0, 0), 0),
+            }
+        } else {
+            match VgaPipeline7::new(cfg) {
+                Ok(mut p) => (
+                    vga_run(&mut p, &cfg, (cal_insns, cal_ticks)),
+                    VgaPipeline7::RAM_BYTES,
+                ),
+                Err(_) => ((None, 0, 0), 0),
+            }
+        };
+        let want = if outer {
+            selftest::VGA_DIGEST
+        } else {
+            selftest::VGA7_DIGEST
+        };
+        let lines = if outer { 11 } else { 7 };
+        match run {
+            (Some((digest, markers, blurred)), stack, insns) => {
+                let pass = digest == want;
+                vga_ok &= pass;
+                hprintln!(
+                    "VGA frame (640x480, d 16-96, {} detector lines): {} markers ({} refitted with the blur), {} Cortex-M4 instructions; state {} B + stack {} B = {} B; digest {:#010x} (x86-64 {:#010x}) {}",
+                    lines,
+                    markers,
+                    blurred,
+                    insns,
+                    state,
+                    stack,
+                    state + stack,
+                    digest,
+                    want,
+                    if pass { "ok" } else { "MISMATCH" }
+                );
+            }
+            _ => {
+                vga_ok = false;
+                hprintln!("VGA frame ({} detector lines): refused", lines);
+            }
+        }
     }
     let pipeline = match pipeline {
         Ok((digest, markers)) => {
@@ -215,7 +350,7 @@ fn main() -> ! {
         ("pipeline", pipeline, selftest::PIPELINE_DIGEST),
         ("pipeline, blurred", blur, selftest::PIPELINE_BLUR_DIGEST),
     ];
-    let mut ok = true;
+    let mut ok = vga_ok;
     for (name, got, want) in checks {
         let pass = got == want;
         ok &= pass;
