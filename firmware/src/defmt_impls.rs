@@ -26,11 +26,12 @@ impl Format for GridConfig {
     fn format(&self, f: Formatter) {
         write!(
             f,
-            "GridConfig {{ half_range: {=i32} (Q16.16), positions: {=u16}, angles: {=u16}, window: {=i32} (Q16.16) }}",
+            "GridConfig {{ half_range: {=i32} (Q16.16), positions: {=u16}, angles: {=u16}, window: {=i32} (Q16.16), coarse_r2: {} (Q2.30) }}",
             self.half_range.to_bits(),
             self.positions,
             self.angles,
-            self.window.to_bits()
+            self.window.to_bits(),
+            self.coarse_r2.map(|r| r.to_bits())
         )
     }
 }

@@ -58,6 +58,32 @@
 //! range proof beside it, that never wrap (so they equal the saturating
 //! ones). See the operator table in [`crate::format`].
 //!
+//! # Coarse screen
+//! Most candidates of a noisy frame are the noise's own saddles, and the
+//! grid screens them out ([`crate::pipeline`]'s `min_screen_r2`) only after
+//! its 3969 evaluations, 20 % of a marker's whole estimate. So before the
+//! grid (with [`GridConfig::coarse_r2`], the default) the loaded window is
+//! scored at 81 coarse points: every orientation of the grid times the 3 x
+//! 3 of `{-half_range, 0, half_range}` along the two line normals (the
+//! grid's corners, the middles of its sides, its centre), each pixel
+//! wholly on the side of each line its centre lies on, no partial
+//! coverage (`lo`, `hi` as the grid's). A window whose best coarse point
+//! has `r2 < coarse_r2` (0.1) is turned away after those evaluations, a
+//! pass over the window per orientation (about 1 % of the grid's work); the
+//! others take the whole grid, whose result the screen does not touch.
+//!
+//! Measured with this statistic (the robustness scenes, 10 frames each,
+//! and 600 Monte Carlo windows at sigma 0.2 and 0.02): every marker the
+//! pipeline reports reaches 0.33 or more (0.331 under noise sigma 0.3,
+//! 0.338 under an 8 px motion blur, 0.360 for 16–24 px markers under a 2
+//! px blur, 0.53 in the Monte Carlo windows), while below 0.1 lie 196 of
+//! the 320 other candidates' windows under noise sigma 0.2, 354 of 470
+//! under sigma 0.3, 119 of 303 in the 48–96 px scene and 19 of 25 on the
+//! benchmark's noisy frame. Every scene's markers, counts and errors, and
+//! the Monte Carlo's, are the same bit for bit with and without it (both
+//! engines); the f64 reference screens the same way
+//! (`quadmark_host::reference::grid`).
+//!
 //! # Summation
 //! A line cuts a pixel (`0 < a < 1`) only inside a band `0 < du +
 //! floor((|c| + |s|) / 2) < |c| + |s|` (Q.30) about 1.4 px wide; elsewhere
@@ -167,6 +193,11 @@ pub struct GridConfig {
     pub angles: u16,
     /// Radius of the scoring window, pixels, positive.
     pub window: Length,
+    /// The coarse screen before the grid ([`Grid::search`], *Coarse
+    /// screen* in the module docs): a window whose best coarse point
+    /// explains less than this share of its variance is turned away after
+    /// [`GridConfig::coarse_evaluations`]; `None` runs every search whole.
+    pub coarse_r2: Option<Ratio>,
 }
 
 impl GridConfig {
@@ -186,13 +217,23 @@ impl GridConfig {
             positions: 21,
             angles: 9,
             window: Length::from_bits(i32::try_from(w).unwrap_or(i32::MAX)),
+            coarse_r2: Some(COARSE_R2),
         }
     }
 
-    /// Evaluations of a search: `positions^2 * angles` ([`grid_work`]).
+    /// Evaluations of the grid proper: `positions^2 * angles`.
     pub const fn evaluations(&self) -> u32 {
         let p = self.positions as u32;
         p.saturating_mul(p).saturating_mul(self.angles as u32)
+    }
+
+    /// Evaluations of the coarse screen: `9 * angles` ([`COARSE_POINTS`]
+    /// per orientation), 0 without it.
+    pub const fn coarse_evaluations(&self) -> u32 {
+        match self.coarse_r2 {
+            Some(_) => COARSE_POINTS.saturating_mul(self.angles as u32),
+            None => 0,
+        }
     }
 
     /// Offset of grid index `k` from the candidate, [`Coord`] bits.
@@ -266,16 +307,45 @@ fn sub_step(theta: Angle, ka: u16, angles: u16, mins: &[i64; MAX_ANGLES]) -> Ang
     Angle(theta.0.wrapping_add_signed(off))
 }
 
+/// `r2 = 1 - score / SST` in Q.30 for a window of `n` samples summing to
+/// `sum`, their squares to `s_sq`, and a sum of squared residuals `score`
+/// ([`SumSq`] bits): `SST n = n s_sq - sum^2` exactly, `2^30 - score n 2^8
+/// / (SST n)` rounded (the window holds contrast, so `SST > 0`; 0 is
+/// taken as no fit).
+fn r2_of(score: i64, n: u32, sum: u64, s_sq: u64) -> i64 {
+    let den = u128::from(u64::from(n).saturating_mul(s_sq))
+        .saturating_sub(u128::from(sum).saturating_mul(u128::from(sum)));
+    let q = u128::try_from(score)
+        .unwrap_or(0)
+        .saturating_mul(u128::from(n))
+        .saturating_mul(1 << 8)
+        .saturating_add(den >> 1)
+        .checked_div(den)
+        .unwrap_or(0);
+    ONE_Q30.saturating_sub(i64::try_from(q).unwrap_or(i64::MAX))
+}
+
 /// `n / d` rounded to nearest, ties away from zero (0 when `d == 0`).
 fn div64(n: i64, d: i64) -> i64 {
     sat64(div_round(i128::from(n), i128::from(d)))
 }
 
-/// Window evaluations of one search: `positions^2 * angles`, whatever the
-/// pixels hold.
+/// Window evaluations of one search at most, whatever the pixels hold: the
+/// coarse screen's ([`GridConfig::coarse_evaluations`]) and the grid's
+/// (`positions^2 * angles`); a window the coarse screen turns away takes
+/// the first term only.
 pub const fn grid_work(cfg: &GridConfig) -> u32 {
-    cfg.evaluations()
+    cfg.coarse_evaluations().saturating_add(cfg.evaluations())
 }
+
+/// Positions per orientation of the coarse screen: the 3 x 3 of
+/// `{-half_range, 0, half_range}` along the two line normals.
+pub const COARSE_POINTS: u32 = 9;
+
+/// The default [`GridConfig::coarse_r2`]: 0.1. Measured (module docs):
+/// every marker reported in the robustness scenes and the Monte Carlo
+/// windows reaches 0.33 or more.
+pub const COARSE_R2: Ratio = Ratio::lit("0.1");
 
 /// Most pixels a window of radius `window` can hold around any point:
 /// `ceil(pi (window + sqrt(2)/2)^2)`, computed with `pi < 355/113` and
@@ -871,9 +941,10 @@ fn round_coord(x: Coord) -> Option<i32> {
 ///
 /// # Work bound
 /// A search reads at most `(2 ceil(window) + 3)^2` samples, scans a 256-bin
-/// histogram twice, and makes exactly [`grid_work`] `= positions^2 * angles`
-/// window evaluations ([`Grid::evaluations`] counts them), summed as the
-/// module docs describe. Per orientation: 2 divisions, 4 multiplies per
+/// histogram twice, makes [`GridConfig::coarse_evaluations`] for the coarse
+/// screen and then (unless it turns the window away) `positions^2 * angles`
+/// window evaluations, [`grid_work`] in all ([`Grid::evaluations`] counts
+/// them), summed as the module docs describe. Per orientation: 2 divisions, 4 multiplies per
 /// window pixel for its projections, two sorts of the `n` window pixels
 /// (`O(n log n)` comparisons) and one pass over them. Per line position
 /// (`2 positions` of them): a partition walk, and for each pixel the line
@@ -960,14 +1031,17 @@ impl<const N: usize> Grid<N> {
     /// window holds no contrast (all its pixels equal), as the reference
     /// returns `None`. The reference also refuses `hi - lo < 1e-3`; with 8-bit
     /// samples `hi - lo >= 1/255` whenever both groups exist, so that test is
-    /// the emptiness of the `lo` group.
+    /// the emptiness of the `lo` group. Also `Ok(None)` when the coarse
+    /// screen turns the window away (module docs, *Coarse screen*).
     ///
     /// # Errors
     /// [`Error::BadConfig`] if the window outgrows `N`, which
     /// [`Grid::new`]'s capacity check rules out.
     ///
     /// # Work bound
-    /// See [`Grid`]: exactly [`grid_work`] evaluations when a window is found.
+    /// See [`Grid`]: [`GridConfig::coarse_evaluations`] when the coarse
+    /// screen turns the window away (`Ok(None)`), exactly [`grid_work`] when
+    /// a window is found.
     pub fn search<I: Window>(
         &mut self,
         img: &I,
@@ -1052,6 +1126,16 @@ impl<const N: usize> Grid<N> {
         };
         let (lo, hi) = (mean(s_lo, n_lo), mean(s_hi, n_hi));
         self.levels = Some((lo, hi));
+        let sum = s_lo.saturating_add(s_hi);
+        if let Some(min_r2) = self.cfg.coarse_r2 {
+            let coarse = self.coarse_min(lo, hi);
+            self.evaluations = self
+                .evaluations
+                .saturating_add(self.cfg.coarse_evaluations());
+            if r2_of(coarse, n, sum, s_sq) < i64::from(min_r2.to_bits()) {
+                return Ok(None);
+            }
+        }
 
         // The lowest score of each orientation, for the sub-step angle.
         let mut mins = [i64::MAX; MAX_ANGLES];
@@ -1063,21 +1147,7 @@ impl<const N: usize> Grid<N> {
         let Some((score, point)) = best else {
             return Ok(None);
         };
-        // SST * n = n sum(v^2) - (sum v)^2, exact; positive as both groups
-        // exist. r2 = 1 - score n / (2^22 SST n), in Q.30:
-        // 2^30 - score_bits * n * 2^8 / (SST n).
-        let sum = s_lo.saturating_add(s_hi);
-        let sst_n = u128::from(u64::from(n).saturating_mul(s_sq))
-            .saturating_sub(u128::from(sum).saturating_mul(u128::from(sum)));
-        let den = sst_n;
-        let q = u128::try_from(score.to_bits())
-            .unwrap_or(0)
-            .saturating_mul(u128::from(n))
-            .saturating_mul(1 << 8)
-            .saturating_add(den >> 1)
-            .checked_div(den)
-            .unwrap_or(0);
-        let r2 = ONE_Q30.saturating_sub(i64::try_from(q).unwrap_or(i64::MAX));
+        let r2 = r2_of(score.to_bits(), n, sum, s_sq);
         // The grid point's offset from the candidate in the frame: `ou (c,
         // s) + ov (-s, c)`, Q.46 (each product below 2^54), rounded half up
         // to a Coord LSB.
@@ -1112,6 +1182,78 @@ impl<const N: usize> Grid<N> {
                 i32::try_from(r2.clamp(i64::from(i32::MIN), i64::from(i32::MAX))).unwrap_or(0),
             ),
         }))
+    }
+
+    /// The coarse screen's lowest sum of squared residuals ([`SumSq`]
+    /// bits) on the loaded window, levels `lo`, `hi` ([`Level`] bits): per
+    /// orientation of the grid and per point of the 3 x 3 of `{-half_range,
+    /// 0, half_range}` along the two line normals (the grid's corners, the
+    /// middles of its sides and its centre), every pixel wholly on the side
+    /// of each line its centre lies on (`P > ou`, `Q > ov`, exact in Q.46):
+    /// `hi` where both sides agree, `lo` elsewhere, each square rounded as
+    /// the grid's ([`sq_round`]).
+    ///
+    /// # Work bound
+    /// [`GridConfig::coarse_evaluations`] window evaluations: per
+    /// orientation one pass over the window (two projections, two squares,
+    /// nine compare-adds per pixel).
+    fn coarse_min(&self, lo: i64, hi: i64) -> i64 {
+        let last = self.cfg.positions.saturating_sub(1);
+        // |offset| <= 2^24 (256 px): below 2^54 in Q.46.
+        let [o0, o1, o2] = [0, last / 2, last].map(|k| self.cfg.offset(k).wrapping_shl(30));
+        // Every pixel's q0 (below 2^41) summed in `base`, and its q1 - q0,
+        // which a point adds where both sides agree: at most 2^18 pixels
+        // (`Grid::new`), so every sum stays below 2^59 and the wrapping adds
+        // never wrap. |v - lo|, |v - hi| < 2^31 (levels and samples in
+        // 0..=255).
+        let mut base = 0i64;
+        let mut d = [0i64; N];
+        for (p, dk) in self.window.iter().zip(d.iter_mut()) {
+            let v = i64::from(p.value) << LEVEL_FRAC;
+            let q0 = sq_round(v.wrapping_sub(lo));
+            *dk = sq_round(v.wrapping_sub(hi)).wrapping_sub(q0);
+            base = base.wrapping_add(q0);
+        }
+        let mut best = i64::MAX;
+        for ka in 0..self.cfg.angles {
+            let rot = Rotation::new(self.angle(ka));
+            // The lines' positions are ordered (o0 <= o1 <= o2), so a pixel's
+            // sides of the three positions of a line are fixed by how many
+            // it lies beyond (`pu > o`): 0 to 3. Its q1 - q0 goes into the
+            // cell of its two counts, once; a point (i, j) then sums the
+            // cells where both lines' sides agree, `(cu > i) == (cv > j)`.
+            let mut cells = [0i64; 16];
+            for (p, &dk) in self.window.iter().zip(d.iter()) {
+                // |c|, |s| <= 2^30 and |dx|, |dy| < 2^24 (Q16.16 within 256
+                // px): each product below 2^54, the sums below 2^55.
+                let (dx, dy) = (i64::from(p.dx.to_bits()), i64::from(p.dy.to_bits()));
+                let pu = rot.c.wrapping_mul(dx).wrapping_add(rot.s.wrapping_mul(dy));
+                let pv = rot.c.wrapping_mul(dy).wrapping_sub(rot.s.wrapping_mul(dx));
+                // Counts of at most 3, a cell index below 16: no wrap.
+                let count = |t: i64| {
+                    usize::from(t > o0)
+                        .wrapping_add(usize::from(t > o1))
+                        .wrapping_add(usize::from(t > o2))
+                };
+                let cell = count(pu).wrapping_mul(4).wrapping_add(count(pv));
+                if let Some(c) = cells.get_mut(cell) {
+                    *c = c.wrapping_add(dk);
+                }
+            }
+            let mut acc = [0i64; COARSE_POINTS as usize];
+            for (k, a) in acc.iter_mut().enumerate() {
+                let (i, j) = (k / 3, k % 3);
+                for (cell, &c) in cells.iter().enumerate() {
+                    if (cell / 4 > i) == (cell % 4 > j) {
+                        *a = a.wrapping_add(c);
+                    }
+                }
+            }
+            for a in acc {
+                best = best.min(base.wrapping_add(a));
+            }
+        }
+        best
     }
 
     /// The score of grid point `p` on the window of the last search (for
@@ -1510,7 +1652,7 @@ mod tests {
             let mut all = StdVec::new();
             let best = g.scan(l, h, |p, s| all.push((p, s))).unwrap().unwrap();
             assert_eq!(best, (r.score, r.point));
-            assert_eq!(all.len(), grid_work(&cfg) as usize);
+            assert_eq!(all.len(), cfg.evaluations() as usize);
             for (p, s) in all {
                 assert_eq!(g.score_at(p), Some(s), "{p:?}");
                 assert_eq!(old_score(&g, p), s.to_bits(), "{p:?}");
@@ -1527,10 +1669,13 @@ mod tests {
             (7, 2.5, 5),
             (21, 1.0, 18),
         ] {
+            // The decomposition alone: no coarse screen (with 2 angles it
+            // turns this 61 degree frame away).
             let cfg = GridConfig {
                 positions,
                 half_range: q(half_range),
                 angles,
+                coarse_r2: None,
                 ..GridConfig::for_diameters(Length::from_num(30))
             };
             let mut g = Grid::<400>::new(cfg).unwrap();
@@ -1540,7 +1685,7 @@ mod tests {
             let mut all = StdVec::new();
             let best = g.scan(l, h, |p, s| all.push((p, s))).unwrap().unwrap();
             assert_eq!(best, (r.score, r.point));
-            assert_eq!(all.len(), grid_work(&cfg) as usize);
+            assert_eq!(all.len(), cfg.evaluations() as usize);
             for (p, s) in all {
                 assert_eq!(old_score(&g, p), s.to_bits(), "{cfg:?} {p:?}");
             }
@@ -1594,7 +1739,14 @@ mod tests {
     #[test]
     fn defaults_mirror_the_reference() {
         let g = GridConfig::for_diameters(Length::from_num(24));
-        assert_eq!((g.positions, g.angles, grid_work(&g)), (21, 9, 3969));
+        assert_eq!((g.positions, g.angles, g.evaluations()), (21, 9, 3969));
+        assert_eq!((g.coarse_r2, g.coarse_evaluations()), (Some(COARSE_R2), 81));
+        assert_eq!(grid_work(&g), 3969 + 81);
+        let off = GridConfig {
+            coarse_r2: None,
+            ..g
+        };
+        assert_eq!(grid_work(&off), 3969);
         assert!((g.window.to_num::<f64>() - (0.9 * 0.7 * 0.5 * 24.0 - 1.75)).abs() < 1e-5);
         assert_eq!(window_capacity(g.window), 134);
         let g48 = GridConfig::for_diameters(Length::from_num(48));
@@ -1683,6 +1835,89 @@ mod tests {
         let other = model_frame(14.0, 17.0, 100.0, 90.0, 100.0);
         assert!(g.search(&other, q(14.4), q(16.6)).unwrap().is_some());
         assert_eq!(g.evaluations(), 2 * grid_work(&cfg));
+    }
+
+    /// The coarse screen's score is its definition, pixel by pixel in f64:
+    /// per orientation and coarse point, each pixel at `hi` where its
+    /// centre lies on the same side of both lines, `lo` elsewhere.
+    #[test]
+    fn the_coarse_score_is_the_hard_quadrant_model() {
+        let cfg = GridConfig::for_diameters(Length::from_num(24));
+        let mut g = Grid::<134>::new(cfg).unwrap();
+        let mut rng = crate::rng::Xorshift64::new(0xc0a5);
+        for case in 0..40u32 {
+            let deg = f64::from(case) * 9.7;
+            let frame = model_frame(15.0 + f64::from(case % 7) * 0.1, 16.2, deg, 40.0, 210.0);
+            // Noise on the frame, so that no window is the model.
+            let mut noisy = frame.pix.clone();
+            for p in &mut noisy {
+                *p = p.saturating_add((rng.step() % 9) as u8).saturating_sub(4);
+            }
+            let noisy = Frame {
+                pix: noisy,
+                ..frame
+            };
+            let (x0, y0) = (q(15.3), q(15.9));
+            let _ = g.search(&noisy, x0, y0).unwrap();
+            let (lo, hi) = g.levels.unwrap();
+            let got = g.coarse_min(lo, hi);
+            let (flo, fhi) = (lo as f64 / 4194304.0, hi as f64 / 4194304.0);
+            let mut want = f64::INFINITY;
+            for ka in 0..9u16 {
+                let (sn, cs) = sin_cos(g.angle(ka));
+                let (sn, cs) = (sn.to_num::<f64>(), cs.to_num::<f64>());
+                for ou in [-1.0, 0.0, 1.0] {
+                    for ov in [-1.0, 0.0, 1.0] {
+                        let mut ss = 0.0;
+                        for p in &g.window {
+                            let (dx, dy) = (p.dx.to_num::<f64>(), p.dy.to_num::<f64>());
+                            let (pu, pv) = (cs * dx + sn * dy, cs * dy - sn * dx);
+                            let m = if (pu > ou) == (pv > ov) { fhi } else { flo };
+                            ss += (m - f64::from(p.value)).powi(2);
+                        }
+                        want = want.min(ss);
+                    }
+                }
+            }
+            let got = got as f64 / 4194304.0;
+            // Each pixel's square is rounded to 2^-22 once.
+            assert!(
+                (got - want).abs() <= g.window.len() as f64 / 4194304.0,
+                "{got} {want}"
+            );
+        }
+    }
+
+    /// A window of noise is turned away by the coarse screen after its 81
+    /// evaluations; a marker's passes it and takes the whole grid, with
+    /// the same result as without the screen.
+    #[test]
+    fn the_coarse_screen_turns_noise_away_and_keeps_markers() {
+        let cfg = GridConfig::for_diameters(Length::from_num(24));
+        let off = GridConfig {
+            coarse_r2: None,
+            ..cfg
+        };
+        let mut g = Grid::<134>::new(cfg).unwrap();
+        let mut g_off = Grid::<134>::new(off).unwrap();
+        let mut rng = crate::rng::Xorshift64::new(0x5eed);
+        let noise = Frame {
+            w: 32,
+            h: 32,
+            pix: (0..32 * 32)
+                .map(|_| 100 + (rng.step() % 56) as u8)
+                .collect(),
+        };
+        assert_eq!(g.search(&noise, q(16.0), q(16.0)), Ok(None));
+        assert_eq!(g.evaluations(), cfg.coarse_evaluations());
+        assert!(g_off.search(&noise, q(16.0), q(16.0)).unwrap().is_some());
+        let frame = model_frame(15.5, 16.3, 40.0, 30.0, 220.0);
+        let (x0, y0) = (q(15.2), q(16.6));
+        let with = g.search(&frame, x0, y0).unwrap();
+        let without = g_off.search(&frame, x0, y0).unwrap();
+        assert!(with.is_some());
+        assert_eq!(with, without);
+        assert_eq!(g.evaluations(), cfg.coarse_evaluations() + grid_work(&cfg));
     }
 
     #[test]

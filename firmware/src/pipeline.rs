@@ -15,7 +15,9 @@
 //!
 //! # Work bound
 //! Per frame: the detector's fixed per-row work ([`DetectWork::bound`]),
-//! plus a grid search ([`candidate_work`]'s `grid_evals`) for every
+//! plus a grid search ([`candidate_work`]'s `grid_evals`, its coarse
+//! screen's included; a window the coarse screen turns away takes that
+//! screen's evaluations only) for every
 //! candidate the detector confirms (at most `CAP`: its list's capacity) and
 //! a scale ladder for every one that passes the grid screen, plus, for at
 //! most `max_estimates` of them, the refinement, and for each accepted fit
@@ -26,7 +28,9 @@
 //! # Screens and budget
 //! The grid and the scale ladder are the screens, as the reference's early
 //! exits: a candidate whose grid window leaves the frame, holds no
-//! contrast, or fits the two crossing lines with `r2` below
+//! contrast, fails the grid's coarse screen (81 of its evaluations before
+//! the other 3969: [`crate::grid`], *Coarse screen*; most of a noisy
+//! frame's saddles stop there), or fits the two crossing lines with `r2` below
 //! [`AcceptConfig::min_screen_r2`] (half the final `min_r2`) is no marker;
 //! nor is one whose scale ladder finds no rung, or whose start fits with
 //! `r2` below [`AcceptConfig::min_start_r2`] (0.2, a little below the
@@ -98,15 +102,15 @@
 //! grid window and the list of accepted centres. For 640x480 frames and
 //! diameters 16–96 px without the detector's outer circle
 //! ([`DetectConfig::without_outer`], `Pipeline<640, 162, 7, 64, 51>`):
-//! 130,920 bytes (ring 103,688; detector about 21,500, of which line
+//! 130,936 bytes (ring 103,688; detector about 21,500, of which line
 //! buffers 20,480, candidates 768 and the noise histogram of the adaptive
 //! threshold 132; grid window 4,760; accepted centres, counters and
-//! configuration), at most 128 KiB (tested: 152 bytes to spare; the
+//! configuration), at most 128 KiB (tested: 136 bytes to spare; the
 //! stages' normal equations live on the stack, the blur stage's two 10 x 10
 //! systems about 1.8 KiB); it was 143,584 with the detector's own raw
 //! rows, box-sum rows and a second scratch line. The default configuration
 //! adds the outer circle (radius 5 at `d_min` 16): 11 detector lines,
-//! `Pipeline<640, 162, 11, 64, 51>`, 141,160 bytes, 10,088 over 128 KiB.
+//! `Pipeline<640, 162, 11, 64, 51>`, 141,176 bytes, 10,104 over 128 KiB.
 //!
 //! The stack comes on top. Measured on the emulated Cortex-M4
 //! (`firmware/mcu`: the free stack painted, the VGA self-test frame
@@ -116,8 +120,8 @@
 //! profile, 321 bins of 32 bytes, about 21.8 KiB of its frame) just above
 //! the refinement's (24,068: its fit-pixel bitmaps and the exact
 //! coverage's polygons); the detector alone takes 3,700. On the 32-bit
-//! target the state is 16 bytes smaller: 141,144 + 24,620 = 165,764 bytes
-//! in all for the default configuration, 130,904 + 24,620 = 155,524 for
+//! target the state is 16 bytes smaller: 141,160 + 24,620 = 165,780 bytes
+//! in all for the default configuration, 130,920 + 24,620 = 155,540 for
 //! the 7-line detector.
 
 use crate::blur::{blur_work, deblur, BlurConfig, BlurOutcome};
@@ -753,7 +757,7 @@ mod tests {
         assert_eq!(cfg.detect.lines(), 11);
         type Wide = Pipeline<640, 162, 11, 64, 51>;
         assert!(Wide::new(cfg).is_ok());
-        assert_eq!(Wide::RAM_BYTES, 141_160);
+        assert_eq!(Wide::RAM_BYTES, 141_176);
         cfg.detect = cfg.detect.without_outer();
         assert_eq!(cfg.detect.lines(), 7);
         assert_eq!(crate::grid::window_capacity(cfg.grid.window), 51);
@@ -761,7 +765,7 @@ mod tests {
         assert!(P::new(cfg).is_ok());
         // Ring 103,680, detector line buffers 640 * (4 * 7 + 4) = 20,480.
         assert_eq!(P::detector_ram(), 20_480);
-        assert_eq!(P::RAM_BYTES, 130_920);
+        assert_eq!(P::RAM_BYTES, 130_936);
         const { assert!(P::RAM_BYTES <= 131_072) };
     }
 }

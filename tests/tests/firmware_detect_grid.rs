@@ -453,7 +453,7 @@ fn grid_agrees_with_the_reference() {
                 .expect("capacity")
                 .expect("firmware window");
             assert_eq!(grid.evaluations() - before, grid_work(&fw_cfg));
-            assert_eq!(grid_work(&fw_cfg), 21 * 21 * 9);
+            assert_eq!(grid_work(&fw_cfg), 21 * 21 * 9 + 9 * 9);
             let scores = reference_scores(&view, x0, y0, &ref_cfg).expect("window");
             // The transcription reproduces the reference's minimum.
             let idx =
@@ -613,6 +613,66 @@ fn grid_refusals_match_the_reference() {
         height: 41,
     };
     assert!(search(&flat_view, 20.0, 20.0, &ref_cfg).is_none());
+}
+
+/// The coarse screen before the grid decides alike in both engines: on
+/// windows of pure noise (which it turns away) and on markers at every
+/// noise level of the cross-check (which it passes), both engines return
+/// nothing or both search, and with the screen off both search every
+/// window.
+#[test]
+fn the_coarse_screen_decides_as_the_reference() {
+    let fw_cfg = FwGridConfig::for_diameters(d_min());
+    let mut grid = Grid::<WIN>::new(fw_cfg).expect("config");
+    let mut grid_off = Grid::<WIN>::new(FwGridConfig {
+        coarse_r2: None,
+        ..fw_cfg
+    })
+    .expect("config");
+    let ref_cfg = GridConfig {
+        window: fw_cfg.window.to_num::<f64>(),
+        ..GridConfig::for_diameters(24.0, 48.0)
+    };
+    let ref_off = GridConfig {
+        coarse_r2: None,
+        ..ref_cfg
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(14);
+    let (mut noise_away, mut markers_kept) = (0, 0);
+    for case in 0..120 {
+        let (img, x0, y0) = if case % 2 == 0 {
+            let mut img = flat(41, 41, 0);
+            for p in &mut img.data {
+                *p = rng.gen_range(60..200);
+            }
+            (img, Coord::from_num(20.0), Coord::from_num(20.3))
+        } else {
+            let sigma = [0.0, 0.05, 0.2][case % 3];
+            let c = random_case(&mut rng, sigma);
+            (c.img, c.x0, c.y0)
+        };
+        let pix = img.to_f64();
+        let view = ImageView {
+            pix: &pix,
+            width: img.width,
+            height: img.height,
+        };
+        let (xf, yf) = (x0.to_num::<f64>(), y0.to_num::<f64>());
+        let r = search(&view, xf, yf, &ref_cfg);
+        let f = grid.search(&View(&img), x0, y0).expect("capacity");
+        assert_eq!(r.is_some(), f.is_some(), "case {case}");
+        assert!(search(&view, xf, yf, &ref_off).is_some(), "case {case}");
+        assert!(grid_off
+            .search(&View(&img), x0, y0)
+            .expect("capacity")
+            .is_some());
+        if case % 2 == 0 {
+            noise_away += usize::from(f.is_none());
+        } else {
+            markers_kept += usize::from(f.is_some());
+        }
+    }
+    assert_eq!((noise_away, markers_kept), (60, 60));
 }
 
 /// RAM of the detector's line buffers for the frame sizes of the report.

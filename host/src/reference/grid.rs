@@ -37,6 +37,11 @@ pub struct GridConfig {
     pub scale_ratio: f64,
     /// A fit that ends farther than this from its candidate is rejected, pixels.
     pub max_shift: f64,
+    /// The coarse screen before the grid (the firmware's `grid` module
+    /// docs, *Coarse screen*): a window whose best coarse point explains
+    /// less than this share of its variance is turned away; `None` runs
+    /// every search whole.
+    pub coarse_r2: Option<f64>,
 }
 
 impl GridConfig {
@@ -51,6 +56,7 @@ impl GridConfig {
             window: (0.9 * R_SECTOR * 0.5 * d_min - half_range - 0.75).max(2.0),
             scale_ratio: 1.02,
             max_shift: 3.0,
+            coarse_r2: Some(COARSE_R2),
         }
     }
 
@@ -123,6 +129,45 @@ pub fn halfplane_coverage(d: f64, nx: f64, ny: f64) -> f64 {
     }
 }
 
+/// The default [`GridConfig::coarse_r2`] (the firmware's `COARSE_R2`).
+pub const COARSE_R2: f64 = 0.1;
+
+/// The coarse screen's lowest sum of squared residuals on window `win`
+/// around `(x0, y0)` with levels `lo`, `hi`: per orientation of the grid
+/// and per point of the 3 x 3 of `{-half_range, 0, half_range}` along the
+/// two line normals, every pixel wholly on the side of each line its centre
+/// lies on (`hi` where both sides agree, `lo` elsewhere).
+///
+/// # Work bound
+/// `9 * angles()` window evaluations.
+fn coarse_min(
+    win: &[(f64, f64, f64)],
+    x0: f64,
+    y0: f64,
+    lo: f64,
+    hi: f64,
+    cfg: &GridConfig,
+) -> f64 {
+    let offs = [-cfg.half_range, 0.0, cfg.half_range];
+    let mut best = f64::INFINITY;
+    for ka in 0..cfg.angles() {
+        let (s, c) = (ka as f64 * cfg.angle_step_deg).to_radians().sin_cos();
+        let mut acc = [[0.0f64; 3]; 3];
+        for &(px, py, o) in win {
+            let (dx, dy) = (px - x0, py - y0);
+            let (pu, pv) = (c * dx + s * dy, -s * dx + c * dy);
+            for (row, &ou) in acc.iter_mut().zip(&offs) {
+                for (a, &ov) in row.iter_mut().zip(&offs) {
+                    let m = if (pu > ou) == (pv > ov) { hi } else { lo };
+                    *a += (m - o) * (m - o);
+                }
+            }
+        }
+        best = acc.iter().flatten().fold(best, |b, &a| b.min(a));
+    }
+    best
+}
+
 /// White share of a pixel of the scale-free sector pattern (two perpendicular
 /// lines through `(x, y)` at angle `theta`), with the quadrant coverage taken as
 /// the product of the two half-plane coverages.
@@ -136,10 +181,13 @@ fn sector_white(px: f64, py: f64, x: f64, y: f64, c: f64, s: f64) -> f64 {
 }
 
 /// The position/orientation grid around `(x0, y0)`. `None` when the window
-/// does not lie in the frame or holds no contrast.
+/// does not lie in the frame or holds no contrast, or (with
+/// [`GridConfig::coarse_r2`]) when its best coarse point explains less
+/// than that share of its variance.
 ///
 /// # Work bound
-/// Exactly `positions_per_axis()^2 * angles()` window evaluations.
+/// `9 * angles()` window evaluations for the coarse screen, then (unless
+/// it turns the window away) `positions_per_axis()^2 * angles()`.
 pub fn search(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Option<GridResult> {
     let r = cfg.window;
     let (ci, cj) = (x0.round() as i64, y0.round() as i64);
@@ -168,6 +216,14 @@ pub fn search(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Option<Gri
     let hi = mean(&mut vals.iter().copied().filter(|&v| v >= med))?;
     if hi - lo < 1e-3 {
         return None;
+    }
+    let n_win = vals.len() as f64;
+    let mean_v = vals.iter().sum::<f64>() / n_win;
+    let sst: f64 = vals.iter().map(|v| (v - mean_v) * (v - mean_v)).sum();
+    if let Some(min_r2) = cfg.coarse_r2 {
+        if sst > 0.0 && 1.0 - coarse_min(&win, x0, y0, lo, hi, cfg) / sst < min_r2 {
+            return None;
+        }
     }
     let n = cfg.positions_per_axis();
     let na = cfg.angles();
@@ -225,9 +281,6 @@ pub fn search(img: &ImageView, x0: f64, y0: f64, cfg: &GridConfig) -> Option<Gri
             best.theta_sub = best.theta + (sm - sp) / den * (180.0 / na as f64).to_radians();
         }
     }
-    let n = vals.len() as f64;
-    let mean = vals.iter().sum::<f64>() / n;
-    let sst: f64 = vals.iter().map(|v| (v - mean) * (v - mean)).sum();
     best.r2 = if sst > 0.0 {
         1.0 - best.score / sst
     } else {
