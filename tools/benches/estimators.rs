@@ -17,6 +17,11 @@
 //!   at most 8); diameters 24, 36, 48 and 56 (the worst case of the
 //!   24–48 configuration: the largest pose its box allows, the most edge
 //!   pixels);
+//! - `one marker, blur 1.5 px`: the reference `estimate_at` seeded at the
+//!   true centre and the firmware pipeline on a 75x75 window holding one
+//!   marker of 24, 36 or 48 px through a 1.5 px Gaussian lens blur (sigma
+//!   0.2): the worst case of an estimate (the blur stage's whole fit and
+//!   the blurred junction on top of the other stages);
 //! - `frame 640x480, 8 markers`: `estimate_frame` and `estimate_frame_fixed`
 //!   (diameters 24..48, at most 64 estimates);
 //! - `frame 640x480, 8 markers, noise sigma 0.2`: the firmware pipeline on
@@ -196,6 +201,48 @@ fn bench_marker(c: &mut Criterion) {
     g.finish();
 }
 
+/// One marker through a 1.5 px Gaussian lens blur (sigma 0.2): the worst
+/// case of an estimate, the blur stage's whole fit and the blurred
+/// junction on top of the sharp marker's stages.
+fn bench_marker_blurred(c: &mut Criterion) {
+    let cfg = EstimatorConfig::for_diameters(24.0, 48.0);
+    let mut g = c.benchmark_group("one marker, blur 1.5 px");
+    g.sample_size(20).sampling_mode(SamplingMode::Flat);
+    for d in [24.0, 36.0, 48.0] {
+        let scene = render(&SceneConfig {
+            width: 75,
+            height: 75,
+            markers: 1,
+            d_min: d,
+            d_max: d + 0.01,
+            sigma: 0.2,
+            blur: 1.5,
+            clutter: 0,
+            lookalikes: 0,
+            seed: 5,
+            ..SceneConfig::default()
+        });
+        let img = scene.image;
+        let t = scene.truth.first().expect("one marker fits 75x75").pose;
+        let pix = img.to_f64();
+        let (est, stats) = estimate_frame_fixed(&img, 24.0, 48.0, 8).expect("75x75, d 24..48");
+        eprintln!(
+            "one marker d {d}, blur 1.5 px: firmware estimated {} candidates, reported {} \
+             ({} refitted with the blur)",
+            stats.estimated,
+            est.len(),
+            stats.blur_fits
+        );
+        g.bench_with_input(BenchmarkId::new(FLOAT, d), &pix, |b, pix| {
+            b.iter(|| estimate_at(black_box(pix), 75, 75, t.x, t.y, &cfg, None))
+        });
+        g.bench_with_input(BenchmarkId::new(FIXED, d), &img, |b, img| {
+            b.iter(|| estimate_frame_fixed(black_box(img), 24.0, 48.0, 8))
+        });
+    }
+    g.finish();
+}
+
 fn bench_frame(c: &mut Criterion) {
     let scene = frame();
     let cfg = EstimatorConfig::for_diameters(24.0, 48.0);
@@ -271,6 +318,7 @@ criterion_group!(
     benches,
     bench_detect,
     bench_marker,
+    bench_marker_blurred,
     bench_frame,
     bench_noisy_frame,
     bench_blurred_frame
