@@ -3,7 +3,8 @@
 //! the firmware's self-test (which the emulated Cortex-M recomputes).
 
 use quadmark_firmware::selftest;
-use quadmark_host::synth::{render, SceneConfig};
+use quadmark_host::reference::model::Params;
+use quadmark_host::synth::{render, Scene, SceneConfig};
 
 const VECTOR: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -14,7 +15,8 @@ const VECTOR_BLUR: &str = concat!(
     "/../firmware/vectors/marker96_blur.raw"
 );
 
-fn generate(blur: f64, seed: u64) -> Vec<u8> {
+/// The generator's scene of a vector: one marker of 28–40 px, sigma 0.05.
+fn scene(blur: f64, seed: u64) -> Scene {
     let s = render(&SceneConfig {
         width: selftest::VECTOR_WIDTH as usize,
         height: selftest::VECTOR_HEIGHT as usize,
@@ -27,7 +29,11 @@ fn generate(blur: f64, seed: u64) -> Vec<u8> {
         ..SceneConfig::default()
     });
     assert_eq!(s.truth.len(), 1);
-    s.image.data
+    s
+}
+
+fn generate(blur: f64, seed: u64) -> Vec<u8> {
+    scene(blur, seed).image.data
 }
 
 #[test]
@@ -59,22 +65,8 @@ fn the_pipeline_digest_is_pinned() {
 }
 
 /// The two vectors' true markers.
-fn vector_truths() -> [quadmark_host::reference::model::Params; 2] {
-    let truth = |blur: f64, seed: u64| {
-        render(&SceneConfig {
-            width: selftest::VECTOR_WIDTH as usize,
-            height: selftest::VECTOR_HEIGHT as usize,
-            markers: 1,
-            d_min: 28.0,
-            d_max: 40.0,
-            sigma: 0.05,
-            blur,
-            seed,
-            ..SceneConfig::default()
-        })
-        .truth[0]
-    };
-    [truth(0.0, 96), truth(1.5, 97)]
+fn vector_truths() -> [Params; 2] {
+    [scene(0.0, 96).truth[0], scene(1.5, 97).truth[0]]
 }
 
 /// A reported centre and whether the blur stage refitted it.
@@ -111,18 +103,14 @@ fn vga_run<const L: usize>(outer: bool) -> (Vec<Found>, (u32, u32, u32)) {
 #[test]
 fn the_vga_frame_gives_its_tiles_markers() {
     let [sharp, blurred] = vector_truths();
-    // (blurred, x0, y0, cut)
-    let tiles = [
-        (false, 40, 48, false),
-        (true, 272, 48, false),
-        (false, 504, 48, false),
-        (true, 40, 336, false),
-        (false, 272, 336, false),
-        (true, 504, 336, false),
-        (false, -64, 192, true),
-        (true, 580, 192, true),
-        (false, 150, 424, true),
-    ];
+    // A tile is cut where it reaches past the frame.
+    let (w, h) = (
+        i32::from(selftest::VGA_WIDTH),
+        i32::from(selftest::VGA_HEIGHT),
+    );
+    let tiles = selftest::VGA_TILES
+        .map(|(blur, x0, y0)| (blur, x0, y0, x0 < 0 || x0 + 96 > w || y0 + 96 > h));
+    assert_eq!(tiles.iter().filter(|t| t.3).count(), 3);
     for (outer, pinned) in [(true, selftest::VGA_DIGEST), (false, selftest::VGA7_DIGEST)] {
         let (found, digest) = if outer {
             vga_run::<11>(true)
