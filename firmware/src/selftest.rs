@@ -164,7 +164,8 @@ pub type VgaPipeline = Pipeline<640, 162, 11, 64, 51>;
 
 /// [`VgaPipeline`] with the detector's inner circle alone
 /// ([`crate::detect::DetectConfig::without_outer`]: 7 lines), the build
-/// whose state fits 128 KiB.
+/// whose state fits 128 KiB (its stack comes on top: `crate::pipeline`,
+/// *RAM*).
 pub type VgaPipeline7 = Pipeline<640, 162, 7, 64, 51>;
 
 /// The default configuration of 640x480 frames with markers of 16–96 px
