@@ -1198,9 +1198,12 @@ impl<const N: usize> Grid<N> {
     /// orientation one pass over the window (two projections, two squares,
     /// nine compare-adds per pixel).
     fn coarse_min(&self, lo: i64, hi: i64) -> i64 {
+        // -half_range, 0 and half_range (the grid's first and last offsets
+        // are exactly -+half_range); |offset| <= 2^24 (256 px): below 2^54
+        // in Q.46.
         let last = self.cfg.positions.saturating_sub(1);
-        // |offset| <= 2^24 (256 px): below 2^54 in Q.46.
-        let [o0, o1, o2] = [0, last / 2, last].map(|k| self.cfg.offset(k).wrapping_shl(30));
+        let [o0, o1, o2] =
+            [self.cfg.offset(0), 0, self.cfg.offset(last)].map(|o| o.wrapping_shl(30));
         // Every pixel's q0 (below 2^41) summed in `base`, and its q1 - q0,
         // which a point adds where both sides agree: at most 2^18 pixels
         // (`Grid::new`), so every sum stays below 2^59 and the wrapping adds
