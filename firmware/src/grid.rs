@@ -1001,14 +1001,24 @@ impl<const N: usize> Grid<N> {
         {
             return Err(Error::BadConfig);
         }
-        Ok(Grid {
+        Ok(Self::checked(cfg))
+    }
+
+    /// A searcher for `cfg`, which [`Grid::new`] has accepted for this `N`
+    /// (the pipeline checks it once and builds a searcher per candidate,
+    /// in place: no `Result` to move).
+    ///
+    /// # Work bound
+    /// Constant: no buffer is written.
+    pub(crate) const fn checked(cfg: GridConfig) -> Self {
+        Grid {
             cfg,
             window: Vec::new(),
             band_u: Vec::new(),
             band_v: Vec::new(),
             levels: None,
             evaluations: 0,
-        })
+        }
     }
 
     /// The configuration.

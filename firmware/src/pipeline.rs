@@ -98,19 +98,22 @@
 //! [`Pipeline::RAM_BYTES`]: the ring (`W x H` bytes), the detector's line
 //! buffers ([`line_buffer_bytes`]: its box-sum rows and responses, two
 //! `u16` lines a slot, and one scratch line; it reads its raw rows from the ring,
-//! so nothing the ring holds is stored twice) and candidate list, the
-//! grid window and the list of accepted centres. For 640x480 frames and
+//! so nothing the ring holds is stored twice) and candidate list, and the
+//! list of accepted centres. The grid's window and band lists (`92 N`
+//! bytes) are a candidate's scratch, on the stack of the grid search only
+//! (`Pipeline::grid_search`). For 640x480 frames and
 //! diameters 16–96 px without the detector's outer circle
 //! ([`DetectConfig::without_outer`], `Pipeline<640, 162, 7, 64, 51>`):
-//! 130,936 bytes (ring 103,688; detector about 21,500, of which line
+//! 126,168 bytes (ring 103,688; detector about 21,500, of which line
 //! buffers 20,480, candidates 768 and the noise histogram of the adaptive
-//! threshold 132; grid window 4,760; accepted centres, counters and
-//! configuration), at most 128 KiB (tested: 136 bytes to spare; the
+//! threshold 132; accepted centres, counters and
+//! configuration), at most 128 KiB (tested: 4,904 bytes to spare; the
 //! stages' normal equations live on the stack, the blur stage's two 10 x 10
 //! systems about 1.8 KiB); it was 143,584 with the detector's own raw
-//! rows, box-sum rows and a second scratch line. The default configuration
+//! rows, box-sum rows and a second scratch line, and 130,936 with the grid's
+//! buffers in the state. The default configuration
 //! adds the outer circle (radius 5 at `d_min` 16): 11 detector lines,
-//! `Pipeline<640, 162, 11, 64, 51>`, 141,176 bytes, 10,104 over 128 KiB.
+//! `Pipeline<640, 162, 11, 64, 51>`, 136,408 bytes, 5,336 over 128 KiB.
 //!
 //! The stack comes on top. Measured on the emulated Cortex-M4
 //! (`firmware/mcu`: the free stack painted, the VGA self-test frame
@@ -119,17 +122,19 @@
 //! the same for either detector, the scale ladder's deepest (its radial
 //! profile, 321 bins of 32 bytes, about 21.8 KiB of its frame) just above
 //! the refinement's (24,068: its fit-pixel bitmaps and the exact
-//! coverage's polygons); the detector alone takes 3,700. On the 32-bit
-//! target the state is 16 bytes smaller: 141,160 + 24,620 = 165,780 bytes
-//! in all for the default configuration, 130,920 + 24,620 = 155,540 for
-//! the 7-line detector.
+//! coverage's polygons) and the grid search's (its buffers and its table
+//! of partial sums, about 18 KiB for `N` = 51); the detector alone takes
+//! 3,700. On the 32-bit target the state is 8 bytes smaller: 136,400 +
+//! 24,620 = 161,020 bytes in all for the default configuration, 126,160 +
+//! 24,620 = 150,780 for the 7-line detector (165,780 and 155,540 with the
+//! grid's buffers in the state).
 
 use crate::blur::{blur_work, deblur, BlurConfig, BlurOutcome};
 use crate::capture::RowRing;
 use crate::detect::{line_buffer_bytes, Candidate, DetectConfig, DetectWork, Detector};
 use crate::error::Error;
 use crate::format::{Coord, Length, Level, Ratio, Sample};
-use crate::grid::{grid_work, Grid, GridConfig};
+use crate::grid::{grid_work, Grid, GridConfig, GridResult};
 use crate::junction::{junction, junction_blurred, junction_work, JunctionConfig, JunctionOutcome};
 use crate::refine::{refine, refine_work, Fit, RefineConfig, WorkCount};
 use crate::scale::{scale_work, search_scale, ScaleConfig, ScaleSeed, Start};
@@ -385,7 +390,6 @@ pub struct Pipeline<
     extent: u32,
     ring: RowRing<W, H>,
     detector: Detector<W, L, CAP>,
-    grid: Grid<N>,
     /// The next candidate band to estimate.
     next_band: u32,
     /// Centres and smaller semi-axes of the markers reported this frame.
@@ -414,12 +418,14 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
             return Err(Error::BadConfig);
         }
         candidate_work(&cfg)?;
+        // The grid searcher is built per candidate ([`Pipeline::grid_search`]):
+        // its configuration and `N` are checked here once.
+        Grid::<N>::new(cfg.grid)?;
         Ok(Pipeline {
             cfg,
             extent,
             ring: RowRing::new(cfg.width)?,
             detector: Detector::new(cfg.width, cfg.height, cfg.detect)?,
-            grid: Grid::new(cfg.grid)?,
             next_band: 0,
             reported: Vec::new(),
             stats: FrameStats::default(),
@@ -566,9 +572,7 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
     /// At most [`grid_work`] evaluations and one scale ladder
     /// ([`scale_work`]).
     fn screen(&mut self, c: &Candidate) -> Option<Start> {
-        let before = self.grid.evaluations();
-        let g = self.grid.search(&self.ring, c.x, c.y).ok().flatten();
-        let done = self.grid.evaluations().wrapping_sub(before);
+        let (g, done) = self.grid_search(c);
         self.stats.grid_evals = self.stats.grid_evals.saturating_add(done);
         let g = g.filter(|g| g.r2 >= self.cfg.accept.min_screen_r2)?;
         let start = search_scale(&self.ring, &ScaleSeed::from(&g), &self.cfg.scale);
@@ -579,6 +583,22 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         start
             .ok()
             .filter(|s| s.r2 >= a.min_start_r2 && s.ring >= a.min_screen_ring)
+    }
+
+    /// The grid search of candidate `c` and its evaluations. The searcher's
+    /// window and band lists (`92 N` bytes, [`crate::grid`], *RAM*) are the
+    /// candidate's scratch: they live in this function's frame, which is
+    /// gone before the scale ladder runs (it is never inlined, so that its
+    /// frame is not the caller's), not in the pipeline's state.
+    ///
+    /// # Work bound
+    /// At most [`grid_work`] evaluations.
+    #[inline(never)]
+    fn grid_search(&self, c: &Candidate) -> (Option<GridResult>, u32) {
+        // `Pipeline::new` checked the configuration against `N`.
+        let mut grid = Grid::<N>::checked(self.cfg.grid);
+        let g = grid.search(&self.ring, c.x, c.y).ok().flatten();
+        (g, grid.evaluations())
     }
 
     /// Refinement and acceptance of a candidate whose screens gave `start`.
@@ -757,7 +777,7 @@ mod tests {
         assert_eq!(cfg.detect.lines(), 11);
         type Wide = Pipeline<640, 162, 11, 64, 51>;
         assert!(Wide::new(cfg).is_ok());
-        assert_eq!(Wide::RAM_BYTES, 141_176);
+        assert_eq!(Wide::RAM_BYTES, 136_408);
         cfg.detect = cfg.detect.without_outer();
         assert_eq!(cfg.detect.lines(), 7);
         assert_eq!(crate::grid::window_capacity(cfg.grid.window), 51);
@@ -765,7 +785,7 @@ mod tests {
         assert!(P::new(cfg).is_ok());
         // Ring 103,680, detector line buffers 640 * (4 * 7 + 4) = 20,480.
         assert_eq!(P::detector_ram(), 20_480);
-        assert_eq!(P::RAM_BYTES, 130_936);
+        assert_eq!(P::RAM_BYTES, 126_168);
         const { assert!(P::RAM_BYTES <= 131_072) };
     }
 }
