@@ -174,10 +174,11 @@ thread_local! {
     static PIPELINE: RefCell<Option<Box<HostPipeline>>> = const { RefCell::new(None) };
 }
 
-/// A pipeline for `cfg`. Its state (about 600 KB) is built by value; a
+/// A pipeline for `cfg`. Its state (about 530 KB) is built by value; a
 /// thread of its own holds it and its temporaries whatever the caller's
-/// stack (rayon workers and test threads have 2 MiB). Running it takes a
-/// few tens of KB of stack.
+/// stack (rayon workers and test threads have 2 MiB). Running it takes
+/// about 100 KB of stack (the grid searcher's window and band lists, 64 KB
+/// for [`WINDOW`] pixels, live in its search's frame).
 fn build(cfg: PipelineConfig) -> Result<Box<HostPipeline>, FixedEngineError> {
     std::thread::scope(|s| {
         std::thread::Builder::new()
@@ -193,5 +194,5 @@ fn build(cfg: PipelineConfig) -> Result<Box<HostPipeline>, FixedEngineError> {
 }
 
 /// Stack of the thread that builds a pipeline: room for its state built by
-/// value (about 600 KB) several times over.
+/// value (about 530 KB) several times over.
 const PIPELINE_STACK: usize = 16 << 20;
