@@ -33,9 +33,7 @@ use quadmark_firmware::grid::{Grid, GridConfig};
 use quadmark_firmware::pipeline::{Pipeline, PipelineConfig};
 use quadmark_firmware::refine::{refine, RefineConfig};
 use quadmark_firmware::scale::{search_scale, ScaleConfig, ScaleSeed};
-use quadmark_firmware::selftest::{
-    self, VgaPipeline, VgaPipeline7, VECTOR, VECTOR_HEIGHT, VECTOR_WIDTH,
-};
+use quadmark_firmware::selftest::{self, VECTOR, VECTOR_HEIGHT, VECTOR_WIDTH};
 
 /// SysTick wraps (24-bit down-counter) since it was started.
 static WRAPS: AtomicU32 = AtomicU32::new(0);
@@ -191,7 +189,7 @@ fn vga_run<const L: usize>(
     p: &mut Pipeline<640, 162, L, 64, 51>,
     cfg: &PipelineConfig,
     cal: (u64, u64),
-) -> (Option<(u32, u32, u32)>, usize, u64) {
+) -> VgaRun {
     let (lo, hi) = paint_stack();
     let sp = cortex_m::register::msp::read() as usize;
     let t0 = ticks();
@@ -203,6 +201,23 @@ fn vga_run<const L: usize>(
         sp.saturating_sub(floor),
         t1.saturating_sub(t0) * cal.0 / cal.1,
     )
+}
+
+/// A VGA run: the digest, marker count and blur refits (`None` if the
+/// pipeline refused the frame), the stack bytes and the instructions.
+type VgaRun = (Option<(u32, u32, u32)>, usize, u64);
+
+/// Builds the VGA pipeline of `L` detector lines for `cfg` (in this frame:
+/// the state lives here, above the stack [`vga_run`] measures) and runs it;
+/// the run and the state's bytes (`(None, 0, 0)` and 0 if refused).
+fn vga_build_run<const L: usize>(cfg: &PipelineConfig, cal: (u64, u64)) -> (VgaRun, usize) {
+    match Pipeline::<640, 162, L, 64, 51>::new(*cfg) {
+        Ok(mut p) => (
+            vga_run(&mut p, cfg, cal),
+            Pipeline::<640, 162, L, 64, 51>::RAM_BYTES,
+        ),
+        Err(_) => ((None, 0, 0), 0),
+    }
 }
 
 /// Instructions of the calibration loop.
@@ -267,22 +282,11 @@ fn main() -> ! {
     let mut vga_ok = true;
     for outer in [true, false] {
         let cfg = selftest::vga_config(outer);
+        let cal = (cal_insns, cal_ticks);
         let (run, state) = if outer {
-            match VgaPipeline::new(cfg) {
-                Ok(mut p) => (
-                    vga_run(&mut p, &cfg, (cal_insns, cal_ticks)),
-                    VgaPipeline::RAM_BYTES,
-                ),
-                Err(_) => ((None, 0, 0), 0),
-            }
+            vga_build_run::<11>(&cfg, cal)
         } else {
-            match VgaPipeline7::new(cfg) {
-                Ok(mut p) => (
-                    vga_run(&mut p, &cfg, (cal_insns, cal_ticks)),
-                    VgaPipeline7::RAM_BYTES,
-                ),
-                Err(_) => ((None, 0, 0), 0),
-            }
+            vga_build_run::<7>(&cfg, cal)
         };
         let want = if outer {
             selftest::VGA_DIGEST
