@@ -579,6 +579,10 @@ fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64, i
     )
 }
 
+/// Largest box half side whose set rows [`Set`] keeps as runs (the
+/// default configurations' `half` is at most 200).
+const RUN_HALF_MAX: usize = 200;
+
 /// The fixed pixel set: the accepted fit's frame.
 struct Set {
     /// The accepted fit's geometry.
@@ -587,9 +591,26 @@ struct Set {
     lim2: i64,
     origin: (i32, i32),
     half: i32,
+    /// Per box row `half + dj`, the offsets `lo..=hi` of its pixels that
+    /// [`Set::holds`] (empty: `lo > hi`), when every row's are one run
+    /// (`runs_ok`); the passes then visit those pixels only.
+    runs: [(i16, i16); 2 * RUN_HALF_MAX + 1],
+    runs_ok: bool,
 }
 
 impl Set {
+    /// The set, its runs not found yet (see [`Set::find_runs`]).
+    fn new(frame: Geom, lim2: i64, origin: (i32, i32), half: i32) -> Self {
+        Set {
+            frame,
+            lim2,
+            origin,
+            half,
+            runs: [(1, 0); 2 * RUN_HALF_MAX + 1],
+            runs_ok: false,
+        }
+    }
+
     fn holds(&self, i: i32, j: i32) -> bool {
         let f = &self.frame;
         let dx = (i64::from(i) << 16).saturating_sub(f.x);
@@ -597,6 +618,61 @@ impl Set {
         let u = m30(Geom::q30(f.cos, f.sin, dx, dy), f.inv_sx);
         let v = m30(Geom::q30(f.cos, f.sin, dy, dx.saturating_neg()), f.inv_sy);
         m30(u, u).saturating_add(m30(v, v)) < self.lim2
+    }
+
+    /// Fill [`Set::runs`] from [`Set::holds`] on every box pixel and set
+    /// `runs_ok`; it stays `false` (the passes then test every pixel) where
+    /// the box is wider than the runs hold or a row's pixels are not one run
+    /// (the set is an ellipse, so never but for a rounding at its edge). The
+    /// gate tests half the box itself and runs before: a sharp marker, which
+    /// stops there, never pays for this.
+    ///
+    /// # Work bound
+    /// `(2 half + 1)^2` tests.
+    fn find_runs(&mut self) {
+        self.runs_ok = self.runs_found();
+    }
+
+    fn runs_found(&mut self) -> bool {
+        let Ok(h) = usize::try_from(self.half) else {
+            return false;
+        };
+        if h > RUN_HALF_MAX {
+            return false;
+        }
+        let half = self.half;
+        for (k, dj) in (half.saturating_neg()..=half).enumerate() {
+            let j = self.origin.1.saturating_add(dj);
+            let (mut lo, mut hi, mut n) = (1i32, 0i32, 0i32);
+            for di in half.saturating_neg()..=half {
+                if self.holds(self.origin.0.saturating_add(di), j) {
+                    if n == 0 {
+                        lo = di;
+                    }
+                    hi = di;
+                    n = n.saturating_add(1);
+                }
+            }
+            if n > 0 && n != hi.saturating_sub(lo).saturating_add(1) {
+                return false;
+            }
+            // |lo|, |hi| <= half <= RUN_HALF_MAX: they fit i16.
+            if let Some(run) = self.runs.get_mut(k) {
+                *run = (lo as i16, hi as i16);
+            }
+        }
+        true
+    }
+
+    /// The offsets `lo..=hi` of box row `dj` a pass visits.
+    fn row(&self, dj: i32) -> (i32, i32) {
+        if !self.runs_ok {
+            return (self.half.saturating_neg(), self.half);
+        }
+        let k = usize::try_from(dj.saturating_add(self.half)).unwrap_or(usize::MAX);
+        self.runs
+            .get(k)
+            .map_or((1, 0), |&(lo, hi)| (i32::from(lo), i32::from(hi)))
     }
 }
 
@@ -631,16 +707,21 @@ fn pass<W: Window>(
     };
     let geom = Geom::new(v);
     let sq = |r: i64| r.saturating_mul(r).saturating_add(1 << 21) >> 22;
+    // The box's pixels bound the pass's: within `WRAP_PIXELS` the small rows
+    // take the wrapping sums.
+    let side = i64::from(set.half).saturating_mul(2).saturating_add(1);
+    let mut wrap = (side.saturating_mul(side) <= WRAP_PIXELS).then(WrapSums::new);
     for dj in set.half.saturating_neg()..=set.half {
         let j = set.origin.1.saturating_add(dj);
         let row = RowReader::new(win, j);
-        for di in set.half.saturating_neg()..=set.half {
+        let (lo, hi) = set.row(dj);
+        for di in lo..=hi {
             let i = set.origin.0.saturating_add(di);
             // The gate's checkerboard half: frame pixels with i + j even.
             if half_set && (i ^ j) & 1 != 0 {
                 continue;
             }
-            if !set.holds(i, j) {
+            if !set.runs_ok && !set.holds(i, j) {
                 continue;
             }
             let Some(o) = row.get(i) else {
@@ -677,39 +758,112 @@ fn pass<W: Window>(
                     *x = lv(dm_b);
                 }
             }
-            accumulate(&mut s, &e, r);
+            accumulate(&mut s, wrap.as_mut(), &e, r);
         }
+    }
+    if let Some(w) = &wrap {
+        w.fold_into(&mut s);
     }
     symmetrize(&mut s.a);
     s
 }
 
-/// Add a pixel's Jacobian row `e` and residual `r` to the upper triangle
-/// of the normal equations and the gradient; every entry below `2^31`
-/// (the common case) takes [`prod_acc_small`], the same bits as
-/// [`prod_acc`].
-///
-/// # Work bound
-/// At most 65 products.
-#[inline(always)]
-fn accumulate(s: &mut Sums, e: &[i64; K], r: i64) {
-    let small = |x: i64| x.unsigned_abs() < 1 << 31;
-    if small(r) && e.iter().all(|x| small(*x)) {
-        accumulate_with(s, e, r, prod_acc_small);
-    } else {
-        accumulate_with(s, e, r, prod_acc);
+/// Pixels a pass may sum with wrapping operations: each [`prod_acc_small`]
+/// product of entries below `2^31` is below `2^48`, so `2^15` of them
+/// cannot wrap an `i64` (below `2^63`). A set box of side 181 or less
+/// (`half <= 90`: every configuration up to `s_max = 68` px) stays within.
+const WRAP_PIXELS: i64 = 1 << 15;
+
+/// The rows of a pass whose entries and residual all lie below `2^31` in
+/// magnitude, summed apart with wrapping operations (the refinement's
+/// `SmallSums`, for the eleven parameters): added to the saturating sums
+/// once at the end of the pass, they give the per-pixel saturating sums
+/// whenever those never saturate, with none of their per-product checks.
+struct WrapSums {
+    a: [[i64; K]; K],
+    g: [i64; K],
+}
+
+impl WrapSums {
+    const fn new() -> Self {
+        WrapSums {
+            a: [[0; K]; K],
+            g: [0; K],
+        }
+    }
+
+    /// Add row `e` with residual `r` (all below `2^31` in magnitude).
+    ///
+    /// # Work bound
+    /// Constant: 77 products.
+    #[inline(always)]
+    fn add(&mut self, e: &[i64; K], r: i64) {
+        for (gp, ep) in self.g.iter_mut().zip(e) {
+            *gp = gp.wrapping_add(prod_acc_small(*ep, r));
+        }
+        // The upper triangle cell by cell (constant indices into the 11 x 11
+        // arrays: no bounds to check, no loop to run).
+        macro_rules! upper {
+            ($($p:literal: $($q:literal)*;)*) => {
+                $($(
+                    self.a[$p][$q] = self.a[$p][$q].wrapping_add(prod_acc_small(e[$p], e[$q]));
+                )*)*
+            };
+        }
+        upper! {
+            0: 0 1 2 3 4 5 6 7 8 9 10;
+            1: 1 2 3 4 5 6 7 8 9 10;
+            2: 2 3 4 5 6 7 8 9 10;
+            3: 3 4 5 6 7 8 9 10;
+            4: 4 5 6 7 8 9 10;
+            5: 5 6 7 8 9 10;
+            6: 6 7 8 9 10;
+            7: 7 8 9 10;
+            8: 8 9 10;
+            9: 9 10;
+            10: 10;
+        }
+    }
+
+    /// Add these sums into `s`'s (upper triangle and gradient), saturating.
+    fn fold_into(&self, s: &mut Sums) {
+        for (p, (ap, gp)) in self.a.iter().zip(self.g).enumerate() {
+            if let Some(g) = s.g.get_mut(p) {
+                *g = g.saturating_add(gp);
+            }
+            if let Some(row) = s.a.get_mut(p) {
+                for (x, y) in row.iter_mut().zip(ap).skip(p) {
+                    *x = x.saturating_add(*y);
+                }
+            }
+        }
     }
 }
 
+/// Add a pixel's Jacobian row `e` and residual `r` to the upper triangle
+/// of the normal equations and the gradient: into `wrap` where every entry
+/// lies below `2^31` (the common case) and `wrap` is given (the pass's
+/// pixels within [`WRAP_PIXELS`]), else with [`prod_acc`]'s saturating
+/// products and sums, as before.
+///
+/// # Work bound
+/// At most 77 products.
 #[inline(always)]
-fn accumulate_with(s: &mut Sums, e: &[i64; K], r: i64, prod: impl Fn(i64, i64) -> i64) {
-    for (p, (jp, (gp, ap))) in e.iter().zip(s.g.iter_mut().zip(s.a.iter_mut())).enumerate() {
-        if *jp == 0 {
-            continue;
-        }
-        *gp = gp.saturating_add(prod(*jp, r));
-        for (x, jq) in ap.iter_mut().zip(e).skip(p) {
-            *x = x.saturating_add(prod(*jp, *jq));
+fn accumulate(s: &mut Sums, wrap: Option<&mut WrapSums>, e: &[i64; K], r: i64) {
+    let small = |x: i64| x.unsigned_abs() < 1 << 31;
+    match wrap {
+        Some(w) if small(r) && e.iter().all(|x| small(*x)) => w.add(e, r),
+        _ => {
+            for (p, (jp, (gp, ap))) in e.iter().zip(s.g.iter_mut().zip(s.a.iter_mut())).enumerate()
+            {
+                if *jp == 0 {
+                    continue;
+                }
+                *gp = gp.saturating_add(prod_acc(*jp, r));
+                for (x, jq) in ap.iter_mut().zip(e).skip(p) {
+                    *x = x.saturating_add(prod_acc(*jp, *jq));
+                }
+            }
         }
     }
 }
@@ -788,20 +942,18 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
     let frame = Geom::new(&start);
     let lim = R_MASK_Q30.saturating_sub(m30(HALF_DIAG_Q30, frame.inv_sx.max(frame.inv_sy)));
     let round = |c: Coord| c.saturating_add(Coord::lit("0.5")).floor().to_num::<i32>();
-    let set = Set {
+    let mut set = Set::new(
         frame,
-        lim2: m30(lim.max(0), lim.max(0)),
-        origin: (round(p.x), round(p.y)),
+        m30(lim.max(0), lim.max(0)),
+        (round(p.x), round(p.y)),
         // The mask's square, within the configured box (the work bound).
-        half: p
-            .sx
-            .max(p.sy)
+        p.sx.max(p.sy)
             .saturating_mul(Length::lit("1.3"))
             .ceil()
             .to_num::<i32>()
             .saturating_add(1)
             .clamp(0, i32::from(cfg.half)),
-    };
+    );
     let w_max = i64::from(cfg.w_max.to_bits());
     let start0 = start;
     project(&mut start, &start0, w_max);
@@ -823,6 +975,7 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
             },
         );
     }
+    set.find_runs();
     let mut cur = pass(win, &v, &curve0, &set, exact, true, false);
     let ss_exact = cur.ss_exact;
     let mut lambda = LAMBDA_START;
