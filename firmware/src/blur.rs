@@ -747,7 +747,8 @@ fn pass<W: Window>(
             }
             let slope = curve.slope_at(m);
             if let (Some((dm, dm_w, dm_b)), true) = (dmw, slope != 0) {
-                let lv = |x: i64| mul_shr(slope, x, 30);
+                // `m30`: `mul_shr`'s bits, inlined.
+                let lv = |x: i64| m30(slope, x);
                 for (x, d) in e.iter_mut().zip(&dm) {
                     *x = lv(*d);
                 }

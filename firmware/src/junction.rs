@@ -78,11 +78,11 @@
 use crate::capture::{RowReader, Window};
 use crate::format::{sin_cos_fine, Coord, Degrees, FineAngle, Length, Trig};
 use crate::grid::Rotation;
-use crate::model::{isqrt_u128, sat64, shr_round, Curve, ONE_Q30};
+use crate::model::{isqrt_u128, mul_shr, sat64, shr_round, Curve, ONE_Q30};
 use crate::normal_table::normal;
 use crate::refine::{
-    bits32, prod_acc, scale_system, stat8, symmetrize, system_covariance, system_step, Fit,
-    WorkCount,
+    bits32, prod_acc, prod_acc_small, scale_system, stat8, symmetrize, system_covariance,
+    system_step, Fit, WorkCount,
 };
 
 /// Parameters of the junction fit.
@@ -205,9 +205,60 @@ struct Sums {
     n_edge: u32,
 }
 
-/// `a b` of Q.30 values rounded half up to Q.30, saturating.
+/// `a b` of Q.30 values rounded half up to Q.30, saturating ([`mul_shr`]:
+/// in `i64` where the product and the rounding bias fit, the same bits as
+/// the `i128` form).
 fn mul30(a: i64, b: i64) -> i64 {
-    sat64(shr_round(i128::from(a).saturating_mul(i128::from(b)), 30))
+    mul_shr(a, b, 30)
+}
+
+/// Pixels a pass may sum with wrapping operations: each [`prod_acc_small`]
+/// product of entries below `2^31` is below `2^48`, so `2^15` of them cannot
+/// wrap an `i64`. Every configuration's box (`half` up to 90) stays within.
+const WRAP_PIXELS: i64 = 1 << 15;
+
+/// The rows of a pass whose entries and residual all lie below `2^31` in
+/// magnitude, summed apart with wrapping operations (as the refinement's and
+/// the blur stage's): added to the saturating sums once at the end of the
+/// pass, they give the per-pixel saturating sums whenever those never
+/// saturate.
+struct WrapSums {
+    a: [[i64; K]; K],
+    g: [i64; K],
+}
+
+impl WrapSums {
+    /// Add row `e` with residual `r` (all below `2^31` in magnitude).
+    ///
+    /// # Work bound
+    /// Constant: 14 products.
+    #[inline(always)]
+    fn add(&mut self, e: &[i64; K], r: i64) {
+        for (p, (ep, (gp, ap))) in e
+            .iter()
+            .zip(self.g.iter_mut().zip(self.a.iter_mut()))
+            .enumerate()
+        {
+            *gp = gp.wrapping_add(prod_acc_small(*ep, r));
+            for (x, eq) in ap.iter_mut().zip(e).skip(p) {
+                *x = x.wrapping_add(prod_acc_small(*ep, *eq));
+            }
+        }
+    }
+
+    /// Add these sums into `s`'s (upper triangle and gradient), saturating.
+    fn fold_into(&self, s: &mut Sums) {
+        for (p, (ap, gp)) in self.a.iter().zip(self.g).enumerate() {
+            if let Some(g) = s.g.get_mut(p) {
+                *g = g.saturating_add(gp);
+            }
+            if let Some(row) = s.a.get_mut(p) {
+                for (x, y) in row.iter_mut().zip(ap).skip(p) {
+                    *x = x.saturating_add(*y);
+                }
+            }
+        }
+    }
 }
 
 /// The two line normals at `v` (Q.30): the first at `theta - psi / 2`, the
@@ -286,6 +337,13 @@ fn pass<W: Window>(
     // Q.30 px per Jacobian unit of x, y (2^-9 px): minus the normal, >> 9.
     let unit_xy = |n: i64| shr_round(i128::from(n).saturating_neg(), 9) as i64;
     let (ax, ay, bx, by) = (unit_xy(na.0), unit_xy(na.1), unit_xy(nb.0), unit_xy(nb.1));
+    // The box's pixels bound the disk's: within `WRAP_PIXELS` the small rows
+    // take the wrapping sums.
+    let side = i64::from(half).saturating_mul(2).saturating_add(1);
+    let mut wrap = (side.saturating_mul(side) <= WRAP_PIXELS).then_some(WrapSums {
+        a: [[0; K]; K],
+        g: [0; K],
+    });
     for dj in half.saturating_neg()..=half {
         let j = origin.1.saturating_add(dj);
         let row = RowReader::new(win, j);
@@ -351,12 +409,8 @@ fn pass<W: Window>(
             let gb = mul30(ca.saturating_mul(2).saturating_sub(ONE_Q30), chb);
             // Distance derivatives per unit (Q.30 px): x, y from the normals;
             // theta turns both lines (t along each), psi turns them apart.
-            let ang = |t: i64| {
-                sat64(shr_round(
-                    i128::from(t).saturating_mul(i128::from(ANGLE_UNIT_Q45)),
-                    45,
-                ))
-            };
+            // `mul_shr`: the i128 rounding's bits, in i64 where they fit.
+            let ang = |t: i64| mul_shr(t, ANGLE_UNIT_Q45, 45);
             let (ua, ub) = (ang(ta), ang(tb));
             let e = [
                 mul30(ga, ax).saturating_add(mul30(gb, bx)),
@@ -364,23 +418,27 @@ fn pass<W: Window>(
                 mul30(ga, ua).saturating_add(mul30(gb, ub)),
                 mul30(gb, ub).saturating_sub(mul30(ga, ua)) / 2,
             ];
-            let jr = e.map(|x| {
-                sat64(shr_round(
-                    i128::from(slope).saturating_mul(i128::from(x)),
-                    30,
-                ))
-            });
-            for (p, (jp, (gp, ap))) in jr
-                .iter()
-                .zip(s.g.iter_mut().zip(s.a.iter_mut()))
-                .enumerate()
-            {
-                *gp = gp.saturating_add(prod_acc(*jp, r));
-                for (x, jq) in ap.iter_mut().zip(&jr).skip(p) {
-                    *x = x.saturating_add(prod_acc(*jp, *jq));
+            let jr = e.map(|x| mul30(slope, x));
+            let small = |x: &i64| x.unsigned_abs() < 1 << 31;
+            match wrap.as_mut() {
+                Some(w) if small(&r) && jr.iter().all(small) => w.add(&jr, r),
+                _ => {
+                    for (p, (jp, (gp, ap))) in jr
+                        .iter()
+                        .zip(s.g.iter_mut().zip(s.a.iter_mut()))
+                        .enumerate()
+                    {
+                        *gp = gp.saturating_add(prod_acc(*jp, r));
+                        for (x, jq) in ap.iter_mut().zip(&jr).skip(p) {
+                            *x = x.saturating_add(prod_acc(*jp, *jq));
+                        }
+                    }
                 }
             }
         }
+    }
+    if let Some(w) = &wrap {
+        w.fold_into(&mut s);
     }
     symmetrize(&mut s.a);
     s
