@@ -78,17 +78,24 @@
 //! model, its local coordinates, its inverse lengths and its derivatives
 //! are Q.30 in their units (px, local radii, px^-1, px^-2), products rounded
 //! half up through `i128` and saturated; `Phi`, `phi` by
-//! [`crate::normal_table`]; inverse square roots by four Newton steps,
-//! divisions by
-//! `i64` ones. Jacobian units: `2^7` LSB of [`Coord`] / [`Length`] (`2^-9`
-//! px) for `x`, `y`, `sx`, `sy` and `w`, `2^17` [`FineAngle`] LSB for
-//! `theta`, the refinement's for the contrast and `beta` (`2^-8`). The normal equations are sums
-//! of `prod_acc` products solved by the refinement's scaled LDL^T.
+//! [`crate::normal_table`]; inverse square roots by three Newton steps
+//! from a chord, divisions by `i64` ones. Jacobian units: `2^7` LSB of
+//! [`Coord`] / [`Length`] (`2^-9` px) for `x`, `y`, `sx`, `sy` and `w`,
+//! `2^17` [`FineAngle`] LSB for `theta`, the refinement's for the contrast
+//! and `beta` (`2^-8`). The normal equations are sums of `prod_acc`
+//! products solved by the refinement's scaled LDL^T. A row whose entries
+//! and residual all lie below `2^31` (every row inside the box
+//! constraints) goes into separate wrapping sums, which cannot wrap for
+//! the at most `2^15` pixels of a box up to `half = 90` and are added to
+//! the saturating ones once per pass (`WrapSums`): the same bits as
+//! summing every product with saturation, without its per-product checks.
 //!
 //! # Work bound
 //! [`blur_work`]: `iters + 1` passes over a box of side `2 half + 1` and one
 //! exact-model evaluation of it, whatever the pixels; `half` is fixed by
-//! the configuration.
+//! the configuration. The fit pixels are found once, after the gate: one
+//! membership test per box pixel, kept as one run of columns per row
+//! (`Set::find_runs`), which the later passes visit alone.
 
 use crate::capture::{RowReader, Window};
 use crate::format::{sin_cos_fine, Coord, FineAngle, Length, Trig};
@@ -1041,6 +1048,180 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A blurred-looking frame: a smooth pseudo-random texture plus a dark
+    /// disk, 8-bit, so that the pass sees edges, flat parts and noise.
+    struct Tex {
+        w: i32,
+        h: i32,
+    }
+
+    impl Window for Tex {
+        fn sample(&self, x: i32, y: i32) -> Option<u8> {
+            if x < 0 || y < 0 || x >= self.w || y >= self.h {
+                return None;
+            }
+            let (dx, dy) = (x - 31, y - 29);
+            let disk = if dx * dx + dy * dy < 150 { 0 } else { 180 };
+            let hash = (x.wrapping_mul(73_856_093) ^ y.wrapping_mul(19_349_663)) & 31;
+            Some((disk + hash + (x + y) % 7) as u8)
+        }
+    }
+
+    /// The accepted fit of a sheared, rotated marker near the frame's
+    /// centre (theta 0.7 rad, semi-axes 14 and 10.5 px), `w` 1.3 px, the
+    /// background at 0.6.
+    fn start() -> [i64; K] {
+        [
+            1_985_741,
+            1_939_866,
+            957_042_000,
+            917_504,
+            688_128,
+            50 << 22,
+            30 << 22,
+            ONE_Q30 - (1 << 26),
+            220 << 22,
+            85_197,
+            644_245_094,
+        ]
+    }
+
+    fn set_for(v: &[i64; K], origin: (i32, i32), half: i32) -> Set {
+        let frame = Geom::new(v);
+        let lim = R_MASK_Q30.saturating_sub(m30(HALF_DIAG_Q30, frame.inv_sx.max(frame.inv_sy)));
+        Set::new(frame, m30(lim, lim), origin, half)
+    }
+
+    /// Every box row's run holds exactly the pixels the membership test
+    /// takes, for boxes that cut the set at the frame's border too, and a
+    /// box wider than the runs hold keeps the per-pixel test.
+    #[test]
+    fn the_set_runs_are_the_membership_test() {
+        let v = start();
+        for (origin, half) in [((30, 30), 20), ((30, 30), 12), ((3, 30), 20), ((30, 2), 25)] {
+            let mut set = set_for(&v, origin, half);
+            set.find_runs();
+            assert!(set.runs_ok);
+            let mut inside = 0;
+            for dj in -half..=half {
+                let (lo, hi) = set.row(dj);
+                for di in -half..=half {
+                    let (i, j) = (origin.0 + di, origin.1 + dj);
+                    assert_eq!(
+                        set.holds(i, j),
+                        lo <= di && di <= hi,
+                        "{origin:?} {dj} {di}"
+                    );
+                    inside += i32::from(set.holds(i, j));
+                }
+            }
+            assert!(inside > 150, "{inside}");
+        }
+        let mut wide = set_for(&v, (30, 30), RUN_HALF_MAX as i32 + 1);
+        wide.find_runs();
+        assert!(!wide.runs_ok);
+        assert_eq!(
+            wide.row(0),
+            (-(RUN_HALF_MAX as i32) - 1, RUN_HALF_MAX as i32 + 1)
+        );
+    }
+
+    /// A pass over the runs with the wrapping sums gives the bits of the
+    /// per-pixel membership test with every product summed saturating (the
+    /// form before both), with and without derivatives, for the gate's half
+    /// set and with the exact model beside it.
+    #[test]
+    fn a_pass_over_runs_with_wrapping_sums_is_the_per_pixel_pass() {
+        let win = Tex { w: 64, h: 60 };
+        let v = start();
+        let mut t9 = [0i64; idx::N];
+        t9.copy_from_slice(&v[..idx::N]);
+        let curve = Curve::new(&params_of(&t9).contrast).unwrap();
+        let frame = MarkerFrame::new(&params_of(&t9).pose).unwrap();
+        let plain = set_for(&v, (30, 30), 20);
+        let mut set = set_for(&v, (30, 30), 20);
+        let per_pixel = |grad: bool, half: bool, exact: bool| {
+            // The form before: every box pixel tested, no wrapping sums.
+            let mut s = Sums {
+                a: [[0; K]; K],
+                g: [0; K],
+                ss: 0,
+                ss_exact: 0,
+                n: 0,
+            };
+            let geom = Geom::new(&v);
+            let sq = |r: i64| r.saturating_mul(r).saturating_add(1 << 21) >> 22;
+            for dj in -20..=20 {
+                let j = 30 + dj;
+                for di in -20..=20 {
+                    let i = 30 + di;
+                    if (half && (i ^ j) & 1 != 0) || !plain.holds(i, j) {
+                        continue;
+                    }
+                    let Some(o) = win.sample(i, j) else { continue };
+                    let o = i64::from(o) << 22;
+                    s.n += 1;
+                    if exact {
+                        let r = curve.apply_raw(frame.white_raw(i, j)) - o;
+                        s.ss_exact = s.ss_exact.saturating_add(sq(r));
+                    }
+                    let (m, dmw) = white(&geom, i, j, grad);
+                    let m = m.clamp(0, ONE_Q30);
+                    let (value, cg) = curve.value_and_gradient(m);
+                    let r = value - o;
+                    s.ss = s.ss.saturating_add(sq(r));
+                    if !grad {
+                        continue;
+                    }
+                    let mut e = [0i64; K];
+                    e[idx::XB..idx::N].copy_from_slice(&cg);
+                    let slope = curve.slope_at(m);
+                    if let (Some((dm, dm_w, dm_b)), true) = (dmw, slope != 0) {
+                        for (x, d) in e.iter_mut().zip(&dm) {
+                            *x = mul_shr(slope, *d, 30);
+                        }
+                        e[W_IDX] = mul_shr(slope, dm_w, 30);
+                        e[B_IDX] = mul_shr(slope, dm_b, 30);
+                    }
+                    accumulate(&mut s, None, &e, r);
+                }
+            }
+            symmetrize(&mut s.a);
+            s
+        };
+        for runs in [false, true] {
+            if runs {
+                set.find_runs();
+                assert!(set.runs_ok);
+            }
+            for (grad, half, exact) in [
+                (true, false, true),
+                (true, false, false),
+                (false, true, true),
+            ] {
+                let want = per_pixel(grad, half, exact);
+                let got = pass(
+                    &win,
+                    &v,
+                    &curve,
+                    &set,
+                    exact.then_some((&frame, &curve)),
+                    grad,
+                    half,
+                );
+                assert!(want.n > 200, "{}", want.n);
+                assert_eq!(
+                    (got.n, got.ss, got.ss_exact),
+                    (want.n, want.ss, want.ss_exact)
+                );
+                assert_eq!((got.a, got.g), (want.a, want.g), "runs {runs} grad {grad}");
+                if grad {
+                    assert!(want.a[0][0] > 0 && want.a[W_IDX][W_IDX] > 0);
+                }
+            }
+        }
+    }
 
     #[test]
     fn inverse_square_root_is_accurate_over_its_range() {

@@ -69,7 +69,10 @@
 //! [`FineAngle`] LSB (`pi 2^-15` rad) for `theta` and `psi`. The normal
 //! equations are sums of [`prod_acc`](crate::refine) products (raw
 //! [`crate::format::NormAcc`]) and are solved by the refinement's scaled
-//! LDL^T ([`crate::refine`]), saturating throughout.
+//! LDL^T ([`crate::refine`]), saturating throughout; the rows whose
+//! entries and residual lie below `2^31` are summed apart with wrapping
+//! operations that cannot wrap (at most `2^15` pixels of at most `2^48`
+//! each) and added to the saturating sums once per pass, the same bits.
 //!
 //! # Work bound
 //! [`junction_work`]: `iters + 1` passes over a box of side `2 half + 1`
@@ -638,6 +641,65 @@ fn junction_with<W: Window>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The wrapping sums folded once give the bits of every product summed
+    /// saturating, over a box's worth of rows with entries up to the
+    /// `2^31` limit of either sign (and the mul30 of the pass: `mul_shr`'s
+    /// bits are the `i128` rounding's).
+    #[test]
+    fn wrapping_sums_are_the_saturating_sums() {
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let mut want = Sums {
+            a: [[0; K]; K],
+            g: [0; K],
+            ss: 0,
+            ss_edge: 0,
+            n_edge: 0,
+        };
+        let mut got = Sums { ..want };
+        let mut w = WrapSums {
+            a: [[0; K]; K],
+            g: [0; K],
+        };
+        let lim = (1i64 << 31) - 1;
+        for n in 0..161 * 161 {
+            let mut e = [0i64; K];
+            for v in &mut e {
+                // Every 97th row at the limit, the others spread below it.
+                *v = if n % 97 == 0 {
+                    lim
+                } else {
+                    (next() >> 33) as i64
+                } * if next() & 1 == 0 { 1 } else { -1 };
+            }
+            let r = ((next() >> 33) as i64).min(lim);
+            w.add(&e, r);
+            for p in 0..K {
+                want.g[p] = want.g[p].saturating_add(prod_acc(e[p], r));
+                for q in p..K {
+                    want.a[p][q] = want.a[p][q].saturating_add(prod_acc(e[p], e[q]));
+                }
+            }
+            let (a, b) = ((next() >> 1) as i64, (next() >> 1) as i64 - (1 << 62));
+            assert_eq!(
+                mul30(a, b),
+                sat64(shr_round(i128::from(a) * i128::from(b), 30))
+            );
+            assert_eq!(
+                mul30(a >> 20, b >> 20),
+                sat64(shr_round(i128::from(a >> 20) * i128::from(b >> 20), 30))
+            );
+        }
+        w.fold_into(&mut got);
+        assert_eq!((got.a, got.g), (want.a, want.g));
+        assert!(want.a[0][0] > 1 << 60, "{}", want.a[0][0]);
+    }
 
     /// The blurred lines' share: symmetric, increasing, 1/2 on the line
     /// with the density `phi(0) / w` there, its derivative the central
