@@ -55,8 +55,8 @@
 //! `1.3 - 0.7072 / min(sx, sy)` of the accepted fit (their squares inside
 //! the mask), fixed for the stage. First a **gate**: the blurred model at
 //! `w` = [`BlurConfig::w_start`] (0.7 px, a lens of 0.64 px) against the
-//! exact area-sampled one on the checkerboard half of those pixels (with
-//! `beta = 1`); where it is no better, the marker is sharp (a lens below
+//! exact area-sampled one on a quarter of those pixels, the frame's pixels
+//! with even `i` and `j` (with `beta = 1`); where it is no better, the marker is sharp (a lens below
 //! about 0.4 px) and the stage stops, its fit untouched bit for bit.
 //! Otherwise damped Gauss–Newton on the eleven parameters from the
 //! accepted fit, a fixed
@@ -210,8 +210,8 @@ impl BlurConfig {
 }
 
 /// The worst-case work of [`deblur`] for one fit, counted whole on every
-/// fit: the gate (the blurred model at its start and the exact model on the
-/// checkerboard half of the pixels: one evaluation), the start's Jacobian
+/// fit: the gate (the blurred model at its start and the exact model on a
+/// quarter of the pixels: one evaluation), the start's Jacobian
 /// with the exact model beside it (two) and `iters` trials, each over
 /// `(2 half + 1)^2` pixels: `iters + 3` evaluations (0 when the stage is
 /// off). A fit the gate finds sharp stops after it, in less time than
@@ -703,7 +703,7 @@ fn pass<W: Window>(
     set: &Set,
     exact: Option<(&MarkerFrame, &Curve)>,
     grad: bool,
-    half_set: bool,
+    gate_set: bool,
 ) -> Sums {
     let mut s = Sums {
         a: [[0; K]; K],
@@ -720,12 +720,15 @@ fn pass<W: Window>(
     let mut wrap = (side.saturating_mul(side) <= WRAP_PIXELS).then(WrapSums::new);
     for dj in set.half.saturating_neg()..=set.half {
         let j = set.origin.1.saturating_add(dj);
+        // The gate's quarter: frame pixels with even i and j.
+        if gate_set && j & 1 != 0 {
+            continue;
+        }
         let row = RowReader::new(win, j);
         let (lo, hi) = set.row(dj);
         for di in lo..=hi {
             let i = set.origin.0.saturating_add(di);
-            // The gate's checkerboard half: frame pixels with i + j even.
-            if half_set && (i ^ j) & 1 != 0 {
+            if gate_set && i & 1 != 0 {
                 continue;
             }
             if !set.runs_ok && !set.holds(i, j) {
@@ -967,9 +970,9 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
     project(&mut start, &start0, w_max);
     let mut v = start;
     // The gate: the blurred model at its start against the exact one, on
-    // the checkerboard half of the pixels (the margins are wide: on the
-    // robustness scenes -300 to -2,400 noise variances on sharp markers,
-    // +460 to +4,700 on blurred ones, over all the pixels).
+    // the quarter of the pixels with even i and j (the margins are wide: on
+    // the robustness scenes -300 to -2,400 noise variances on sharp
+    // markers, +460 to +4,700 on blurred ones, over all the pixels).
     let exact = Some((&frame0, &curve0));
     let gate = pass(win, &v, &curve0, &set, exact, false, true);
     if gate.ss >= gate.ss_exact {
@@ -1129,7 +1132,7 @@ mod tests {
 
     /// A pass over the runs with the wrapping sums gives the bits of the
     /// per-pixel membership test with every product summed saturating (the
-    /// form before both), with and without derivatives, for the gate's half
+    /// form before both), with and without derivatives, for the gate's quarter
     /// set and with the exact model beside it.
     #[test]
     fn a_pass_over_runs_with_wrapping_sums_is_the_per_pixel_pass() {
@@ -1156,7 +1159,7 @@ mod tests {
                 let j = 30 + dj;
                 for di in -20..=20 {
                     let i = 30 + di;
-                    if (half && (i ^ j) & 1 != 0) || !plain.holds(i, j) {
+                    if (half && (i | j) & 1 != 0) || !plain.holds(i, j) {
                         continue;
                     }
                     let Some(o) = win.sample(i, j) else { continue };
@@ -1210,7 +1213,7 @@ mod tests {
                     grad,
                     half,
                 );
-                assert!(want.n > 200, "{}", want.n);
+                assert!(want.n > if half { 150 } else { 600 }, "{}", want.n);
                 assert_eq!(
                     (got.n, got.ss, got.ss_exact),
                     (want.n, want.ss, want.ss_exact)

@@ -31,7 +31,7 @@
 //! The stage runs on the pixels whose centre lies at local radius below
 //! `1.3 - sqrt(1/2) / min(sx, sy)` of the refined fit (`blur_set`). A gate
 //! first compares the blurred model at `w` = 0.7 px with the exact one on
-//! the checkerboard half of them: no better, and the marker is sharp and
+//! a quarter of them (even `i` and `j`): no better, and the marker is sharp and
 //! keeps its fit. Otherwise a damped Gauss–Newton on the eleven parameters
 //! from the refined fit, and the blurred fit replaces the exact one only
 //! when a likelihood-ratio test says it explains the pixels better:
@@ -334,14 +334,14 @@ pub fn deblur(
     // model is the exact fit's, blurred.
     v[B] = 1.0;
     // The gate: a blurred model at its start no better than the exact one
-    // on the checkerboard half of the pixels (the firmware's) means a sharp
-    // marker (the lens' blur below about 0.4 px).
+    // on the quarter of the pixels with even i and j (the firmware's) means
+    // a sharp marker (the lens' blur below about 0.4 px).
     let half = FitSet {
         pixels: set
             .pixels
             .iter()
             .copied()
-            .filter(|&(i, j, _)| (i ^ j) & 1 == 0)
+            .filter(|&(i, j, _)| (i | j) & 1 == 0)
             .collect(),
         total: 0,
     };
