@@ -36,7 +36,18 @@
 //! needs the lines' own pixels to reject the refined pose: a likelihood
 //! ratio, the drop of their squared residuals from the refined pose to the
 //! crossing over the noise, above [`JunctionConfig::chi2_lr`] (18.5, the
-//! 0.1 % point for four degrees of freedom). The Hausman statistics alone
+//! 0.1 % point for four degrees of freedom). Its noise is the larger of the
+//! edge pixels' residual variance (below) and the whole disk's at the
+//! crossing, as an F statistic's denominator is the fitted model's own
+//! misfit: where the crossing leaves the disk unexplained (a specular
+//! highlight on the sectors, which the lines lean toward) its partial
+//! improvement does not count as evidence. On markers the lines fit, the
+//! edge pixels' variance is the larger (the disk's flat pixels' noise is
+//! clipped by the curve: 0.1–0.4 of it on the robustness scenes), so
+//! nothing else moves; under a highlight of 0.3 the mean position error
+//! falls from 0.066 to 0.064 px, of a spot of 0.3 of full scale added to
+//! the 8-bit values from 0.090 to 0.058 px (against 0.017 and 0.031 px
+//! with the stage off: the rest is open work). The Hausman statistics alone
 //! run heavier-tailed than chi-squared on markers that fit the affine model
 //! (the variance of the difference is an approximation: on the paper
 //! protocol at sigma 0.2, 0.7 % of the centres and 3.3 % of the angles
@@ -201,8 +212,10 @@ pub struct JunctionOutcome {
 struct Sums {
     a: [[i64; K]; K],
     g: [i64; K],
-    /// Sum of squared residuals over the disk, raw [`crate::format::SumSq`].
+    /// Sum of squared residuals over the disk, raw [`crate::format::SumSq`],
+    /// and the disk's pixels.
     ss: i64,
+    n: u32,
     /// The same over the edge pixels, and their count.
     ss_edge: i64,
     n_edge: u32,
@@ -328,6 +341,7 @@ fn pass<W: Window>(
         a: [[0; K]; K],
         g: [0; K],
         ss: 0,
+        n: 0,
         ss_edge: 0,
         n_edge: 0,
     };
@@ -365,6 +379,7 @@ fn pass<W: Window>(
             let Some(o) = row.get(i) else {
                 continue;
             };
+            s.n = s.n.saturating_add(1);
             let dx = (i64::from(i) << 16).saturating_sub(vx);
             // Distances (Q.30 px) to the two lines and along them.
             // `(c x + s y) 2^-16` rounded half up: |c|, |s| <= 2^30 and the
@@ -608,7 +623,19 @@ fn junction_with<W: Window>(
     let h_pos = stat8(num, den);
     let dth = i64::from((theta_l as u32).wrapping_sub(p.theta.0) as i32);
     let ut = i128::from(dth) >> 1;
-    let lr = stat8(i128::from(ss_start.saturating_sub(cur.ss)), i128::from(s2));
+    // The likelihood ratio's noise: the larger of the edge pixels' and the
+    // whole disk's residual variance at the crossing (an F statistic's
+    // denominator, the fitted model's own misfit): a crossing that leaves
+    // the disk unexplained (a highlight, an occlusion) does not count its
+    // partial improvement as evidence.
+    let s2_disk = cur
+        .ss
+        .checked_div(i64::from(cur.n.saturating_sub(K as u32)))
+        .unwrap_or(0);
+    let lr = stat8(
+        i128::from(ss_start.saturating_sub(cur.ss)),
+        i128::from(s2.max(s2_disk)),
+    );
     let h_theta = stat8(ut.saturating_mul(ut), floor(vl(2, 2), va.2));
     let thr = |c: Length| u32::try_from(i64::from(c.to_bits()) >> 8).unwrap_or(u32::MAX);
     let outcome = JunctionOutcome {
@@ -659,6 +686,7 @@ mod tests {
             a: [[0; K]; K],
             g: [0; K],
             ss: 0,
+            n: 0,
             ss_edge: 0,
             n_edge: 0,
         };

@@ -97,6 +97,15 @@ pub struct SceneConfig {
     /// Focal length of that camera, pixels (principal point at the frame
     /// centre). 600 is a VGA camera of about 56 degrees horizontal view.
     pub focal_px: f64,
+    /// A specular highlight on every marker (0: none): a Gaussian spot of
+    /// light added to the reflectance, peak `highlight` (on the coverage
+    /// scale: 0.3 is 30 % of the black-to-white step), standard deviation
+    /// 0.2 of the mask radius (`0.26 s`, `s` the mean semi-axis), centred
+    /// `0.52 s` from the marker's centre in a random direction (on the
+    /// sectors near the ring). Added before the blur and the noise, as the
+    /// light a glossy print reflects; the contrast curve clips it where it
+    /// lands on white.
+    pub highlight: f64,
     /// Random seed: the same seed gives the same frame, bit for bit.
     pub seed: u64,
 }
@@ -122,6 +131,7 @@ impl Default for SceneConfig {
             border_cut: false,
             tilt_deg: 0.0,
             focal_px: 600.0,
+            highlight: 0.0,
             seed: 1,
         }
     }
@@ -197,6 +207,15 @@ pub fn render(cfg: &SceneConfig) -> Scene {
             paint_marker(&mut refl, &mut owner, w, h, &p.pose, k);
         }
     }
+    if cfg.highlight != 0.0 {
+        // Directions from a stream of their own: the frame is otherwise the
+        // scene of the same seed.
+        let mut hrng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5bec_5bec_5bec_5bec);
+        for p in &truth {
+            let phi: f64 = hrng.gen_range(0.0..std::f64::consts::TAU);
+            add_highlight(&mut refl, w, h, &p.pose, phi, cfg.highlight);
+        }
+    }
     if cfg.blur > 0.0 {
         refl = gaussian_blur(&refl, w, h, cfg.blur);
     }
@@ -230,6 +249,23 @@ pub fn render(cfg: &SceneConfig) -> Scene {
             data,
         },
         truth,
+    }
+}
+
+/// Add [`SceneConfig::highlight`]'s spot of peak `peak` to `refl` for the
+/// marker at `pose`, in direction `phi` (radians) from its centre.
+fn add_highlight(refl: &mut [f64], w: usize, h: usize, pose: &Pose, phi: f64, peak: f64) {
+    let s = 0.5 * (pose.sx + pose.sy);
+    let (cx, cy) = (pose.x + 0.52 * s * phi.cos(), pose.y + 0.52 * s * phi.sin());
+    let sd = 0.2 * 1.3 * s;
+    let reach = 4.0 * sd;
+    let (i0, i1) = ((cx - reach).floor().max(0.0), (cx + reach).ceil());
+    let (j0, j1) = ((cy - reach).floor().max(0.0), (cy + reach).ceil());
+    for j in (j0 as usize)..(j1 as usize).min(h) {
+        for i in (i0 as usize)..(i1 as usize).min(w) {
+            let d2 = (i as f64 - cx).powi(2) + (j as f64 - cy).powi(2);
+            refl[j * w + i] += peak * (-d2 / (2.0 * sd * sd)).exp();
+        }
     }
 }
 
@@ -835,6 +871,42 @@ mod tests {
         }
         assert!((sum - 1.0).abs() < 1e-9, "{sum}");
         assert!((sx / sum - 20.0).abs() < 1e-9 && (sy / sum - 15.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_highlight_brightens_its_spot_and_nothing_far_from_it() {
+        let cfg = SceneConfig {
+            width: 160,
+            height: 120,
+            markers: 2,
+            sigma: 0.0,
+            ..SceneConfig::default()
+        };
+        let plain = render(&cfg);
+        let lit = render(&SceneConfig {
+            highlight: 0.3,
+            ..cfg
+        });
+        assert_eq!(plain.truth, lit.truth);
+        let (w, mut brighter) = (cfg.width, 0);
+        for (k, (&a, &b)) in plain.image.data.iter().zip(&lit.image.data).enumerate() {
+            let (i, j) = ((k % w) as f64, (k / w) as f64);
+            // Beyond 0.52 s + 4 sd = 1.56 s of every centre the spots add
+            // less than 0.3 exp(-8) (no level).
+            let far = plain.truth.iter().all(|t| {
+                let s = 0.5 * (t.pose.sx + t.pose.sy);
+                (i - t.pose.x).hypot(j - t.pose.y) > 1.6 * s
+            });
+            if far {
+                assert_eq!(a, b, "pixel {i}, {j}");
+            } else {
+                // Light only adds.
+                assert!(b >= a, "pixel {i}, {j}: {a} -> {b}");
+                brighter += usize::from(b > a);
+            }
+        }
+        // Each spot (sd 0.26 s) brightens the sectors it lands on.
+        assert!(brighter > 50, "{brighter}");
     }
 
     #[test]

@@ -134,6 +134,13 @@ pub fn standard() -> Vec<Scenario> {
         with("light fall-off 0.5", |s| s.light_gradient = 0.5),
         with("light fall-off 0.8", |s| s.light_gradient = 0.8),
         with("gamma 2.2 output encoding", |s| s.gamma = 2.2),
+        with("specular highlight 0.3 on every marker", |s| {
+            s.highlight = 0.3
+        }),
+        with("perspective 35 deg and highlight 0.3", |s| {
+            s.tilt_deg = 35.0;
+            s.highlight = 0.3;
+        }),
         with("cut by the border", |s| s.border_cut = true),
         with("40 clutter, 16 look-alikes", |s| {
             s.clutter = 40;

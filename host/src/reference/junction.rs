@@ -275,7 +275,9 @@ pub fn junction_blurred(
     let dth = (v[2] - p.theta + 0.5 * pi).rem_euclid(pi) - 0.5 * pi;
     let sa = std_a.theta_deg.to_radians();
     let h_theta = dth * dth / floor(cov[(2, 2)], sa * sa);
-    let lr = (ss_start - cur.ss) / s2;
+    // The larger of the edge pixels' and the disk's residual variance at
+    // the crossing (the firmware's): an F statistic's denominator.
+    let lr = (ss_start - cur.ss) / s2.max(cur.ss / (pixels.len() as f64 - 4.0));
     let outcome = JunctionOutcome {
         moved_centre: h_pos > cfg.chi2_pos && lr > cfg.chi2_lr,
         moved_theta: h_theta > cfg.chi2_theta && lr > cfg.chi2_lr,

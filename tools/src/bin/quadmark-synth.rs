@@ -69,6 +69,10 @@ struct Args {
     /// Focal length of that camera, pixels.
     #[arg(long, default_value_t = 600.0)]
     focal: f64,
+    /// Peak of a specular highlight on every marker, on the coverage scale
+    /// (0: none; 0.3: 30 % of the black-to-white step).
+    #[arg(long, default_value_t = 0.0)]
+    highlight: f64,
     /// Master seed; frame k uses a seed mixed from it and k.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -104,6 +108,11 @@ fn main() -> Result<()> {
         "--tilt must be in [0, 80) degrees and --focal at least 50 px"
     );
     ensure!(
+        (0.0..=1.0).contains(&a.highlight),
+        "--highlight must be in [0, 1], got {}",
+        a.highlight
+    );
+    ensure!(
         (0.0..1.0).contains(&a.aniso),
         "--aniso must be in [0, 1), got {}",
         a.aniso
@@ -127,6 +136,7 @@ fn main() -> Result<()> {
         border_cut: a.border_cut,
         tilt_deg: a.tilt,
         focal_px: a.focal,
+        highlight: a.highlight,
         seed: a.seed,
     };
     let recs = write_frames(&a.out, &cfg, a.frames)?;
