@@ -104,7 +104,7 @@ use crate::model::{
 };
 use crate::normal_table::{normal, Z_MAX};
 use crate::refine::{
-    idx, params_of, pose_std, prod_acc, prod_acc_small, scale_system, stat8, symmetrize,
+    fold_sums, idx, params_of, pose_std, prod_acc, prod_acc_small, scale_system, stat8, symmetrize,
     system_covariance, system_step, to_vec, Fit, WorkCount,
 };
 
@@ -694,6 +694,17 @@ struct Sums {
     n: u32,
 }
 
+impl Sums {
+    /// No pixel summed yet.
+    const ZERO: Sums = Sums {
+        a: [[0; K]; K],
+        g: [0; K],
+        ss: 0,
+        ss_exact: 0,
+        n: 0,
+    };
+}
+
 /// The pass at `v` over `set`; with `exact` (the accepted fit's frame and
 /// curve) also the exact model's sum of squares.
 fn pass<W: Window>(
@@ -705,13 +716,7 @@ fn pass<W: Window>(
     grad: bool,
     gate_set: bool,
 ) -> Sums {
-    let mut s = Sums {
-        a: [[0; K]; K],
-        g: [0; K],
-        ss: 0,
-        ss_exact: 0,
-        n: 0,
-    };
+    let mut s = Sums::ZERO;
     let geom = Geom::new(v);
     let sq = |r: i64| r.saturating_mul(r).saturating_add(1 << 21) >> 22;
     // The box's pixels bound the pass's: within `WRAP_PIXELS` the small rows
@@ -838,16 +843,7 @@ impl WrapSums {
 
     /// Add these sums into `s`'s (upper triangle and gradient), saturating.
     fn fold_into(&self, s: &mut Sums) {
-        for (p, (ap, gp)) in self.a.iter().zip(self.g).enumerate() {
-            if let Some(g) = s.g.get_mut(p) {
-                *g = g.saturating_add(gp);
-            }
-            if let Some(row) = s.a.get_mut(p) {
-                for (x, y) in row.iter_mut().zip(ap).skip(p) {
-                    *x = x.saturating_add(*y);
-                }
-            }
-        }
+        fold_sums(&self.a, &self.g, &mut s.a, &mut s.g);
     }
 }
 
@@ -1146,13 +1142,7 @@ mod tests {
         let mut set = set_for(&v, (30, 30), 20);
         let per_pixel = |grad: bool, half: bool, exact: bool| {
             // The form before: every box pixel tested, no wrapping sums.
-            let mut s = Sums {
-                a: [[0; K]; K],
-                g: [0; K],
-                ss: 0,
-                ss_exact: 0,
-                n: 0,
-            };
+            let mut s = Sums::ZERO;
             let geom = Geom::new(&v);
             let sq = |r: i64| r.saturating_mul(r).saturating_add(1 << 21) >> 22;
             for dj in -20..=20 {

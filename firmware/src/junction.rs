@@ -95,8 +95,8 @@ use crate::grid::Rotation;
 use crate::model::{isqrt_u128, mul_shr, sat64, shr_round, Curve, ONE_Q30};
 use crate::normal_table::normal;
 use crate::refine::{
-    bits32, prod_acc, prod_acc_small, scale_system, stat8, symmetrize, system_covariance,
-    system_step, Fit, WorkCount,
+    bits32, fold_sums, prod_acc, prod_acc_small, scale_system, stat8, symmetrize,
+    system_covariance, system_step, Fit, WorkCount,
 };
 
 /// Parameters of the junction fit.
@@ -221,6 +221,18 @@ struct Sums {
     n_edge: u32,
 }
 
+impl Sums {
+    /// No pixel summed yet.
+    const ZERO: Sums = Sums {
+        a: [[0; K]; K],
+        g: [0; K],
+        ss: 0,
+        n: 0,
+        ss_edge: 0,
+        n_edge: 0,
+    };
+}
+
 /// `a b` of Q.30 values rounded half up to Q.30, saturating ([`mul_shr`]:
 /// in `i64` where the product and the rounding bias fit, the same bits as
 /// the `i128` form).
@@ -244,6 +256,12 @@ struct WrapSums {
 }
 
 impl WrapSums {
+    /// No row summed yet.
+    const ZERO: WrapSums = WrapSums {
+        a: [[0; K]; K],
+        g: [0; K],
+    };
+
     /// Add row `e` with residual `r` (all below `2^31` in magnitude).
     ///
     /// # Work bound
@@ -264,16 +282,7 @@ impl WrapSums {
 
     /// Add these sums into `s`'s (upper triangle and gradient), saturating.
     fn fold_into(&self, s: &mut Sums) {
-        for (p, (ap, gp)) in self.a.iter().zip(self.g).enumerate() {
-            if let Some(g) = s.g.get_mut(p) {
-                *g = g.saturating_add(gp);
-            }
-            if let Some(row) = s.a.get_mut(p) {
-                for (x, y) in row.iter_mut().zip(ap).skip(p) {
-                    *x = x.saturating_add(*y);
-                }
-            }
-        }
+        fold_sums(&self.a, &self.g, &mut s.a, &mut s.g);
     }
 }
 
@@ -337,14 +346,7 @@ fn pass<W: Window>(
     half: i32,
     inv_w: Option<i64>,
 ) -> Sums {
-    let mut s = Sums {
-        a: [[0; K]; K],
-        g: [0; K],
-        ss: 0,
-        n: 0,
-        ss_edge: 0,
-        n_edge: 0,
-    };
+    let mut s = Sums::ZERO;
     let [vx, vy, _, _] = *v;
     let (na, nb) = normals(v);
     let (ra, rb) = (
@@ -357,10 +359,7 @@ fn pass<W: Window>(
     // The box's pixels bound the disk's: within `WRAP_PIXELS` the small rows
     // take the wrapping sums.
     let side = i64::from(half).saturating_mul(2).saturating_add(1);
-    let mut wrap = (side.saturating_mul(side) <= WRAP_PIXELS).then_some(WrapSums {
-        a: [[0; K]; K],
-        g: [0; K],
-    });
+    let mut wrap = (side.saturating_mul(side) <= WRAP_PIXELS).then_some(WrapSums::ZERO);
     for dj in half.saturating_neg()..=half {
         let j = origin.1.saturating_add(dj);
         let row = RowReader::new(win, j);
@@ -682,19 +681,9 @@ mod tests {
             x ^= x << 17;
             x
         };
-        let mut want = Sums {
-            a: [[0; K]; K],
-            g: [0; K],
-            ss: 0,
-            n: 0,
-            ss_edge: 0,
-            n_edge: 0,
-        };
-        let mut got = Sums { ..want };
-        let mut w = WrapSums {
-            a: [[0; K]; K],
-            g: [0; K],
-        };
+        let mut want = Sums::ZERO;
+        let mut got = Sums::ZERO;
+        let mut w = WrapSums::ZERO;
         let lim = (1i64 << 31) - 1;
         for n in 0..161 * 161 {
             let mut e = [0i64; K];

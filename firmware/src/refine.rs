@@ -1029,14 +1029,30 @@ impl SmallSums {
 
     /// Add these sums into `nrm`'s (upper triangle and gradient).
     fn fold_into(&self, nrm: &mut Normal) {
-        for (p, (ap, gp)) in self.a.iter().zip(self.g).enumerate() {
-            if let Some(g) = nrm.g.get_mut(p) {
-                *g = g.saturating_add(gp);
-            }
-            if let Some(row) = nrm.a.get_mut(p) {
-                for (x, y) in row.iter_mut().zip(ap).skip(p) {
-                    *x = x.saturating_add(*y);
-                }
+        fold_sums(&self.a, &self.g, &mut nrm.a, &mut nrm.g);
+    }
+}
+
+/// Add separately summed normal equations `(a, g)` (upper triangle and
+/// gradient: a stage's wrapping sums of its small rows) into the
+/// saturating `(to_a, to_g)`. Shared by the refinement, the blur stage and
+/// the junction stage.
+///
+/// # Work bound
+/// `K (K + 3) / 2` saturating additions.
+pub(crate) fn fold_sums<const K: usize>(
+    a: &[[i64; K]; K],
+    g: &[i64; K],
+    to_a: &mut [[i64; K]; K],
+    to_g: &mut [i64; K],
+) {
+    for (p, (ap, gp)) in a.iter().zip(g).enumerate() {
+        if let Some(t) = to_g.get_mut(p) {
+            *t = t.saturating_add(*gp);
+        }
+        if let Some(row) = to_a.get_mut(p) {
+            for (x, y) in row.iter_mut().zip(ap).skip(p) {
+                *x = x.saturating_add(*y);
             }
         }
     }
