@@ -56,8 +56,9 @@
 //! the mask), fixed for the stage. First a **gate**: the blurred model at
 //! `w` = [`BlurConfig::w_start`] (0.7 px, a lens of 0.64 px) against the
 //! exact area-sampled one on a quarter of those pixels, the frame's pixels
-//! with even `i` and `j` (with `beta = 1`); where it is no better, the marker is sharp (a lens below
-//! about 0.4 px) and the stage stops, its fit untouched bit for bit.
+//! with even `i` and `j` (with `beta = 1`); where it is no better, the
+//! marker is sharp (a lens below about 0.4 px) and the stage stops, its fit
+//! untouched bit for bit.
 //! Otherwise damped Gauss–Newton on the eleven parameters from the
 //! accepted fit, a fixed
 //! number of trials, each kept only where it lowers the cost, and the
@@ -631,8 +632,8 @@ impl Set {
     /// `runs_ok`; it stays `false` (the passes then test every pixel) where
     /// the box is wider than the runs hold or a row's pixels are not one run
     /// (the set is an ellipse, so never but for a rounding at its edge). The
-    /// gate tests half the box itself and runs before: a sharp marker, which
-    /// stops there, never pays for this.
+    /// gate tests its quarter of the box itself and runs before: a sharp
+    /// marker, which stops there, never pays for this.
     ///
     /// # Work bound
     /// `(2 half + 1)^2` tests.
@@ -722,7 +723,7 @@ fn pass<W: Window>(
     // The box's pixels bound the pass's: within `WRAP_PIXELS` the small rows
     // take the wrapping sums.
     let side = i64::from(set.half).saturating_mul(2).saturating_add(1);
-    let mut wrap = (side.saturating_mul(side) <= WRAP_PIXELS).then(WrapSums::new);
+    let mut wrap = (side.saturating_mul(side) <= WRAP_PIXELS).then_some(WrapSums::ZERO);
     for dj in set.half.saturating_neg()..=set.half {
         let j = set.origin.1.saturating_add(dj);
         // The gate's quarter: frame pixels with even i and j.
@@ -801,12 +802,11 @@ struct WrapSums {
 }
 
 impl WrapSums {
-    const fn new() -> Self {
-        WrapSums {
-            a: [[0; K]; K],
-            g: [0; K],
-        }
-    }
+    /// No row summed yet.
+    const ZERO: WrapSums = WrapSums {
+        a: [[0; K]; K],
+        g: [0; K],
+    };
 
     /// Add row `e` with residual `r` (all below `2^31` in magnitude).
     ///

@@ -45,9 +45,9 @@
 //! edge pixels' variance is the larger (the disk's flat pixels' noise is
 //! clipped by the curve: 0.1–0.4 of it on the robustness scenes), so
 //! nothing else moves; under a highlight of 0.3 the mean position error
-//! falls from 0.066 to 0.064 px, of a spot of 0.3 of full scale added to
-//! the 8-bit values from 0.090 to 0.058 px (against 0.017 and 0.031 px
-//! with the stage off: the rest is open work). The Hausman statistics alone
+//! falls from 0.066 to 0.064 px (0.017 px with the stage off: the rest is
+//! open work), under a spot of 0.3 of full scale added to the 8-bit values
+//! from 0.090 to 0.058 px. The Hausman statistics alone
 //! run heavier-tailed than chi-squared on markers that fit the affine model
 //! (the variance of the difference is an approximation: on the paper
 //! protocol at sigma 0.2, 0.7 % of the centres and 3.3 % of the angles
@@ -242,7 +242,8 @@ fn mul30(a: i64, b: i64) -> i64 {
 
 /// Pixels a pass may sum with wrapping operations: each [`prod_acc_small`]
 /// product of entries below `2^31` is below `2^48`, so `2^15` of them cannot
-/// wrap an `i64`. Every configuration's box (`half` up to 90) stays within.
+/// wrap an `i64`. A box of `half` up to 90 (`s_max` up to 162 px) stays
+/// within.
 const WRAP_PIXELS: i64 = 1 << 15;
 
 /// The rows of a pass whose entries and residual all lie below `2^31` in
