@@ -105,8 +105,8 @@ use crate::model::{
 };
 use crate::normal_table::{normal, Z_MAX};
 use crate::refine::{
-    fold_sums, idx, params_of, pose_std, prod_acc, prod_acc_small, scale_system, stat8, symmetrize,
-    system_covariance, system_step, to_vec, Fit, WorkCount,
+    idx, params_of, pose_std, prod_acc, scale_system, stat8, symmetrize, system_covariance,
+    system_step, to_vec, wrap_upper, Fit, WorkCount, WrapSums, WRAP_PIXELS,
 };
 
 /// Parameters of the blurred fit: the nine of the refinement, `w` and the
@@ -779,71 +779,32 @@ fn pass<W: Window>(
         }
     }
     if let Some(w) = &wrap {
-        w.fold_into(&mut s);
+        w.fold(&mut s.a, &mut s.g);
     }
     symmetrize(&mut s.a);
     s
 }
 
-/// Pixels a pass may sum with wrapping operations: each [`prod_acc_small`]
-/// product of entries below `2^31` is below `2^48`, so `2^15` of them
-/// cannot wrap an `i64` (below `2^63`). A set box of side 181 or less
-/// (`half <= 90`: every configuration up to `s_max = 68` px) stays within.
-const WRAP_PIXELS: i64 = 1 << 15;
-
-/// The rows of a pass whose entries and residual all lie below `2^31` in
-/// magnitude, summed apart with wrapping operations (the refinement's
-/// `SmallSums`, for the eleven parameters): added to the saturating sums
-/// once at the end of the pass, they give the per-pixel saturating sums
-/// whenever those never saturate, with none of their per-product checks.
-struct WrapSums {
-    a: [[i64; K]; K],
-    g: [i64; K],
-}
-
-impl WrapSums {
-    /// No row summed yet.
-    const ZERO: WrapSums = WrapSums {
-        a: [[0; K]; K],
-        g: [0; K],
-    };
-
-    /// Add row `e` with residual `r` (all below `2^31` in magnitude).
-    ///
-    /// # Work bound
-    /// Constant: 77 products.
-    #[inline(always)]
-    fn add(&mut self, e: &[i64; K], r: i64) {
-        for (gp, ep) in self.g.iter_mut().zip(e) {
-            *gp = gp.wrapping_add(prod_acc_small(*ep, r));
-        }
-        // The upper triangle cell by cell (constant indices into the 11 x 11
-        // arrays: no bounds to check, no loop to run).
-        macro_rules! upper {
-            ($($p:literal: $($q:literal)*;)*) => {
-                $($(
-                    self.a[$p][$q] = self.a[$p][$q].wrapping_add(prod_acc_small(e[$p], e[$q]));
-                )*)*
-            };
-        }
-        upper! {
-            0: 0 1 2 3 4 5 6 7 8 9 10;
-            1: 1 2 3 4 5 6 7 8 9 10;
-            2: 2 3 4 5 6 7 8 9 10;
-            3: 3 4 5 6 7 8 9 10;
-            4: 4 5 6 7 8 9 10;
-            5: 5 6 7 8 9 10;
-            6: 6 7 8 9 10;
-            7: 7 8 9 10;
-            8: 8 9 10;
-            9: 9 10;
-            10: 10;
-        }
-    }
-
-    /// Add these sums into `s`'s (upper triangle and gradient), saturating.
-    fn fold_into(&self, s: &mut Sums) {
-        fold_sums(&self.a, &self.g, &mut s.a, &mut s.g);
+/// Add row `e` with residual `r` (all below `2^31` in magnitude) to the
+/// wrapping sums, the upper triangle unrolled.
+///
+/// # Work bound
+/// Constant: 77 products.
+#[inline(always)]
+fn add_row(w: &mut WrapSums<K>, e: &[i64; K], r: i64) {
+    w.add_gradient(e, r);
+    wrap_upper! { w.a, e;
+        0: 0 1 2 3 4 5 6 7 8 9 10;
+        1: 1 2 3 4 5 6 7 8 9 10;
+        2: 2 3 4 5 6 7 8 9 10;
+        3: 3 4 5 6 7 8 9 10;
+        4: 4 5 6 7 8 9 10;
+        5: 5 6 7 8 9 10;
+        6: 6 7 8 9 10;
+        7: 7 8 9 10;
+        8: 8 9 10;
+        9: 9 10;
+        10: 10;
     }
 }
 
@@ -856,10 +817,10 @@ impl WrapSums {
 /// # Work bound
 /// At most 77 products.
 #[inline(always)]
-fn accumulate(s: &mut Sums, wrap: Option<&mut WrapSums>, e: &[i64; K], r: i64) {
+fn accumulate(s: &mut Sums, wrap: Option<&mut WrapSums<K>>, e: &[i64; K], r: i64) {
     let small = |x: i64| x.unsigned_abs() < 1 << 31;
     match wrap {
-        Some(w) if small(r) && e.iter().all(|x| small(*x)) => w.add(e, r),
+        Some(w) if small(r) && e.iter().all(|x| small(*x)) => add_row(w, e, r),
         _ => {
             for (p, (jp, (gp, ap))) in e.iter().zip(s.g.iter_mut().zip(s.a.iter_mut())).enumerate()
             {

@@ -95,8 +95,8 @@ use crate::grid::Rotation;
 use crate::model::{isqrt_u128, mul_shr, sat64, shr_round, Curve, ONE_Q30};
 use crate::normal_table::normal;
 use crate::refine::{
-    bits32, fold_sums, prod_acc, prod_acc_small, scale_system, stat8, symmetrize,
-    system_covariance, system_step, Fit, WorkCount,
+    bits32, prod_acc, scale_system, stat8, symmetrize, system_covariance, system_step, Fit,
+    WorkCount, WrapSums, WRAP_PIXELS,
 };
 
 /// Parameters of the junction fit.
@@ -238,53 +238,6 @@ impl Sums {
 /// the `i128` form).
 fn mul30(a: i64, b: i64) -> i64 {
     mul_shr(a, b, 30)
-}
-
-/// Pixels a pass may sum with wrapping operations: each [`prod_acc_small`]
-/// product of entries below `2^31` is below `2^48`, so `2^15` of them cannot
-/// wrap an `i64`. A box of `half` up to 90 (`s_max` up to 162 px) stays
-/// within.
-const WRAP_PIXELS: i64 = 1 << 15;
-
-/// The rows of a pass whose entries and residual all lie below `2^31` in
-/// magnitude, summed apart with wrapping operations (as the refinement's and
-/// the blur stage's): added to the saturating sums once at the end of the
-/// pass, they give the per-pixel saturating sums whenever those never
-/// saturate.
-struct WrapSums {
-    a: [[i64; K]; K],
-    g: [i64; K],
-}
-
-impl WrapSums {
-    /// No row summed yet.
-    const ZERO: WrapSums = WrapSums {
-        a: [[0; K]; K],
-        g: [0; K],
-    };
-
-    /// Add row `e` with residual `r` (all below `2^31` in magnitude).
-    ///
-    /// # Work bound
-    /// Constant: 14 products.
-    #[inline(always)]
-    fn add(&mut self, e: &[i64; K], r: i64) {
-        for (p, (ep, (gp, ap))) in e
-            .iter()
-            .zip(self.g.iter_mut().zip(self.a.iter_mut()))
-            .enumerate()
-        {
-            *gp = gp.wrapping_add(prod_acc_small(*ep, r));
-            for (x, eq) in ap.iter_mut().zip(e).skip(p) {
-                *x = x.wrapping_add(prod_acc_small(*ep, *eq));
-            }
-        }
-    }
-
-    /// Add these sums into `s`'s (upper triangle and gradient), saturating.
-    fn fold_into(&self, s: &mut Sums) {
-        fold_sums(&self.a, &self.g, &mut s.a, &mut s.g);
-    }
 }
 
 /// The two line normals at `v` (Q.30): the first at `theta - psi / 2`, the
@@ -456,7 +409,7 @@ fn pass<W: Window>(
         }
     }
     if let Some(w) = &wrap {
-        w.fold_into(&mut s);
+        w.fold(&mut s.a, &mut s.g);
     }
     symmetrize(&mut s.a);
     s
@@ -684,7 +637,7 @@ mod tests {
         };
         let mut want = Sums::ZERO;
         let mut got = Sums::ZERO;
-        let mut w = WrapSums::ZERO;
+        let mut w = WrapSums::<K>::ZERO;
         let lim = (1i64 << 31) - 1;
         for n in 0..161 * 161 {
             let mut e = [0i64; K];
@@ -714,7 +667,7 @@ mod tests {
                 sat64(shr_round(i128::from(a >> 20) * i128::from(b >> 20), 30))
             );
         }
-        w.fold_into(&mut got);
+        w.fold(&mut got.a, &mut got.g);
         assert_eq!((got.a, got.g), (want.a, want.g));
         assert!(want.a[0][0] > 1 << 60, "{}", want.a[0][0]);
     }

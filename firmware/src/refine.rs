@@ -980,6 +980,82 @@ impl Levels {
     }
 }
 
+/// `$a[p][q] += prod_acc_small($e[p], $e[q])`, wrapping, for each listed
+/// upper-triangle cell `p: q q ...;` (constant indices: no bounds to check,
+/// no loop to run). The unrolled row update of the wrapping sums.
+macro_rules! wrap_upper {
+    ($a:expr, $e:expr; $($p:literal: $($q:literal)*;)*) => {
+        $($(
+            $a[$p][$q] = $a[$p][$q].wrapping_add($crate::refine::prod_acc_small($e[$p], $e[$q]));
+        )*)*
+    };
+}
+pub(crate) use wrap_upper;
+
+/// Pixels a pass may sum into [`WrapSums`]: each [`prod_acc_small`]
+/// product of entries below `2^31` is below `2^48`, so `2^15` of them
+/// cannot wrap an `i64` (below `2^63`). A box of side 181 or less (`half <=
+/// 90`) stays within: the blur stage's up to `s_max = 68` px, the junction
+/// stage's up to `s_max = 162` px.
+pub(crate) const WRAP_PIXELS: i64 = 1 << 15;
+
+/// A stage's rows whose entries and residual all lie below `2^31` in
+/// magnitude, summed apart with wrapping operations (at most
+/// [`WRAP_PIXELS`] of them, which cannot wrap): folded into the saturating
+/// sums once at the end of the pass ([`fold_sums`]), they give the
+/// per-pixel saturating sums whenever those never saturate, with none of
+/// their per-product checks. The blur stage's and the junction stage's
+/// (the refinement's own, [`SmallSums`], has its box's bound).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct WrapSums<const K: usize> {
+    pub(crate) a: [[i64; K]; K],
+    pub(crate) g: [i64; K],
+}
+
+impl<const K: usize> WrapSums<K> {
+    /// No row summed yet.
+    pub(crate) const ZERO: Self = WrapSums {
+        a: [[0; K]; K],
+        g: [0; K],
+    };
+
+    /// Add the gradient terms of row `e` with residual `r` (all below
+    /// `2^31` in magnitude).
+    ///
+    /// # Work bound
+    /// `K` products.
+    #[inline(always)]
+    pub(crate) fn add_gradient(&mut self, e: &[i64; K], r: i64) {
+        for (gp, ep) in self.g.iter_mut().zip(e) {
+            *gp = gp.wrapping_add(prod_acc_small(*ep, r));
+        }
+    }
+
+    /// Add row `e` with residual `r` (all below `2^31` in magnitude), the
+    /// upper triangle by loops (a stage with many parameters unrolls it
+    /// with [`wrap_upper`] instead).
+    ///
+    /// # Work bound
+    /// `K (K + 3) / 2` products.
+    #[inline(always)]
+    pub(crate) fn add(&mut self, e: &[i64; K], r: i64) {
+        self.add_gradient(e, r);
+        for (p, (ep, ap)) in e.iter().zip(self.a.iter_mut()).enumerate() {
+            for (x, eq) in ap.iter_mut().zip(e).skip(p) {
+                *x = x.wrapping_add(prod_acc_small(*ep, *eq));
+            }
+        }
+    }
+
+    /// Add these sums into the saturating `(to_a, to_g)` ([`fold_sums`]).
+    ///
+    /// # Work bound
+    /// As [`fold_sums`].
+    pub(crate) fn fold(&self, to_a: &mut [[i64; K]; K], to_g: &mut [i64; K]) {
+        fold_sums(&self.a, &self.g, to_a, to_g);
+    }
+}
+
 /// The Jacobian rows whose entries and residual all lie below `2^31` in
 /// magnitude, summed apart with wrapping operations: each `prod_acc` term
 /// is below `2^48` and at most `MAX_SIDE^2 < 2^14.65` pixels add one, so no
@@ -1005,16 +1081,8 @@ impl SmallSums {
         for (gp, rp) in self.g.iter_mut().zip(row) {
             *gp = gp.wrapping_add(prod_acc_small(*rp, r));
         }
-        // The upper triangle, written out cell by cell (constant indices
-        // into the 9 x 9 arrays: no bounds to check, no loop to run).
-        macro_rules! upper {
-            ($($p:literal: $($q:literal)*;)*) => {
-                $($(
-                    self.a[$p][$q] = self.a[$p][$q].wrapping_add(prod_acc_small(row[$p], row[$q]));
-                )*)*
-            };
-        }
-        upper! {
+        // The upper triangle, written out cell by cell.
+        wrap_upper! { self.a, row;
             0: 0 1 2 3 4 5 6 7 8;
             1: 1 2 3 4 5 6 7 8;
             2: 2 3 4 5 6 7 8;
