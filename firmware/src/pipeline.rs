@@ -77,9 +77,21 @@
 //! A twice-as-strong partner is required because under a heavy motion blur
 //! a marker's own sector-line ends can respond about as strongly as its
 //! smeared centre (with any stronger partner, 2 more of the 80 markers
-//! smeared by 8 px were lost). Checking a candidate scans the
-//! candidate list once (at most `CAP`); per row, finding the candidates of
-//! the band that became ready scans it once too.
+//! smeared by 8 px were lost). Even a twice-as-strong partner can be one
+//! end of a sector line along the smear, stronger than the centre between
+//! its two ends; it then fails its own screen and the marker is lost (2 of
+//! the 80 markers smeared by 8 px at 30 degrees, which the reference, with
+//! no such rule, found). So a candidate is not shadowed by a partner `o`
+//! where another stronger candidate `p` stands about symmetrically about it
+//! (the midpoint of `o` and `p` within `max(2 px, 0.15 |o - c|)` of it):
+//! the two ends of one line about its centre. A line end above its centre
+//! has no such pair (its mirror of the centre lies out in the quiet zone),
+//! and stays shadowed. On the robustness scenes (10 frames each) this finds
+//! those 2 markers and costs 2 more estimates of 2,136, and fewer grid
+//! evaluations. Checking a candidate scans the
+//! candidate list once (at most `CAP`), and once more per partner that
+//! would shadow it (at most `CAP^2` pair tests); per row, finding the
+//! candidates of the band that became ready scans it once too.
 //!
 //! # Acceptance
 //! A refined fit is reported when ([`AcceptConfig`]) its contrast `yw - yb`,
@@ -147,6 +159,34 @@ const SECTOR_SHARE: Length = Length::lit("0.7");
 /// How much stronger a later candidate must respond to shadow one
 /// ([`PipelineConfig::shadow`]).
 const SHADOW_RATIO: i32 = 2;
+
+/// `o - c` in raw [`Coord`] LSB (2^-16 px).
+fn offset(c: &Candidate, o: &Candidate) -> (i64, i64) {
+    (
+        i64::from(o.x.to_bits()).saturating_sub(i64::from(c.x.to_bits())),
+        i64::from(o.y.to_bits()).saturating_sub(i64::from(c.y.to_bits())),
+    )
+}
+
+/// Whether `o` and `p` lie about symmetrically about `c`: the midpoint of
+/// `o` and `p` within `max(2 px, 0.15 |o - c|)` of `c`, the signature of a
+/// marker's centre between the two ends of one of its sector lines (module
+/// docs, *Repeats and shadowed candidates*). A candidate a stronger one
+/// would shadow is estimated where such a pair stands about it.
+///
+/// # Work bound
+/// Constant: six saturating products.
+fn mirrors(c: &Candidate, o: &Candidate, p: &Candidate) -> bool {
+    let (ox, oy) = offset(c, o);
+    let (px, py) = offset(c, p);
+    // Twice the midpoint's offset from `c`, against twice the tolerance.
+    let (mx, my) = (ox.saturating_add(px), oy.saturating_add(py));
+    let m2 = mx.saturating_mul(mx).saturating_add(my.saturating_mul(my));
+    let o2 = ox.saturating_mul(ox).saturating_add(oy.saturating_mul(oy));
+    // (2 * 0.15)^2 = 0.09 = 9 / 100 of |o - c|^2, at least (2 * 2 px)^2.
+    let floor = (4_i64 << 16).saturating_mul(4 << 16);
+    m2.saturating_mul(100) <= o2.saturating_mul(9).max(floor.saturating_mul(100))
+}
 /// The mask disk's radius in semi-axes (MARKER.md §1): a candidate within
 /// it of a reported marker's centre is skipped.
 const MASK_SHARE: Length = Length::lit("1.3");
@@ -235,7 +275,8 @@ pub struct PipelineConfig {
     /// Radius of the candidates' wide suppression, px (`min(0.45 d_max, 1.3
     /// d_min)`; module docs, *Repeats and shadowed candidates*): a candidate
     /// with one at least twice as strong within it, in a band not yet
-    /// estimated, is not estimated. 0 turns it off.
+    /// estimated, is not estimated, unless another stronger one stands about
+    /// symmetrically to it about the candidate. 0 turns it off.
     pub shadow: Length,
 }
 
@@ -688,10 +729,13 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
     /// `c` (of band `band`) lies within [`PipelineConfig::shadow`] of it in
     /// a later band: that one is estimated after `c`, and `c` lies inside
     /// its mask disk if it is a marker (module docs, *Repeats and shadowed
-    /// candidates*).
+    /// candidates*), unless another stronger candidate stands about
+    /// symmetrically to that one about `c` ([`mirrors`]): `c` is then the
+    /// centre between a sector line's two ends.
     ///
     /// # Work bound
-    /// One pass over the candidate list (at most `CAP`).
+    /// One pass over the candidate list (at most `CAP`) and one more per
+    /// partner that would shadow `c`: at most `CAP^2` pair tests.
     fn shadowed(&self, c: &Candidate, band: u32) -> bool {
         let lim = i64::from(self.cfg.shadow.to_bits());
         if lim <= 0 {
@@ -700,18 +744,16 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         let lim2 = lim.saturating_mul(lim);
         // Strongest first (ties: earlier in raster order first): the
         // stronger candidates are the ones before `c`.
-        self.detector
-            .candidates()
-            .iter()
-            .take_while(|o| *o != c)
-            .any(|o| {
-                let strong = o.response >= c.response.saturating_mul(SHADOW_RATIO);
-                let later =
-                    strong && u32::try_from(o.y.floor().to_num::<i32>()).is_ok_and(|k| k > band);
-                let dx = i64::from(o.x.to_bits()).saturating_sub(i64::from(c.x.to_bits()));
-                let dy = i64::from(o.y.to_bits()).saturating_sub(i64::from(c.y.to_bits()));
-                later && dx.saturating_mul(dx).saturating_add(dy.saturating_mul(dy)) < lim2
-            })
+        let stronger = || self.detector.candidates().iter().take_while(|o| *o != c);
+        stronger().any(|o| {
+            let strong = o.response >= c.response.saturating_mul(SHADOW_RATIO);
+            let later =
+                strong && u32::try_from(o.y.floor().to_num::<i32>()).is_ok_and(|k| k > band);
+            let (dx, dy) = offset(c, o);
+            later
+                && dx.saturating_mul(dx).saturating_add(dy.saturating_mul(dy)) < lim2
+                && !stronger().any(|p| p != o && mirrors(c, o, p))
+        })
     }
 
     /// Whether `(x, y)` lies within `share` of the smaller semi-axis of a
@@ -763,6 +805,52 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn cand(x: f64, y: f64) -> Candidate {
+        Candidate {
+            x: Coord::from_num(x),
+            y: Coord::from_num(y),
+            response: 1,
+        }
+    }
+
+    /// The symmetric pair test: the midpoint of `o` and `p` within
+    /// `max(2 px, 0.15 |o - c|)` of `c`, whatever the direction; the pairs
+    /// measured about the two smeared centres the rule saves (robustness
+    /// scene *motion blur 8 px*, frames 6 and 9) pass, a line end's own
+    /// outward mirror does not.
+    #[test]
+    fn a_pair_mirrors_about_a_centre_within_its_tolerance() {
+        let c = cand(100.0, 200.0);
+        for deg in (0..360).step_by(15) {
+            let (sn, cs) = f64::from(deg).to_radians().sin_cos();
+            for r in [5.0, 12.0, 20.0, 40.0] {
+                let o = cand(100.0 + r * cs, 200.0 + r * sn);
+                // The tolerance on the midpoint, less and more a hair.
+                let tol = f64::max(2.0, 0.15 * r);
+                let (tn, tc) = f64::from(deg + 90).to_radians().sin_cos();
+                for (k, want) in [(0.98, true), (1.02, false)] {
+                    let m = k * tol;
+                    // `p` such that the midpoint is `m` off `c`, sideways.
+                    let p = cand(100.0 - r * cs + 2.0 * m * tc, 200.0 - r * sn + 2.0 * m * tn);
+                    assert_eq!(mirrors(&c, &o, &p), want, "{deg} deg, r {r}, k {k}");
+                }
+            }
+        }
+        // Frame 6: the centre candidate and its sector line's two ends.
+        let c6 = cand(492.8, 67.1);
+        assert!(mirrors(&c6, &cand(474.9, 69.9), &cand(508.2, 65.1)));
+        // Frame 9.
+        let c9 = cand(503.2, 100.6);
+        assert!(mirrors(&c9, &cand(492.9, 108.0), &cand(511.2, 96.1)));
+        // A sector line's end between its centre and nothing: a candidate
+        // twice as far out does not pair with the centre.
+        assert!(!mirrors(
+            &cand(100.0, 210.0),
+            &cand(100.0, 200.0),
+            &cand(100.0, 240.0)
+        ));
+    }
 
     /// The 640x480 configuration for diameters 16–96 px: the ring its
     /// extent needs (162 rows), the detector lines of `d_min = 16` (7), 64

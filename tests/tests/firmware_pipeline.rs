@@ -390,6 +390,40 @@ fn ring_candidates_of_reported_markers_cost_nothing() {
     );
 }
 
+/// Under a heavy motion blur a marker's smeared centre answers the detector
+/// more weakly than the two ends of a sector line along the smear, which
+/// stand about symmetrically about it; one of them, in a later band and more
+/// than twice as strong, would shadow the centre, and then fail its own
+/// screen: the marker was lost (2 of the robustness scene's 80, frames 6 and
+/// 9, which the reference found). A candidate with such a pair about it is
+/// estimated: every marker of those frames is found, by both engines.
+#[test]
+fn a_smeared_centre_between_its_line_ends_is_not_shadowed() {
+    for seed in [6, 9] {
+        let s = render(&SceneConfig {
+            markers: 8,
+            clutter: 20,
+            lookalikes: 8,
+            sigma: 0.05,
+            motion_blur: 8.0,
+            motion_angle: 30f64.to_radians(),
+            seed,
+            ..SceneConfig::default()
+        });
+        let (fixed, stats) = estimate_frame_fixed(&s.image, 20.0, 56.0, 64).unwrap();
+        let float = estimate_frame(&s.image, &EstimatorConfig::for_diameters(20.0, 56.0));
+        for t in &s.truth {
+            let (_, pos, ..) = nearest(t, &fixed).expect("fixed found it");
+            assert!(pos < 0.1, "seed {seed}: {pos} px, {stats:?}");
+            let (_, pos, ..) = nearest(t, &float).expect("float found it");
+            assert!(pos < 0.1, "seed {seed}: float {pos} px");
+        }
+        assert_eq!(fixed.len(), s.truth.len(), "seed {seed}: {stats:?}");
+        // The rule still shadows the sector lines' ends above the centres.
+        assert!(stats.shadowed >= 3, "seed {seed}: {stats:?}");
+    }
+}
+
 /// The host keeps one pipeline per thread and resets it for the next frame
 /// of the same geometry: a frame's results do not depend on the frames
 /// before it, nor on whether the pipeline was built for it or reused.
