@@ -140,6 +140,18 @@
 //! 24,620 = 161,020 bytes in all for the default configuration, 126,160 +
 //! 24,620 = 150,780 for the 7-line detector (165,780 and 155,540 with the
 //! grid's buffers in the state).
+//!
+//! What fits 128 KiB, state and stack together, is set by the ring: 640
+//! bytes a row, `2 extent + 2` rows, `extent` about `0.78 d_max + 6` (the
+//! mask's `1.3 s_max`, `s_max = 0.6 d_max`, the 3 px shift and the box's
+//! margins). At `d_max` 96 the ring alone takes 79 % of 128 KiB, and the
+//! detector, 20–31 KB, and the stack, 24.6 KB, do not fit beside it. At
+//! `d_max` 64, 112 rows (71,680 bytes): the default detector's build
+//! [`crate::selftest::VgaPipeline64`] (`Pipeline<640, 112, 11, 64, 51>`)
+//! has 104,400 bytes of state on the 32-bit target and took 23,092 bytes
+//! of stack on the VGA frame: 127,492 bytes, within 128 KiB (the emulated
+//! Cortex-M4 checks it on every run). With the inner circle alone the
+//! ring may reach `d_max` 72 (126 rows: 103,128 + the stack).
 
 use crate::blur::{blur_work, deblur, BlurConfig, BlurOutcome};
 use crate::capture::RowRing;
@@ -875,5 +887,23 @@ mod tests {
         assert_eq!(P::detector_ram(), 20_480);
         assert_eq!(P::RAM_BYTES, 126_168);
         const { assert!(P::RAM_BYTES <= 131_072) };
+    }
+
+    /// The 640x480 configuration for diameters 16–64 px with the default
+    /// detector: a 112-row ring, and state plus the stack the emulated
+    /// Cortex-M4 measured on the VGA frame (23,092 bytes; `firmware/mcu`
+    /// fails when the sum passes 128 KiB) within 128 KiB.
+    #[test]
+    fn ram_of_640x480_d16_64_with_its_stack_is_at_most_128_kib() {
+        let cfg = crate::selftest::vga_config_64();
+        assert_eq!(cfg.ring_rows(), Ok(112));
+        assert_eq!(cfg.detect.lines(), 11);
+        type P = crate::selftest::VgaPipeline64;
+        assert!(P::new(cfg).is_ok());
+        // Ring 71,680, detector line buffers 640 * (4 * 11 + 4) = 30,720;
+        // 8 bytes more than on the 32-bit target.
+        assert_eq!(P::detector_ram(), 30_720);
+        assert_eq!(P::RAM_BYTES, 104_408);
+        const { assert!(P::RAM_BYTES - 8 + 23_092 <= 131_072) };
     }
 }

@@ -168,6 +168,12 @@ pub type VgaPipeline = Pipeline<640, 162, 11, 64, 51>;
 /// *RAM*).
 pub type VgaPipeline7 = Pipeline<640, 162, 7, 64, 51>;
 
+/// The pipeline of the 640x480 configuration for diameters 16–64 px
+/// ([`vga_config_64`]): the default detector (11 lines), the 112-row ring
+/// of `d_max` 64, 64 candidates, the 51-pixel grid window of `d_min` 16;
+/// state and stack together within 128 KiB (`crate::pipeline`, *RAM*).
+pub type VgaPipeline64 = Pipeline<640, 112, 11, 64, 51>;
+
 /// The default configuration of 640x480 frames with markers of 16–96 px
 /// and at most 64 estimates (with `outer = false`, the inner detector
 /// circle alone, for [`VgaPipeline7`]).
@@ -183,6 +189,18 @@ pub fn vga_config(outer: bool) -> PipelineConfig {
         cfg.detect = cfg.detect.without_outer();
     }
     cfg
+}
+
+/// The default configuration of 640x480 frames with markers of 16–64 px
+/// and at most 64 estimates, for [`VgaPipeline64`].
+pub fn vga_config_64() -> PipelineConfig {
+    PipelineConfig::new(
+        VGA_WIDTH,
+        VGA_HEIGHT,
+        Length::lit("16"),
+        Length::lit("64"),
+        64,
+    )
 }
 
 /// The VGA frame's background level outside the tiles.
@@ -248,8 +266,8 @@ pub fn vga_row(y: u16, row: &mut [u8; VGA_WIDTH as usize]) {
 ///
 /// # Work bound
 /// One 640x480 frame: the detector's fixed work plus at most 64 estimates.
-pub fn vga_digest<const L: usize>(
-    p: &mut Pipeline<640, 162, L, 64, 51>,
+pub fn vga_digest<const H: usize, const L: usize>(
+    p: &mut Pipeline<640, H, L, 64, 51>,
     cfg: &PipelineConfig,
 ) -> Result<(u32, u32, u32), Error> {
     if p.config() != cfg {
@@ -272,6 +290,10 @@ pub const VGA_DIGEST: u32 = 0x9b3f_89b1;
 /// [`vga_digest`] of [`VgaPipeline7`] as computed on x86-64 (pinned by a
 /// test).
 pub const VGA7_DIGEST: u32 = 0x34d4_7236;
+
+/// [`vga_digest`] of [`VgaPipeline64`] with [`vga_config_64`] as computed
+/// on x86-64 (pinned by a test).
+pub const VGA64_DIGEST: u32 = 0x3f35_a8c1;
 
 /// [`pipeline_digest`] as computed on x86-64 (pinned by a test).
 pub const PIPELINE_DIGEST: u32 = 0x6f8e_4488;

@@ -2,6 +2,7 @@
 //! against what the generator makes today and against the pinned digests of
 //! the firmware's self-test (which the emulated Cortex-M recomputes).
 
+use quadmark_firmware::pipeline::PipelineConfig;
 use quadmark_firmware::selftest;
 use quadmark_host::reference::model::Params;
 use quadmark_host::synth::{render, Scene, SceneConfig};
@@ -75,10 +76,9 @@ type Found = (f64, f64, bool);
 /// The VGA self-test frame through a pipeline of either detector, its
 /// reported centres and blur refits, and `vga_digest`'s digest, marker
 /// count and refits.
-fn vga_run<const L: usize>(outer: bool) -> (Vec<Found>, (u32, u32, u32)) {
-    let cfg = selftest::vga_config(outer);
+fn vga_run<const H: usize, const L: usize>(cfg: PipelineConfig) -> (Vec<Found>, (u32, u32, u32)) {
     let mut p =
-        Box::new(quadmark_firmware::pipeline::Pipeline::<640, 162, L, 64, 51>::new(cfg).unwrap());
+        Box::new(quadmark_firmware::pipeline::Pipeline::<640, H, L, 64, 51>::new(cfg).unwrap());
     let mut row = [0u8; 640];
     let mut found = Vec::new();
     for y in 0..selftest::VGA_HEIGHT {
@@ -111,26 +111,40 @@ fn the_vga_frame_gives_its_tiles_markers() {
     let tiles = selftest::VGA_TILES
         .map(|(blur, x0, y0)| (blur, x0, y0, x0 < 0 || x0 + 96 > w || y0 + 96 > h));
     assert_eq!(tiles.iter().filter(|t| t.3).count(), 3);
-    for (outer, pinned) in [(true, selftest::VGA_DIGEST), (false, selftest::VGA7_DIGEST)] {
-        let (found, digest) = if outer {
-            vga_run::<11>(true)
-        } else {
-            vga_run::<7>(false)
-        };
-        assert_eq!(found.len(), tiles.len(), "outer {outer}: {found:?}");
+    type Run = fn() -> (Vec<Found>, (u32, u32, u32));
+    let builds: [(&str, Run, u32); 3] = [
+        (
+            "d 16-96, 11 lines",
+            || vga_run::<162, 11>(selftest::vga_config(true)),
+            selftest::VGA_DIGEST,
+        ),
+        (
+            "d 16-96, 7 lines",
+            || vga_run::<162, 7>(selftest::vga_config(false)),
+            selftest::VGA7_DIGEST,
+        ),
+        (
+            "d 16-64, 11 lines",
+            || vga_run::<112, 11>(selftest::vga_config_64()),
+            selftest::VGA64_DIGEST,
+        ),
+    ];
+    for (build, run, pinned) in builds {
+        let (found, digest) = run();
+        assert_eq!(found.len(), tiles.len(), "{build}: {found:?}");
         for (blur, x0, y0, cut) in tiles {
             let t = if blur { &blurred } else { &sharp }.pose;
             let (tx, ty) = (t.x + f64::from(x0), t.y + f64::from(y0));
             let hit = found
                 .iter()
                 .find(|f| (f.0 - tx).hypot(f.1 - ty) < 1.0)
-                .unwrap_or_else(|| panic!("outer {outer}: no marker at ({tx}, {ty})"));
+                .unwrap_or_else(|| panic!("{build}: no marker at ({tx}, {ty})"));
             let err = (hit.0 - tx).hypot(hit.1 - ty);
             let tol = if cut { 0.1 } else { 0.05 };
-            assert!(err < tol, "outer {outer}: ({tx}, {ty}) off by {err}");
-            assert_eq!(hit.2, blur, "outer {outer}: blur refit at ({tx}, {ty})");
+            assert!(err < tol, "{build}: ({tx}, {ty}) off by {err}");
+            assert_eq!(hit.2, blur, "{build}: blur refit at ({tx}, {ty})");
         }
-        assert_eq!((digest.1, digest.2), (9, 4), "outer {outer}");
-        assert_eq!(digest.0, pinned, "outer {outer}: got {:#010x}", digest.0);
+        assert_eq!((digest.1, digest.2), (9, 4), "{build}");
+        assert_eq!(digest.0, pinned, "{build}: got {:#010x}", digest.0);
     }
 }

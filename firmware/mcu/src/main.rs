@@ -14,7 +14,9 @@
 //!
 //! It runs the 640x480 configuration for diameters 16–96 px too (both
 //! detector builds, `selftest::VgaPipeline` and `selftest::VgaPipeline7`,
-//! on the VGA self-test frame), checks their digests, and measures the
+//! on the VGA self-test frame), and the one for 16–64 px
+//! (`selftest::VgaPipeline64`, whose RAM fits 128 KiB), checks their
+//! digests, and measures the
 //! stack they take: the free stack is painted with a pattern before the
 //! frame and scanned for the deepest overwritten word after it. The state
 //! (`RAM_BYTES`) plus that stack is the RAM the configuration needs. The
@@ -185,8 +187,8 @@ fn stack_floor(lo: usize, hi: usize) -> usize {
 /// Runs the VGA self-test frame through `p` ([`selftest::vga_digest`]),
 /// measuring its instructions and the stack it takes below this call's
 /// frame (the pipeline's state lives in the caller's).
-fn vga_run<const L: usize>(
-    p: &mut Pipeline<640, 162, L, 64, 51>,
+fn vga_run<const H: usize, const L: usize>(
+    p: &mut Pipeline<640, H, L, 64, 51>,
     cfg: &PipelineConfig,
     cal: (u64, u64),
 ) -> VgaRun {
@@ -210,11 +212,14 @@ type VgaRun = (Option<(u32, u32, u32)>, usize, u64);
 /// Builds the VGA pipeline of `L` detector lines for `cfg` (in this frame:
 /// the state lives here, above the stack [`vga_run`] measures) and runs it;
 /// the run and the state's bytes (`(None, 0, 0)` and 0 if refused).
-fn vga_build_run<const L: usize>(cfg: &PipelineConfig, cal: (u64, u64)) -> (VgaRun, usize) {
-    match Pipeline::<640, 162, L, 64, 51>::new(*cfg) {
+fn vga_build_run<const H: usize, const L: usize>(
+    cfg: &PipelineConfig,
+    cal: (u64, u64),
+) -> (VgaRun, usize) {
+    match Pipeline::<640, H, L, 64, 51>::new(*cfg) {
         Ok(mut p) => (
             vga_run(&mut p, cfg, cal),
-            Pipeline::<640, 162, L, 64, 51>::RAM_BYTES,
+            Pipeline::<640, H, L, 64, 51>::RAM_BYTES,
         ),
         Err(_) => ((None, 0, 0), 0),
     }
@@ -280,33 +285,45 @@ fn main() -> ! {
         None => hprintln!("detector on 640x480: refused"),
     }
     let mut vga_ok = true;
-    for outer in [true, false] {
-        let cfg = selftest::vga_config(outer);
-        let cal = (cal_insns, cal_ticks);
-        let (run, state) = if outer {
-            vga_build_run::<11>(&cfg, cal)
-        } else {
-            vga_build_run::<7>(&cfg, cal)
+    let cal = (cal_insns, cal_ticks);
+    for build in 0..3 {
+        let (range, lines, want, (run, state)) = match build {
+            0 => (
+                "16-96",
+                11,
+                selftest::VGA_DIGEST,
+                vga_build_run::<162, 11>(&selftest::vga_config(true), cal),
+            ),
+            1 => (
+                "16-96",
+                7,
+                selftest::VGA7_DIGEST,
+                vga_build_run::<162, 7>(&selftest::vga_config(false), cal),
+            ),
+            _ => (
+                "16-64",
+                11,
+                selftest::VGA64_DIGEST,
+                vga_build_run::<112, 11>(&selftest::vga_config_64(), cal),
+            ),
         };
-        let want = if outer {
-            selftest::VGA_DIGEST
-        } else {
-            selftest::VGA7_DIGEST
-        };
-        let lines = if outer { 11 } else { 7 };
         match run {
             (Some((digest, markers, blurred)), stack, insns) => {
-                let pass = digest == want;
+                let total = state + stack;
+                // The 16–64 px build is the one whose RAM must fit 128 KiB.
+                let pass = digest == want && (build != 2 || total <= 128 * 1024);
                 vga_ok &= pass;
                 hprintln!(
-                    "VGA frame (640x480, d 16-96, {} detector lines): {} markers ({} refitted with the blur), {} Cortex-M4 instructions; state {} B + stack {} B = {} B; digest {:#010x} (x86-64 {:#010x}) {}",
+                    "VGA frame (640x480, d {}, {} detector lines): {} markers ({} refitted with the blur), {} Cortex-M4 instructions; state {} B + stack {} B = {} B ({} 128 KiB); digest {:#010x} (x86-64 {:#010x}) {}",
+                    range,
                     lines,
                     markers,
                     blurred,
                     insns,
                     state,
                     stack,
-                    state + stack,
+                    total,
+                    if total <= 128 * 1024 { "within" } else { "over" },
                     digest,
                     want,
                     if pass { "ok" } else { "MISMATCH" }
@@ -314,7 +331,7 @@ fn main() -> ! {
             }
             _ => {
                 vga_ok = false;
-                hprintln!("VGA frame ({} detector lines): refused", lines);
+                hprintln!("VGA frame (d {}, {} detector lines): refused", range, lines);
             }
         }
     }
