@@ -25,6 +25,21 @@
 //! the blur stage's fit wins) and the blur stage ([`candidate_work`]'s model
 //! evaluations over their boxes).
 //!
+//! The counts are exact whatever the pixels; the instructions per count
+//! are not (a pixel on an edge costs more than a flat one), so the time of
+//! the worst case is measured on the case that maximises them: the largest
+//! marker the configuration accepts, through every pass of the blur stage
+//! ([`crate::selftest::large_digest`]: 88–92 px, a 1.5 px lens blur, alone
+//! in a 640x480 frame of the 16–96 px configuration). On the emulated
+//! Cortex-M4 that frame takes 604 M instructions, of which the detector
+//! about 137 M (its work on any 640x480 frame): about 466 M for the one
+//! candidate, 2.3 s at 200 MHz and one instruction a cycle; on x86-64
+//! (callgrind) 193 M for the frame, 25 M of them the detector and the
+//! candidate's grid search. A frame's worst case is then the detector's plus
+//! `max_estimates` such candidates: the budget is what bounds a control
+//! loop's latency, and a configuration's `d_max` what sets each
+//! candidate's share.
+//!
 //! # Screens and budget
 //! The grid and the scale ladder are the screens, as the reference's early
 //! exits: a candidate whose grid window leaves the frame, holds no

@@ -49,6 +49,15 @@ pub const VECTOR: &[u8] = include_bytes!("../vectors/marker96.raw");
 /// 97): its marker runs the blur stage's every pass and is refitted.
 pub const VECTOR_BLUR: &[u8] = include_bytes!("../vectors/marker96_blur.raw");
 
+/// Side of [`VECTOR_LARGE`].
+pub const LARGE_SIDE: u16 = 192;
+/// A 192x192 synthetic frame with one marker of 88–92 px under a Gaussian
+/// lens blur of 1.5 px (sigma 0.05, seed 98), by the same generator: the
+/// largest marker the 16–96 px configuration measures, through every pass
+/// of the blur stage, the measured worst case of one candidate there
+/// ([`large_digest`]).
+pub const VECTOR_LARGE: &[u8] = include_bytes!("../vectors/marker192_blur.raw");
+
 /// The pipeline type of the self-test: 96 wide, a 136-row ring, 15 detector
 /// lines, 8 candidates, a 200-pixel grid window (about 20 KiB of state).
 pub type SelftestPipeline = Pipeline<96, 136, 15, 8, 200>;
@@ -270,6 +279,61 @@ pub fn vga_digest<const H: usize, const L: usize>(
     p: &mut Pipeline<640, H, L, 64, 51>,
     cfg: &PipelineConfig,
 ) -> Result<(u32, u32, u32), Error> {
+    frame_digest(p, cfg, vga_row)
+}
+
+/// Where [`VECTOR_LARGE`] lies in [`large_row`]'s frame: its top-left
+/// corner.
+pub const LARGE_AT: (i32, i32) = (224, 144);
+
+/// Row `y` of a 640x480 frame of [`VGA_BACKGROUND`] with [`VECTOR_LARGE`]
+/// at [`LARGE_AT`].
+///
+/// # Work bound
+/// One fill and one tile row of 192 samples.
+pub fn large_row(y: u16, row: &mut [u8; VGA_WIDTH as usize]) {
+    row.fill(VGA_BACKGROUND);
+    let side = usize::from(LARGE_SIDE);
+    let (x0, y0) = LARGE_AT;
+    let Ok(ty) = usize::try_from(i32::from(y).saturating_sub(y0)) else {
+        return;
+    };
+    if ty >= side {
+        return;
+    }
+    let at = usize::try_from(x0).unwrap_or(0);
+    // ty < 192: the offsets cannot wrap.
+    let from = ty.wrapping_mul(side);
+    if let (Some(dst), Some(src)) = (
+        row.get_mut(at..at.saturating_add(side)),
+        VECTOR_LARGE.get(from..from.wrapping_add(side)),
+    ) {
+        dst.copy_from_slice(src);
+    }
+}
+
+/// [`vga_digest`] of [`large_row`]'s frame: the 16–96 px configuration's
+/// measured worst case of one candidate (its largest marker, blurred).
+///
+/// # Errors
+/// As [`vga_digest`].
+///
+/// # Work bound
+/// One 640x480 frame: the detector's fixed work plus at most 64 estimates.
+pub fn large_digest<const H: usize, const L: usize>(
+    p: &mut Pipeline<640, H, L, 64, 51>,
+    cfg: &PipelineConfig,
+) -> Result<(u32, u32, u32), Error> {
+    frame_digest(p, cfg, large_row)
+}
+
+/// Run `p` (reset first) on the 640x480 frame `row` makes, with `cfg`; the
+/// digest of the reported markers, their count and the blur stage's refits.
+fn frame_digest<const H: usize, const L: usize>(
+    p: &mut Pipeline<640, H, L, 64, 51>,
+    cfg: &PipelineConfig,
+    row_of: fn(u16, &mut [u8; VGA_WIDTH as usize]),
+) -> Result<(u32, u32, u32), Error> {
     if p.config() != cfg {
         return Err(Error::BadConfig);
     }
@@ -277,11 +341,15 @@ pub fn vga_digest<const H: usize, const L: usize>(
     let mut d = Digest::new();
     let mut row = [0u8; VGA_WIDTH as usize];
     for y in 0..VGA_HEIGHT {
-        vga_row(y, &mut row);
+        row_of(y, &mut row);
         p.push_row(&row, |m| d.add(m))?;
     }
     Ok((d.h, d.markers, d.blurred))
 }
+
+/// [`large_digest`] of [`VgaPipeline`] as computed on x86-64 (pinned by a
+/// test).
+pub const LARGE_DIGEST: u32 = 0x1b4d_59e0;
 
 /// [`vga_digest`] of [`VgaPipeline`] as computed on x86-64 (pinned by a
 /// test).

@@ -37,6 +37,29 @@ fn generate(blur: f64, seed: u64) -> Vec<u8> {
     scene(blur, seed).image.data
 }
 
+const VECTOR_LARGE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../firmware/vectors/marker192_blur.raw"
+);
+
+/// The generator's scene of the large vector: one marker of 88–92 px,
+/// sigma 0.05, a Gaussian lens blur of 1.5 px.
+fn large_scene() -> Scene {
+    let s = render(&SceneConfig {
+        width: selftest::LARGE_SIDE as usize,
+        height: selftest::LARGE_SIDE as usize,
+        markers: 1,
+        d_min: 88.0,
+        d_max: 92.0,
+        sigma: 0.05,
+        blur: 1.5,
+        seed: 98,
+        ..SceneConfig::default()
+    });
+    assert_eq!(s.truth.len(), 1);
+    s
+}
+
 #[test]
 fn the_selftest_vectors_are_what_the_generator_makes() {
     for (path, blur, seed, have) in [
@@ -49,6 +72,46 @@ fn the_selftest_vectors_are_what_the_generator_makes() {
         }
         assert_eq!(have, &want[..], "{path}: regenerate with REGENERATE=1");
     }
+    let want = large_scene().image.data;
+    if std::env::var_os("REGENERATE").is_some() {
+        std::fs::write(VECTOR_LARGE, &want).unwrap();
+    }
+    assert_eq!(
+        selftest::VECTOR_LARGE,
+        &want[..],
+        "{VECTOR_LARGE}: regenerate with REGENERATE=1"
+    );
+}
+
+/// The worst-case frame of the 16–96 px configuration (the large vector in
+/// a 640x480 frame): its one marker, refitted with the blur, within 0.05 px
+/// and 0.5 % of the truth; nothing else; the digest pinned.
+#[test]
+fn the_large_blurred_marker_is_measured() {
+    let t = large_scene().truth[0];
+    let cfg = selftest::vga_config(true);
+    let mut p = Box::new(selftest::VgaPipeline::new(cfg).unwrap());
+    let mut row = [0u8; 640];
+    let mut found = Vec::new();
+    for y in 0..selftest::VGA_HEIGHT {
+        selftest::large_row(y, &mut row);
+        p.push_row(&row, |m| found.push(*m)).unwrap();
+    }
+    assert_eq!(found.len(), 1, "{:?}", p.stats());
+    let m = &found[0];
+    assert!(m.blur.accepted);
+    let q = &m.fit.params.pose;
+    let (x0, y0) = selftest::LARGE_AT;
+    let (tx, ty) = (t.pose.x + f64::from(x0), t.pose.y + f64::from(y0));
+    let err = (q.x.to_num::<f64>() - tx).hypot(q.y.to_num::<f64>() - ty);
+    let d = (q.sx + q.sy).to_num::<f64>();
+    let d_true = t.pose.sx + t.pose.sy;
+    eprintln!("large blurred marker: {err:.4} px, d {d:.3} ({d_true:.3})");
+    assert!(err < 0.05, "{err}");
+    assert!((d / d_true - 1.0).abs() < 0.005, "{d} {d_true}");
+    let digest = selftest::large_digest(&mut p, &cfg).unwrap();
+    assert_eq!((digest.1, digest.2), (1, 1));
+    assert_eq!(digest.0, selftest::LARGE_DIGEST, "got {:#010x}", digest.0);
 }
 
 #[test]

@@ -15,7 +15,9 @@
 //! It runs the 640x480 configuration for diameters 16–96 px too (both
 //! detector builds, `selftest::VgaPipeline` and `selftest::VgaPipeline7`,
 //! on the VGA self-test frame), and the one for 16–64 px
-//! (`selftest::VgaPipeline64`, whose RAM fits 128 KiB), checks their
+//! (`selftest::VgaPipeline64`, whose RAM fits 128 KiB), and the 16–96 px
+//! configuration's measured worst case (`selftest::large_digest`: its
+//! largest marker, blurred, alone in the frame), checks their
 //! digests, and measures the
 //! stack they take: the free stack is painted with a pattern before the
 //! frame and scanned for the deepest overwritten word after it. The state
@@ -184,18 +186,25 @@ fn stack_floor(lo: usize, hi: usize) -> usize {
     a
 }
 
-/// Runs the VGA self-test frame through `p` ([`selftest::vga_digest`]),
+/// Runs the VGA self-test frame ([`selftest::vga_digest`]; with `large`
+/// the worst-case frame, [`selftest::large_digest`]) through `p`,
 /// measuring its instructions and the stack it takes below this call's
 /// frame (the pipeline's state lives in the caller's).
 fn vga_run<const H: usize, const L: usize>(
     p: &mut Pipeline<640, H, L, 64, 51>,
     cfg: &PipelineConfig,
     cal: (u64, u64),
+    large: bool,
 ) -> VgaRun {
     let (lo, hi) = paint_stack();
     let sp = cortex_m::register::msp::read() as usize;
     let t0 = ticks();
-    let r = selftest::vga_digest(p, cfg).ok();
+    let r = if large {
+        selftest::large_digest(p, cfg)
+    } else {
+        selftest::vga_digest(p, cfg)
+    }
+    .ok();
     let t1 = ticks();
     let floor = stack_floor(lo, hi);
     (
@@ -215,10 +224,11 @@ type VgaRun = (Option<(u32, u32, u32)>, usize, u64);
 fn vga_build_run<const H: usize, const L: usize>(
     cfg: &PipelineConfig,
     cal: (u64, u64),
+    large: bool,
 ) -> (VgaRun, usize) {
     match Pipeline::<640, H, L, 64, 51>::new(*cfg) {
         Ok(mut p) => (
-            vga_run(&mut p, cfg, cal),
+            vga_run(&mut p, cfg, cal, large),
             Pipeline::<640, H, L, 64, 51>::RAM_BYTES,
         ),
         Err(_) => ((None, 0, 0), 0),
@@ -292,19 +302,19 @@ fn main() -> ! {
                 "16-96",
                 11,
                 selftest::VGA_DIGEST,
-                vga_build_run::<162, 11>(&selftest::vga_config(true), cal),
+                vga_build_run::<162, 11>(&selftest::vga_config(true), cal, false),
             ),
             1 => (
                 "16-96",
                 7,
                 selftest::VGA7_DIGEST,
-                vga_build_run::<162, 7>(&selftest::vga_config(false), cal),
+                vga_build_run::<162, 7>(&selftest::vga_config(false), cal, false),
             ),
             _ => (
                 "16-64",
                 11,
                 selftest::VGA64_DIGEST,
-                vga_build_run::<112, 11>(&selftest::vga_config_64(), cal),
+                vga_build_run::<112, 11>(&selftest::vga_config_64(), cal, false),
             ),
         };
         match run {
@@ -333,6 +343,28 @@ fn main() -> ! {
                 vga_ok = false;
                 hprintln!("VGA frame (d {}, {} detector lines): refused", range, lines);
             }
+        }
+    }
+    // The worst case of one candidate in the 16–96 px configuration: its
+    // largest marker, blurred, alone in a 640x480 frame.
+    match vga_build_run::<162, 11>(&selftest::vga_config(true), cal, true).0 {
+        (Some((digest, markers, blurred)), stack, insns) => {
+            let pass = digest == selftest::LARGE_DIGEST;
+            vga_ok &= pass;
+            hprintln!(
+                "worst-case frame (640x480, d 16-96, one marker of 88-92 px blurred 1.5 px): {} marker(s) ({} refitted with the blur), {} Cortex-M4 instructions (the detector's share as on the generated frame above); stack {} B; digest {:#010x} (x86-64 {:#010x}) {}",
+                markers,
+                blurred,
+                insns,
+                stack,
+                digest,
+                selftest::LARGE_DIGEST,
+                if pass { "ok" } else { "MISMATCH" }
+            );
+        }
+        _ => {
+            vga_ok = false;
+            hprintln!("worst-case frame: refused");
         }
     }
     let pipeline = match pipeline {
