@@ -765,3 +765,79 @@ fn a_lone_marker_costs_one_grid_search() {
     eprintln!("{shadowed} shadowed; {extra} more grid searches without the suppression");
     assert!(shadowed >= 2 && extra >= 2, "{shadowed} {extra}");
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::test_runner::Config {
+        cases: 48,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x7175_6164),
+        failure_persistence: None,
+        ..proptest::test_runner::Config::default()
+    })]
+
+    /// Random single markers under random camera conditions (26–46 px,
+    /// foreshortened to `sy / sx >= 0.7`, noise sigma 0.01–0.1, no lens
+    /// blur or one of 0.6–2 px, light fall-off up to 0.5; the contrast and
+    /// the pose from the renderer's seed): both engines find the one marker
+    /// within 0.2 px of the truth. Sharp, the fixed-point pose lies within
+    /// 0.75 of the float reference's own standard error of the float one;
+    /// blurred, within 0.2 px and 0.3 degrees: there the junction stage's
+    /// move and the blur stage's acceptance are threshold decisions that
+    /// can fall apart between the engines (PARITY.md, FD-11 and FD-12), and
+    /// the blur stage's four trials leave some low-noise fits short of
+    /// convergence, each engine at its own point. Measured on 400 cases of
+    /// this seed when the test was written: sharp, at most 0.46 / 0.40 /
+    /// 0.40 std in position / angle / diameter (0.007 px); blurred, at
+    /// most 0.14 px, 0.13 degrees and 0.12 px in diameter (8.4 / 0.41 /
+    /// 4.9 std: noise of 0.011–0.05 with a blur of 1–1.7 px and light
+    /// fall-off of 0.1–0.5, where the std is small; the junction stage moved
+    /// in one engine only in the largest four), and in 1 case the blur
+    /// stage's fit was kept by one engine only. The fixed seed keeps the
+    /// cases the same from run to run.
+    #[test]
+    fn random_markers_agree_with_the_float_reference(
+        seed in 0u64..1 << 32,
+        d in 26.0f64..46.0,
+        aniso in 0.0f64..0.3,
+        sigma in 0.01f64..0.1,
+        blur in proptest::prop_oneof![proptest::strategy::Just(0.0), 0.6f64..2.0],
+        light in 0.0f64..0.5,
+    ) {
+        let s = render(&SceneConfig {
+            width: 100,
+            height: 100,
+            markers: 1,
+            d_min: d,
+            d_max: d + 0.01,
+            aniso,
+            sigma,
+            blur,
+            light_gradient: light,
+            clutter: 0,
+            lookalikes: 0,
+            seed,
+            ..SceneConfig::default()
+        });
+        proptest::prop_assume!(s.truth.len() == 1);
+        let t = &s.truth[0];
+        let (fixed, stats) = estimate_frame_fixed(&s.image, 24.0, 48.0, 8).unwrap();
+        let float = estimate_frame(&s.image, &EstimatorConfig::for_diameters(24.0, 48.0));
+        proptest::prop_assert_eq!(fixed.len(), 1, "{:?}", stats);
+        proptest::prop_assert_eq!(float.len(), 1);
+        let (f, pos_f, ..) = nearest(t, &fixed).unwrap();
+        let (r, pos_r, ..) = nearest(t, &float).unwrap();
+        proptest::prop_assert!(pos_f < 0.2 && pos_r < 0.2, "{} {}", pos_f, pos_r);
+        let std = r.std.unwrap();
+        let (pf, pr) = (&f.params.pose, &r.params.pose);
+        let dc = (pf.x - pr.x).hypot(pf.y - pr.y);
+        let dth = (pf.theta_deg() - pr.theta_deg()).rem_euclid(180.0);
+        let dth = dth.min(180.0 - dth);
+        let dd = (pf.diameter() - pr.diameter()).abs();
+        if blur == 0.0 {
+            proptest::prop_assert!(dc <= 0.75 * std.x.hypot(std.y) + 1e-3, "centre {} {:?}", dc, std);
+            proptest::prop_assert!(dth <= 0.75 * std.theta_deg + 0.01, "angle {} {:?}", dth, std);
+            proptest::prop_assert!(dd <= 0.75 * std.d + 1e-3, "diameter {} {:?}", dd, std);
+        } else {
+            proptest::prop_assert!(dc <= 0.2 && dd <= 0.2 && dth <= 0.3, "{} px {} px {} deg", dc, dd, dth);
+        }
+    }
+}
