@@ -133,6 +133,10 @@ pub fn standard() -> Vec<Scenario> {
         }),
         with("light fall-off 0.5", |s| s.light_gradient = 0.5),
         with("light fall-off 0.8", |s| s.light_gradient = 0.8),
+        with("light fall-off 0.8 and blur 1.5 px", |s| {
+            s.light_gradient = 0.8;
+            s.blur = 1.5;
+        }),
         with("gamma 2.2 output encoding", |s| s.gamma = 2.2),
         with("specular highlight 0.3 on every marker", |s| {
             s.highlight = 0.3
