@@ -18,12 +18,17 @@ const VECTOR_BLUR: &str = concat!(
 
 /// The generator's scene of a vector: one marker of 28–40 px, sigma 0.05.
 fn scene(blur: f64, seed: u64) -> Scene {
+    one_marker(selftest::VECTOR_WIDTH, (28.0, 40.0), blur, seed)
+}
+
+/// One marker of diameter `d.0..d.1` in a `side x side` frame, sigma 0.05.
+fn one_marker(side: u16, d: (f64, f64), blur: f64, seed: u64) -> Scene {
     let s = render(&SceneConfig {
-        width: selftest::VECTOR_WIDTH as usize,
-        height: selftest::VECTOR_HEIGHT as usize,
+        width: usize::from(side),
+        height: usize::from(side),
         markers: 1,
-        d_min: 28.0,
-        d_max: 40.0,
+        d_min: d.0,
+        d_max: d.1,
         sigma: 0.05,
         blur,
         seed,
@@ -45,19 +50,7 @@ const VECTOR_LARGE: &str = concat!(
 /// The generator's scene of the large vector: one marker of 88–92 px,
 /// sigma 0.05, a Gaussian lens blur of 1.5 px.
 fn large_scene() -> Scene {
-    let s = render(&SceneConfig {
-        width: selftest::LARGE_SIDE as usize,
-        height: selftest::LARGE_SIDE as usize,
-        markers: 1,
-        d_min: 88.0,
-        d_max: 92.0,
-        sigma: 0.05,
-        blur: 1.5,
-        seed: 98,
-        ..SceneConfig::default()
-    });
-    assert_eq!(s.truth.len(), 1);
-    s
+    one_marker(selftest::LARGE_SIDE, (88.0, 92.0), 1.5, 98)
 }
 
 #[test]
