@@ -214,6 +214,7 @@ fn mirrors(c: &Candidate, o: &Candidate, p: &Candidate) -> bool {
     let floor = (4_i64 << 16).saturating_mul(4 << 16);
     m2.saturating_mul(100) <= o2.saturating_mul(9).max(floor.saturating_mul(100))
 }
+
 /// The mask disk's radius in semi-axes (MARKER.md §1): a candidate within
 /// it of a reported marker's centre is skipped.
 const MASK_SHARE: Length = Length::lit("1.3");
