@@ -59,8 +59,8 @@
 //! with even `i` and `j` (with `beta = 1`); where it is no better, the
 //! marker is sharp (a lens below about 0.4 px) and the stage stops, its fit
 //! untouched bit for bit.
-//! Otherwise damped Gauss–Newton on the eleven parameters from the
-//! accepted fit, a fixed
+//! Otherwise damped Gauss–Newton on the eleven parameters (and the light
+//! plane's two, below) from the accepted fit, a fixed
 //! number of trials, each kept only where it lowers the cost, and the
 //! blurred fit replaces the exact one where a likelihood-ratio test says
 //! it explains the pixels better, `(SS_exact - SS_blur) / s^2 > chi2_lr`
@@ -70,8 +70,44 @@
 //! 100–480); where the junction stage would also move the marker, the
 //! pipeline keeps the blurred fit only with a likelihood ratio above 8
 //! times the junction's ([`crate::pipeline`]). The reported `std` of a
-//! replaced fit is the eleven-parameter fit's own (the contrast, `w` and
-//! `beta` marginalised); `l2` and `r2` stay the exact model's.
+//! replaced fit is the stage's own (the contrast, `w`, `beta` and, where
+//! freed, the gains below marginalised); `l2` and `r2` stay the exact
+//! model's.
+//!
+//! # The light plane
+//! The models hold each level constant over the marker. Under a light
+//! gradient a blurred edge's half-level point moves toward the darker
+//! side, which the gain-free model takes for a shift: in the robustness
+//! scene `light fall-off 0.8 and blur 1.5 px` the mean position error was
+//! 0.053 px, against 0.016 px for the light fall-off alone and 0.018 px for
+//! the blur alone. So the white share is multiplied by a plane of gain, `m
+//! G` with `G = 1 + gx u + gy v`, `(u, v)` the pixel's offset from the
+//! start's centre over the start's larger semi-axis (fixed for the stage,
+//! `Plane`): the light falls on the print and the black reflects little
+//! of it; the contrast curve maps `m G`. At `gx = gy = 0` the model is the
+//! gain-free one bit for bit (`m30(x, 2^30) = x`).
+//!
+//! Freed on every fit, the gains absorb the blurred model's own misfit:
+//! in an f64 prototype the scenes with an even light lost (motion blur of 8
+//! px 0.021 -> 0.028 px, 16–24 px markers under a 2 px blur 0.050 ->
+//! 0.056 px). So the first `iters` trials hold them at 0 (their rows and
+//! columns of the normal equations zeroed: the solve holds a parameter no
+//! pixel sees), and then a **score test** at that gain-free fit decides:
+//! the decrease of the sum of squares the full Gauss–Newton step predicts
+//! beyond the gain-free one's, `(g^T A^-1 g - g_0^T A_0^-1 g_0) / s^2`
+//! (`system_explained` of both systems; the efficient score of the two
+//! gains), against [`BlurConfig::chi2_gain`] (13.8, the 0.1 % point of a
+//! chi-squared of two degrees of freedom). Where it passes, `gain_iters`
+//! (2) more trials run with the gains free. On the blurred frames of
+//! `tests/blur.rs` the test freed the gains on all 24 fits under a light
+//! fall-off of 0.8 and on none of 16 under an even light. Measured on the
+//! robustness scenes (fixed engine): that scene 0.053 -> 0.037 px (max
+//! 0.141 -> 0.105), blur 3 px 0.048 -> 0.045 px, 16–24 px markers under a 2
+//! px blur 0.050 -> 0.048 px; the other blurred scenes within 0.0005 px,
+//! the sharp ones bit for bit. The two trials come after the four
+//! gain-free ones, not in place of the last two: freed after two, at sigma
+//! 0.02 the fits stopped short of convergence and the engines ended up to
+//! 0.04 px apart (against 0.01 px), for 0.013 px of error against 0.011.
 //!
 //! # Arithmetic
 //! Offsets from the centre are [`Coord`] bits; their projections on the
@@ -82,8 +118,10 @@
 //! [`crate::normal_table`]; inverse square roots by three Newton steps
 //! from a chord, divisions by `i64` ones. Jacobian units: `2^7` LSB of
 //! [`Coord`] / [`Length`] (`2^-9` px) for `x`, `y`, `sx`, `sy` and `w`,
-//! `2^17` [`FineAngle`] LSB for `theta`, the refinement's for the contrast
-//! and `beta` (`2^-8`). The normal equations are sums of `prod_acc`
+//! `2^17` [`FineAngle`] LSB for `theta`, the refinement's for the contrast,
+//! `beta` and the gains (`2^-8`). The gains are Q.30 per larger semi-axis
+//! (within 0.25, at most 0.05 a trial), the plane's coordinates Q.30
+//! (`Plane::at`), the gain `G` Q.30. The normal equations are sums of `prod_acc`
 //! products solved by the refinement's scaled LDL^T. A row whose entries
 //! and residual all lie below `2^31` (every row inside the box
 //! constraints) goes into separate wrapping sums, which cannot wrap for
@@ -92,9 +130,12 @@
 //! summing every product with saturation, without its per-product checks.
 //!
 //! # Work bound
-//! [`blur_work`]: `iters + 1` passes over a box of side `2 half + 1` and one
-//! exact-model evaluation of it, whatever the pixels; `half` is fixed by
-//! the configuration. The fit pixels are found once, after the gate: one
+//! [`blur_work`]: `iters + gain_iters + 1` passes (the defaults'
+//! `gain_at = iters`) over a box of side `2 half + 1` and one exact-model
+//! evaluation of it, whatever the pixels (a fit whose score test fails
+//! stops `gain_iters` passes early); `half` is
+//! fixed by the configuration. The score test is two more scaled
+//! factorisations of the 13 x 13 system. The fit pixels are found once, after the gate: one
 //! membership test per box pixel, kept as one run of columns per row
 //! (`Set::find_runs`), which the later passes visit alone.
 
@@ -106,15 +147,25 @@ use crate::model::{
 use crate::normal_table::{normal, Z_MAX};
 use crate::refine::{
     idx, params_of, pose_std, prod_acc, scale_system, stat8, symmetrize, system_covariance,
-    system_step, to_vec, wrap_upper, Fit, WorkCount, WrapSums, WRAP_PIXELS,
+    system_explained, system_step, to_vec, wrap_upper, Fit, WorkCount, WrapSums, WRAP_PIXELS,
 };
 
-/// Parameters of the blurred fit: the nine of the refinement, `w` and the
-/// background's reflectance `beta`.
-const K: usize = 11;
-/// `K` as a pixel count, and the fewest fit pixels for a result (`2 K`).
-const K_U32: u32 = 11;
+/// Parameters of the blurred fit: the nine of the refinement, `w`, the
+/// background's reflectance `beta` and the light plane's two gains.
+const K: usize = 13;
+/// Parameters of the gain-free fit (the gains held at 0), as a pixel count,
+/// with the gains, and the fewest fit pixels for a result (`2 K_FLAT`).
+const K_FLAT_U32: u32 = 11;
+const K_U32: u32 = 13;
 const MIN_PIXELS: u32 = 22;
+/// Index of the light's gain along image `x` (Q.30 per larger semi-axis):
+/// the white share is multiplied by `1 + gx u + gy v`, `(u, v)` the pixel's
+/// offset from the stage's start centre over the start's larger semi-axis.
+const GX_IDX: usize = 11;
+/// Index of the gain along image `y`.
+const GY_IDX: usize = 12;
+/// Largest gain magnitude, Q.30: 0.25 per larger semi-axis.
+const G_MAX: i64 = 1 << 28;
 /// Index of the footprint width `w` ([`Length`] bits).
 const W_IDX: usize = 9;
 /// Index of the reflectance `beta` beyond the quiet zone (local radius
@@ -122,9 +173,10 @@ const W_IDX: usize = 9;
 /// zone is 1, the ring 0).
 const B_IDX: usize = 10;
 /// Jacobian units, log2 of raw LSB.
-const UNIT: [u32; K] = [7, 7, 17, 7, 7, 22, 22, 22, 22, 7, 22];
+const UNIT: [u32; K] = [7, 7, 17, 7, 7, 22, 22, 22, 22, 7, 22, 22, 22];
 /// Largest step per trial, raw LSB: 0.5 px, 0.05 rad (2^32 LSB = pi rad),
-/// 0.5 px, 0.1 of coverage, 25 grey levels, 1 px, 0.1 of coverage.
+/// 0.5 px, 0.1 of coverage, 25 grey levels, 1 px, 0.1 of coverage, 0.05
+/// of gain.
 const CAP: [i64; K] = [
     1 << 15,
     1 << 15,
@@ -137,6 +189,8 @@ const CAP: [i64; K] = [
     25 << 22,
     1 << 16,
     107_374_182,
+    53_687_091,
+    53_687_091,
 ];
 /// Largest `beta`: a background up to 1.25 times as light as the quiet
 /// zone.
@@ -183,13 +237,24 @@ pub struct BlurConfig {
     /// the 0.1 % point, 10.8: the blurred model is an approximation and
     /// must win clearly).
     pub chi2_lr: Length,
+    /// The gains' score test runs after this many gain-free trials (at
+    /// most `iters`)...
+    pub gain_at: u8,
+    /// ... and where it passes `chi2_gain`, this many trials follow with
+    /// the light's gains free (0: the gains stay at 0), in place of the
+    /// `iters - gain_at` gain-free ones left.
+    pub gain_iters: u8,
+    /// The gains' score-test threshold (two degrees of freedom; 13.8 is
+    /// the 0.1 % point).
+    pub chi2_gain: Length,
     /// Half side of the pixel box, px: `ceil(1.3 s_max) + 1`.
     pub half: u16,
 }
 
 impl BlurConfig {
     /// Defaults for markers whose semi-axes reach `s_max` px: 4 trials from
-    /// `w` = 0.7 px, `w` up to 4 px, threshold 25.
+    /// `w` = 0.7 px, `w` up to 4 px, threshold 25; then the gains' score
+    /// test, and past 13.8 two more trials with the gains free.
     ///
     /// # Work bound
     /// Constant.
@@ -205,6 +270,9 @@ impl BlurConfig {
             w_start: Length::lit("0.7"),
             w_max: Length::lit("4"),
             chi2_lr: Length::lit("25"),
+            gain_at: 4,
+            gain_iters: 2,
+            chi2_gain: Length::lit("13.8"),
             half: u16::try_from(half).unwrap_or(1),
         }
     }
@@ -213,15 +281,20 @@ impl BlurConfig {
 /// The worst-case work of [`deblur`] for one fit, counted whole on every
 /// fit: the gate (the blurred model at its start and the exact model on a
 /// quarter of the pixels: one evaluation), the start's Jacobian
-/// with the exact model beside it (two) and `iters` trials, each over
-/// `(2 half + 1)^2` pixels: `iters + 3` evaluations (0 when the stage is
-/// off). A fit the gate finds sharp stops after it, in less time than
-/// stated.
+/// with the exact model beside it (two) and the trials, each over `(2
+/// half + 1)^2` pixels: `max(iters, min(gain_at, iters) + gain_iters) + 3`
+/// evaluations (9 for the defaults; 0 when the stage is off). A fit the
+/// gate finds sharp stops after it, and one whose gains' score test fails
+/// `gain_iters` trials early, in less time than stated.
 ///
 /// # Work bound
 /// Constant.
 pub fn blur_work(cfg: &BlurConfig) -> WorkCount {
-    WorkCount::stage(cfg.iters, 3, cfg.half)
+    if cfg.iters == 0 {
+        return WorkCount::default();
+    }
+    let with_gains = cfg.gain_at.min(cfg.iters).saturating_add(cfg.gain_iters);
+    WorkCount::stage(cfg.iters.max(with_gains), 3, cfg.half)
 }
 
 /// What the blur stage did to a fit.
@@ -234,6 +307,11 @@ pub struct BlurOutcome {
     /// The likelihood-ratio statistic, 8 fraction bits (saturated at
     /// `u32::MAX`; 0 where the stage did not run or the exact model won).
     pub lr: u32,
+    /// The gains' score statistic, 8 fraction bits (0 where the stage
+    /// stopped before it).
+    pub score: u32,
+    /// The score test freed the gains.
+    pub gains: bool,
 }
 
 impl BlurOutcome {
@@ -335,6 +413,9 @@ struct Geom {
     /// The background's reflectance `beta` (Q.30) and `1 - beta`.
     beta: i64,
     one_beta: i64,
+    /// The light plane's gains (Q.30 per larger semi-axis).
+    gx: i64,
+    gy: i64,
 }
 
 /// Raw [`Length`] bits to Q.30 px.
@@ -378,6 +459,8 @@ impl Geom {
             sat,
             beta: g(B_IDX),
             one_beta: ONE_Q30.saturating_sub(g(B_IDX)),
+            gx: g(GX_IDX),
+            gy: g(GY_IDX),
         }
     }
 
@@ -591,10 +674,55 @@ fn white(g: &Geom, i: i32, j: i32, grad: bool) -> (i64, Option<([i64; 5], i64, i
 /// default configurations' `half` is at most 200).
 const RUN_HALF_MAX: usize = 200;
 
+/// The light plane's origin and scale, fixed for the stage: the start's
+/// centre ([`Coord`] bits) and the inverse of its larger semi-axis (Q.30
+/// px^-1).
+#[derive(Debug, Clone, Copy)]
+struct Plane {
+    x0: i64,
+    y0: i64,
+    inv_s: i64,
+}
+
+impl Plane {
+    /// The plane of the start `v`.
+    fn of(v: &[i64; K]) -> Self {
+        let g = |k: usize| v.get(k).copied().unwrap_or(0);
+        Plane {
+            x0: g(idx::X),
+            y0: g(idx::Y),
+            inv_s: inv30(len30(g(idx::SX).max(g(idx::SY)))),
+        }
+    }
+
+    /// Plane coordinate of frame column (or row) `i` about `c0`, Q.30:
+    /// `((i 2^16 - c0) inv_s + 2^15) >> 16`. The offset is within the
+    /// box (at most 2^23.7 [`Coord`] LSB) and `inv_s` at most `2^30 /
+    /// s_min`: the product stays below `2^55` for semi-axes of a pixel or
+    /// more; saturating beyond.
+    fn at(&self, i: i32, c0: i64) -> i64 {
+        (i64::from(i) << 16)
+            .saturating_sub(c0)
+            .saturating_mul(self.inv_s)
+            .saturating_add(1 << 15)
+            >> 16
+    }
+}
+
+/// The gain `1 + gx u + gy v` at plane coordinates `(u, v)`, Q.30.
+#[inline(always)]
+fn gain_at(g: &Geom, u: i64, v: i64) -> i64 {
+    ONE_Q30
+        .saturating_add(m30(g.gx, u))
+        .saturating_add(m30(g.gy, v))
+}
+
 /// The fixed pixel set: the accepted fit's frame.
 struct Set {
     /// The accepted fit's geometry.
     frame: Geom,
+    /// The light plane's origin and scale.
+    plane: Plane,
     /// Squared local radius (Q.30) below which a pixel is a fit pixel.
     lim2: i64,
     origin: (i32, i32),
@@ -608,9 +736,10 @@ struct Set {
 
 impl Set {
     /// The set, its runs not found yet (see [`Set::find_runs`]).
-    fn new(frame: Geom, lim2: i64, origin: (i32, i32), half: i32) -> Self {
+    fn new(frame: Geom, plane: Plane, lim2: i64, origin: (i32, i32), half: i32) -> Self {
         Set {
             frame,
+            plane,
             lim2,
             origin,
             half,
@@ -724,6 +853,10 @@ fn pass<W: Window>(
     // take the wrapping sums.
     let side = i64::from(set.half).saturating_mul(2).saturating_add(1);
     let mut wrap = (side.saturating_mul(side) <= WRAP_PIXELS).then_some(WrapSums::ZERO);
+    // Both gains 0 (every gain-free pass): `G = 2^30` at every pixel, and
+    // `m30(x, 2^30) = x`, so the products with it are skipped, the same
+    // bits.
+    let lit = geom.gx != 0 || geom.gy != 0;
     for dj in set.half.saturating_neg()..=set.half {
         let j = set.origin.1.saturating_add(dj);
         // The gate's quarter: frame pixels with even i and j.
@@ -732,6 +865,7 @@ fn pass<W: Window>(
         }
         let row = RowReader::new(win, j);
         let (lo, hi) = set.row(dj);
+        let pv = set.plane.at(j, set.plane.y0);
         for di in lo..=hi {
             let i = set.origin.0.saturating_add(di);
             if gate_set && i & 1 != 0 {
@@ -749,8 +883,10 @@ fn pass<W: Window>(
                 let r = c.apply_raw(f.white_raw(i, j)).saturating_sub(o);
                 s.ss_exact = s.ss_exact.saturating_add(sq(r));
             }
-            let (m, dmw) = white(&geom, i, j, grad);
-            let m = m.clamp(0, ONE_Q30);
+            let (m0, dmw) = white(&geom, i, j, grad);
+            let pu = set.plane.at(i, set.plane.x0);
+            let gain = if lit { gain_at(&geom, pu, pv) } else { ONE_Q30 };
+            let m = if lit { m30(m0, gain) } else { m0 }.clamp(0, ONE_Q30);
             let (value, cg) = curve.value_and_gradient(m);
             let r = value.saturating_sub(o);
             s.ss = s.ss.saturating_add(sq(r));
@@ -762,17 +898,27 @@ fn pass<W: Window>(
                 *x = *y;
             }
             let slope = curve.slope_at(m);
-            if let (Some((dm, dm_w, dm_b)), true) = (dmw, slope != 0) {
-                // `m30`: `mul_shr`'s bits, inlined.
-                let lv = |x: i64| m30(slope, x);
-                for (x, d) in e.iter_mut().zip(&dm) {
-                    *x = lv(*d);
+            if slope != 0 {
+                // `m30`: `mul_shr`'s bits, inlined. The share's
+                // derivatives carry the gain.
+                let lv = |x: i64| m30(slope, if lit { m30(x, gain) } else { x });
+                if let Some((dm, dm_w, dm_b)) = dmw {
+                    for (x, d) in e.iter_mut().zip(&dm) {
+                        *x = lv(*d);
+                    }
+                    if let Some(x) = e.get_mut(W_IDX) {
+                        *x = lv(dm_w);
+                    }
+                    if let Some(x) = e.get_mut(B_IDX) {
+                        *x = lv(dm_b);
+                    }
                 }
-                if let Some(x) = e.get_mut(W_IDX) {
-                    *x = lv(dm_w);
+                // d m / d g = m0 (u, v), per unit of 2^-8.
+                if let Some(x) = e.get_mut(GX_IDX) {
+                    *x = m30(slope, m30(m0, pu) >> 8);
                 }
-                if let Some(x) = e.get_mut(B_IDX) {
-                    *x = lv(dm_b);
+                if let Some(x) = e.get_mut(GY_IDX) {
+                    *x = m30(slope, m30(m0, pv) >> 8);
                 }
             }
             accumulate(&mut s, wrap.as_mut(), &e, r);
@@ -789,22 +935,24 @@ fn pass<W: Window>(
 /// wrapping sums, the upper triangle unrolled.
 ///
 /// # Work bound
-/// Constant: 77 products.
+/// Constant: 104 products.
 #[inline(always)]
 fn add_row(w: &mut WrapSums<K>, e: &[i64; K], r: i64) {
     w.add_gradient(e, r);
     wrap_upper! { w.a, e;
-        0: 0 1 2 3 4 5 6 7 8 9 10;
-        1: 1 2 3 4 5 6 7 8 9 10;
-        2: 2 3 4 5 6 7 8 9 10;
-        3: 3 4 5 6 7 8 9 10;
-        4: 4 5 6 7 8 9 10;
-        5: 5 6 7 8 9 10;
-        6: 6 7 8 9 10;
-        7: 7 8 9 10;
-        8: 8 9 10;
-        9: 9 10;
-        10: 10;
+        0: 0 1 2 3 4 5 6 7 8 9 10 11 12;
+        1: 1 2 3 4 5 6 7 8 9 10 11 12;
+        2: 2 3 4 5 6 7 8 9 10 11 12;
+        3: 3 4 5 6 7 8 9 10 11 12;
+        4: 4 5 6 7 8 9 10 11 12;
+        5: 5 6 7 8 9 10 11 12;
+        6: 6 7 8 9 10 11 12;
+        7: 7 8 9 10 11 12;
+        8: 8 9 10 11 12;
+        9: 9 10 11 12;
+        10: 10 11 12;
+        11: 11 12;
+        12: 12;
     }
 }
 
@@ -815,7 +963,7 @@ fn add_row(w: &mut WrapSums<K>, e: &[i64; K], r: i64) {
 /// products and sums, as before.
 ///
 /// # Work bound
-/// At most 77 products.
+/// At most 104 products.
 #[inline(always)]
 fn accumulate(s: &mut Sums, wrap: Option<&mut WrapSums<K>>, e: &[i64; K], r: i64) {
     let small = |x: i64| x.unsigned_abs() < 1 << 31;
@@ -838,7 +986,7 @@ fn accumulate(s: &mut Sums, wrap: Option<&mut WrapSums<K>>, e: &[i64; K], r: i64
 
 /// Project a trial onto the box: centre within 1.5 px and semi-axes within
 /// 30 % of the accepted fit's, the refinement's contrast box, `w` in
-/// `[sqrt(1/12), w_max]`.
+/// `[sqrt(1/12), w_max]`, the gains within 0.25.
 fn project(t: &mut [i64; K], start: &[i64; K], w_max: i64) {
     let g = |k: usize| start.get(k).copied().unwrap_or(0);
     let lim = 3i64 << 15;
@@ -860,6 +1008,8 @@ fn project(t: &mut [i64; K], start: &[i64; K], w_max: i64) {
         (0, Y_MAX),
         (i64::from(W_MIN_BITS), w_max.max(i64::from(W_MIN_BITS))),
         (0, B_MAX),
+        (G_MAX.saturating_neg(), G_MAX),
+        (G_MAX.saturating_neg(), G_MAX),
     ];
     for (x, (lo, hi)) in t.iter_mut().zip(bounds) {
         *x = (*x).clamp(lo, hi);
@@ -912,6 +1062,7 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
     let round = |c: Coord| c.saturating_add(Coord::lit("0.5")).floor().to_num::<i32>();
     let mut set = Set::new(
         frame,
+        Plane::of(&start),
         m30(lim.max(0), lim.max(0)),
         (round(p.x), round(p.y)),
         // The mask's square, within the configured box (the work bound).
@@ -937,9 +1088,8 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
         return (
             out,
             BlurOutcome {
-                accepted: false,
                 w,
-                lr: 0,
+                ..BlurOutcome::default()
             },
         );
     }
@@ -947,39 +1097,38 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
     let mut cur = pass(win, &v, &curve0, &set, exact, true, false);
     let ss_exact = cur.ss_exact;
     let mut lambda = LAMBDA_START;
-    for _ in 0..cfg.iters {
-        let sc = scale_system(&cur.a, &cur.g);
-        let step = system_step(&sc, lambda, &UNIT, &CAP);
-        let mut trial = v;
-        if let Some(st) = step {
-            for (t, d) in trial.iter_mut().zip(st) {
-                *t = t.saturating_add(d);
-            }
-            project(&mut trial, &start, w_max);
-        }
-        let mut t9 = [0i64; idx::N];
-        for (x, y) in t9.iter_mut().zip(&trial) {
-            *x = *y;
-        }
-        // A trial curve the box keeps valid (xw - xb >= 0.1); a failed one
-        // costs the pass all the same.
-        let curve = Curve::new(&params_of(&t9).contrast).unwrap_or(curve0);
-        let t = pass(win, &trial, &curve, &set, None, true, false);
-        if step.is_some() && t.ss < cur.ss {
-            v = trial;
-            cur = t;
-            lambda = (lambda.saturating_mul(5) >> 4).max(LAMBDA_MIN);
-        } else {
-            lambda = lambda.saturating_mul(10).min(LAMBDA_MAX);
-        }
+    let ctx = Trials {
+        win,
+        set: &set,
+        curve0,
+        start: &start,
+        w_max,
+    };
+    // The gain-free trials, the gains' score test, then the last
+    // `gain_iters` trials with the gains free where it passes.
+    let at = cfg.gain_at.min(cfg.iters);
+    for _ in 0..at {
+        ctx.trial(&mut v, &mut cur, &mut lambda, false);
+    }
+    let score = gain_score(&cur);
+    let thr_gain = u32::try_from(i64::from(cfg.chi2_gain.to_bits()) >> 8).unwrap_or(u32::MAX);
+    let gains = cfg.gain_iters > 0 && score > thr_gain;
+    let rest = if gains {
+        cfg.gain_iters
+    } else {
+        cfg.iters.saturating_sub(at)
+    };
+    for _ in 0..rest {
+        ctx.trial(&mut v, &mut cur, &mut lambda, gains);
     }
     let w = Length::from_bits(i32::try_from(v.get(W_IDX).copied().unwrap_or(0)).unwrap_or(0));
     if cur.n <= MIN_PIXELS {
         return (out, none);
     }
+    let dof = if gains { K_U32 } else { K_FLAT_U32 };
     let s2 = cur
         .ss
-        .checked_div(i64::from(cur.n.saturating_sub(K_U32)))
+        .checked_div(i64::from(cur.n.saturating_sub(dof)))
         .unwrap_or(0);
     let lr = stat8(i128::from(ss_exact.saturating_sub(cur.ss)), i128::from(s2));
     let thr = u32::try_from(i64::from(cfg.chi2_lr.to_bits()) >> 8).unwrap_or(u32::MAX);
@@ -987,6 +1136,8 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
         accepted: lr > thr,
         w,
         lr,
+        score,
+        gains,
     };
     if !outcome.accepted {
         return (out, outcome);
@@ -996,13 +1147,129 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
         *x = *y;
     }
     out.params = params_of(&v9);
-    if let Some(std) = system_covariance(&scale_system(&cur.a, &cur.g), s2, idx::N_POSE)
+    // Gains never freed carry no uncertainty into the pose's.
+    let info = if gains {
+        scale_system(&cur.a, &cur.g)
+    } else {
+        let (a, g) = hold_gains(&cur.a, &cur.g);
+        scale_system(&a, &g)
+    };
+    if let Some(std) = system_covariance(&info, s2, idx::N_POSE)
         .as_ref()
         .and_then(pose_std)
     {
         out.std = Some(std);
     }
     (out, outcome)
+}
+
+/// The gains' score statistic at the gain-free fit whose pass is `cur`, 8
+/// fraction bits: the decrease of the sum of squares the full system
+/// predicts beyond the gain-free one's (`system_explained` of each), over
+/// the gain-free fit's residual variance; 0 with too few pixels. Apart
+/// from [`deblur`] (never inlined) so that its two scaled systems do not
+/// add to the stage's stack.
+///
+/// # Work bound
+/// Two scalings, two factorisations and two solves.
+#[inline(never)]
+fn gain_score(cur: &Sums) -> u32 {
+    if cur.n <= MIN_PIXELS {
+        return 0;
+    }
+    let s2_flat = cur
+        .ss
+        .checked_div(i64::from(cur.n.saturating_sub(K_FLAT_U32)))
+        .unwrap_or(0);
+    // `system_explained` is `2^58` times the decrease in raw `SumSq`.
+    let full = system_explained(&scale_system(&cur.a, &cur.g)).map_or(0, |x| x >> 58);
+    let (a0, g0) = hold_gains(&cur.a, &cur.g);
+    let flat = system_explained(&scale_system(&a0, &g0)).map_or(0, |x| x >> 58);
+    stat8(full.saturating_sub(flat), i128::from(s2_flat))
+}
+
+/// The damped step of [`Trials::trial`] from the pass `cur`, the gains held
+/// where `gains` is false; never inlined, so that its scaled system is off
+/// the stack before the trial's pass.
+///
+/// # Work bound
+/// One scaling, one factorisation and one solve.
+#[inline(never)]
+fn damped_step(cur: &Sums, lambda: i64, gains: bool) -> Option<[i64; K]> {
+    let sc = if gains {
+        scale_system(&cur.a, &cur.g)
+    } else {
+        let (a, g) = hold_gains(&cur.a, &cur.g);
+        scale_system(&a, &g)
+    };
+    system_step(&sc, lambda, &UNIT, &CAP)
+}
+
+/// `(a, g)` with the gains' rows and columns zeroed: a solve then holds
+/// them (a parameter no pixel sees).
+///
+/// # Work bound
+/// Constant: a copy and `2 (2 K + 1)` stores.
+fn hold_gains(a: &[[i64; K]; K], g: &[i64; K]) -> ([[i64; K]; K], [i64; K]) {
+    let (mut a, mut g) = (*a, *g);
+    for k in [GX_IDX, GY_IDX] {
+        for row in a.iter_mut() {
+            if let Some(x) = row.get_mut(k) {
+                *x = 0;
+            }
+        }
+        if let Some(row) = a.get_mut(k) {
+            *row = [0; K];
+        }
+        if let Some(x) = g.get_mut(k) {
+            *x = 0;
+        }
+    }
+    (a, g)
+}
+
+/// What the stage's trials share: the window, the fixed pixel set, the
+/// accepted fit's curve and the box.
+struct Trials<'a, W: Window> {
+    win: &'a W,
+    set: &'a Set,
+    curve0: Curve,
+    start: &'a [i64; K],
+    w_max: i64,
+}
+
+impl<W: Window> Trials<'_, W> {
+    /// One damped trial from `v`, whose pass is `cur`, kept where it lowers
+    /// the cost (`v`, `cur` and the damping `lambda` updated); the gains
+    /// held where `gains` is false.
+    ///
+    /// # Work bound
+    /// One scaled LDL^T solve and one pass, whatever the pixels.
+    fn trial(&self, v: &mut [i64; K], cur: &mut Sums, lambda: &mut i64, gains: bool) {
+        let step = damped_step(cur, *lambda, gains);
+        let mut trial = *v;
+        if let Some(st) = step {
+            for (t, d) in trial.iter_mut().zip(st) {
+                *t = t.saturating_add(d);
+            }
+            project(&mut trial, self.start, self.w_max);
+        }
+        let mut t9 = [0i64; idx::N];
+        for (x, y) in t9.iter_mut().zip(&trial) {
+            *x = *y;
+        }
+        // A trial curve the box keeps valid (xw - xb >= 0.1); a failed one
+        // costs the pass all the same.
+        let curve = Curve::new(&params_of(&t9).contrast).unwrap_or(self.curve0);
+        let t = pass(self.win, &trial, &curve, self.set, None, true, false);
+        if step.is_some() && t.ss < cur.ss {
+            *v = trial;
+            *cur = t;
+            *lambda = (lambda.saturating_mul(5) >> 4).max(LAMBDA_MIN);
+        } else {
+            *lambda = lambda.saturating_mul(10).min(LAMBDA_MAX);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -1044,13 +1311,15 @@ mod tests {
             220 << 22,
             85_197,
             644_245_094,
+            0,
+            0,
         ]
     }
 
     fn set_for(v: &[i64; K], origin: (i32, i32), half: i32) -> Set {
         let frame = Geom::new(v);
         let lim = R_MASK_Q30.saturating_sub(m30(HALF_DIAG_Q30, frame.inv_sx.max(frame.inv_sy)));
-        Set::new(frame, m30(lim, lim), origin, half)
+        Set::new(frame, Plane::of(v), m30(lim, lim), origin, half)
     }
 
     /// Every box row's run holds exactly the pixels the membership test
@@ -1094,7 +1363,9 @@ mod tests {
     #[test]
     fn a_pass_over_runs_with_wrapping_sums_is_the_per_pixel_pass() {
         let win = Tex { w: 64, h: 60 };
-        let v = start();
+        let mut v = start();
+        // Gains of 0.03 and -0.02 per semi-axis.
+        (v[GX_IDX], v[GY_IDX]) = (32_212_255, -21_474_836);
         let mut t9 = [0i64; idx::N];
         t9.copy_from_slice(&v[..idx::N]);
         let curve = Curve::new(&params_of(&t9).contrast).unwrap();
@@ -1120,8 +1391,13 @@ mod tests {
                         let r = curve.apply_raw(frame.white_raw(i, j)) - o;
                         s.ss_exact = s.ss_exact.saturating_add(sq(r));
                     }
-                    let (m, dmw) = white(&geom, i, j, grad);
-                    let m = m.clamp(0, ONE_Q30);
+                    let (m0, dmw) = white(&geom, i, j, grad);
+                    let (pu, pv) = (
+                        plain.plane.at(i, plain.plane.x0),
+                        plain.plane.at(j, plain.plane.y0),
+                    );
+                    let gain = ONE_Q30 + mul_shr(v[GX_IDX], pu, 30) + mul_shr(v[GY_IDX], pv, 30);
+                    let m = mul_shr(m0, gain, 30).clamp(0, ONE_Q30);
                     let (value, cg) = curve.value_and_gradient(m);
                     let r = value - o;
                     s.ss = s.ss.saturating_add(sq(r));
@@ -1131,13 +1407,16 @@ mod tests {
                     let mut e = [0i64; K];
                     e[idx::XB..idx::N].copy_from_slice(&cg);
                     let slope = curve.slope_at(m);
+                    let lv = |d: i64| mul_shr(slope, mul_shr(d, gain, 30), 30);
                     if let (Some((dm, dm_w, dm_b)), true) = (dmw, slope != 0) {
                         for (x, d) in e.iter_mut().zip(&dm) {
-                            *x = mul_shr(slope, *d, 30);
+                            *x = lv(*d);
                         }
-                        e[W_IDX] = mul_shr(slope, dm_w, 30);
-                        e[B_IDX] = mul_shr(slope, dm_b, 30);
+                        e[W_IDX] = lv(dm_w);
+                        e[B_IDX] = lv(dm_b);
                     }
+                    e[GX_IDX] = mul_shr(slope, mul_shr(m0, pu, 30) >> 8, 30);
+                    e[GY_IDX] = mul_shr(slope, mul_shr(m0, pv, 30) >> 8, 30);
                     accumulate(&mut s, None, &e, r);
                 }
             }
@@ -1172,8 +1451,42 @@ mod tests {
                 assert_eq!((got.a, got.g), (want.a, want.g), "runs {runs} grad {grad}");
                 if grad {
                     assert!(want.a[0][0] > 0 && want.a[W_IDX][W_IDX] > 0);
+                    assert!(want.a[GX_IDX][GX_IDX] > 0 && want.a[GY_IDX][GY_IDX] > 0);
                 }
             }
+        }
+    }
+
+    /// The gradient `J^T r` of a pass against central differences of its
+    /// sum of squares over one Jacobian unit each way (`d ss / d unit =
+    /// g / 2^7` in raw units), with gains of 0.03 and -0.02: every
+    /// parameter within 2 % of its magnitude, the gains included.
+    #[test]
+    fn a_pass_gradient_matches_differences_of_its_cost() {
+        let win = Tex { w: 64, h: 60 };
+        let mut v = start();
+        (v[GX_IDX], v[GY_IDX]) = (32_212_255, -21_474_836);
+        let mut set = set_for(&v, (30, 30), 20);
+        set.find_runs();
+        let curve_of = |v: &[i64; K]| {
+            let mut t9 = [0i64; idx::N];
+            t9.copy_from_slice(&v[..idx::N]);
+            Curve::new(&params_of(&t9).contrast).unwrap()
+        };
+        let at = pass(&win, &v, &curve_of(&v), &set, None, true, false);
+        for k in 0..K {
+            let step = 1i64 << UNIT[k];
+            let (mut up, mut dn) = (v, v);
+            up[k] += step;
+            dn[k] -= step;
+            let ss = |t: &[i64; K]| pass(&win, t, &curve_of(t), &set, None, false, false).ss;
+            let fd = (ss(&up) - ss(&dn)) as f64 / 2.0;
+            let an = at.g[k] as f64 / 128.0;
+            assert!(an.abs() > 100.0, "parameter {k}: gradient {an}");
+            assert!(
+                (fd - an).abs() < 0.02 * an.abs(),
+                "parameter {k}: differences {fd}, gradient {an}"
+            );
         }
     }
 
@@ -1216,6 +1529,8 @@ mod tests {
             255 << 22,
             85_197,
             644_245_094,
+            0,
+            0,
         ];
         let units = [0usize, 1, 2, 3, 4, W_IDX, B_IDX];
         let mut worst = [0f64; 7];

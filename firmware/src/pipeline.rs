@@ -29,13 +29,14 @@
 //! are not (a pixel on an edge costs more than a flat one), so the time of
 //! the worst case is measured on the case that maximises them: the largest
 //! marker the configuration accepts, through every pass of the blur stage
-//! ([`crate::selftest::large_digest`]: 88–92 px, a 1.5 px lens blur, alone
-//! in a 640x480 frame of the 16–96 px configuration). On the emulated
-//! Cortex-M4 that frame takes 604 M instructions, of which the detector
-//! about 137 M (its work on any 640x480 frame): about 466 M for the one
-//! candidate, 2.3 s at 200 MHz and one instruction a cycle; on x86-64
-//! (callgrind) 193 M for the frame, 25 M of them the detector and the
-//! candidate's grid search. A frame's worst case is then the detector's plus
+//! ([`crate::selftest::large_digest`]: 88–92 px, a 1.5 px lens blur and a
+//! light fall-off that frees the stage's light plane, alone in a 640x480
+//! frame of the 16–96 px configuration). On the emulated Cortex-M4 that
+//! frame takes 784 M instructions, of which the detector about 137 M (its
+//! work on any 640x480 frame): about 647 M for the one candidate, 3.2 s at
+//! 200 MHz and one instruction a cycle (466 M before the light plane's two
+//! trials); on x86-64 (callgrind) 264 M for the frame, 25 M of them the
+//! detector and the candidate's grid search. A frame's worst case is then the detector's plus
 //! `max_estimates` such candidates: the budget is what bounds a control
 //! loop's latency, and a configuration's `d_max` what sets each
 //! candidate's share.
@@ -131,16 +132,16 @@
 //! (`Pipeline::grid_search`). For 640x480 frames and
 //! diameters 16–96 px without the detector's outer circle
 //! ([`DetectConfig::without_outer`], `Pipeline<640, 162, 7, 64, 51>`):
-//! 126,168 bytes (ring 103,688; detector about 21,500, of which line
+//! 126,184 bytes (ring 103,688; detector about 21,500, of which line
 //! buffers 20,480, candidates 768 and the noise histogram of the adaptive
 //! threshold 132; accepted centres, counters and
-//! configuration), at most 128 KiB (tested: 4,904 bytes to spare; the
-//! stages' normal equations live on the stack, the blur stage's two 10 x 10
-//! systems about 1.8 KiB); it was 143,584 with the detector's own raw
+//! configuration), at most 128 KiB (tested: 4,888 bytes to spare; the
+//! stages' normal equations live on the stack, the blur stage's two 13 x 13
+//! systems about 2.7 KiB); it was 143,584 with the detector's own raw
 //! rows, box-sum rows and a second scratch line, and 130,936 with the grid's
 //! buffers in the state. The default configuration
 //! adds the outer circle (radius 5 at `d_min` 16): 11 detector lines,
-//! `Pipeline<640, 162, 11, 64, 51>`, 136,408 bytes, 5,336 over 128 KiB.
+//! `Pipeline<640, 162, 11, 64, 51>`, 136,424 bytes, 5,352 over 128 KiB.
 //!
 //! The stack comes on top. Measured on the emulated Cortex-M4
 //! (`firmware/mcu`: the free stack painted, the VGA self-test frame
@@ -151,10 +152,11 @@
 //! the refinement's (24,068: its fit-pixel bitmaps and the exact
 //! coverage's polygons) and the grid search's (its buffers and its table
 //! of partial sums, about 18 KiB for `N` = 51); the detector alone takes
-//! 3,700. On the 32-bit target the state is 8 bytes smaller: 136,400 +
-//! 24,620 = 161,020 bytes in all for the default configuration, 126,160 +
-//! 24,620 = 150,780 for the 7-line detector (165,780 and 155,540 with the
-//! grid's buffers in the state).
+//! 3,700. On the 32-bit target the state is 16 bytes smaller:
+//! 136,408 + 24,620 = 161,028 bytes in all for the
+//! default configuration, 126,168 + 24,620 = 150,788 for the 7-line
+//! detector (about 165,800 and 155,500 with the grid's buffers in the
+//! state).
 //!
 //! What fits 128 KiB, state and stack together, is set by the ring: 640
 //! bytes a row, `2 extent + 2` rows, `extent` about `0.78 d_max + 6` (the
@@ -163,8 +165,8 @@
 //! detector, 20–31 KB, and the stack, 24.6 KB, do not fit beside it. At
 //! `d_max` 64, 112 rows (71,680 bytes): the default detector's build
 //! [`crate::selftest::VgaPipeline64`] (`Pipeline<640, 112, 11, 64, 51>`)
-//! has 104,400 bytes of state on the 32-bit target and took 23,092 bytes
-//! of stack on the VGA frame: 127,492 bytes, within 128 KiB (the emulated
+//! has 104,408 bytes of state on the 32-bit target and took 23,092 bytes
+//! of stack on the VGA frame: 127,500 bytes, within 128 KiB (the emulated
 //! Cortex-M4 checks it on every run). With the inner circle alone the
 //! ring may reach `d_max` 72 (126 rows: 103,128 + the stack).
 
@@ -442,6 +444,9 @@ pub struct FrameStats {
     pub junction_moves: u16,
     /// Reported markers whose fit the blur stage replaced.
     pub blur_fits: u16,
+    /// Of those, the fits whose light-plane gains the score test freed
+    /// ([`crate::blur`]).
+    pub blur_gains: u16,
 }
 
 /// The pipeline for frames up to `W` samples wide, with a ring of `H` rows,
@@ -749,6 +754,9 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         }
         if blur.accepted {
             self.stats.blur_fits = self.stats.blur_fits.saturating_add(1);
+            if blur.gains {
+                self.stats.blur_gains = self.stats.blur_gains.saturating_add(1);
+            }
         }
         Some((out, outcome, blur))
     }
@@ -893,7 +901,7 @@ mod tests {
         assert_eq!(cfg.detect.lines(), 11);
         type Wide = Pipeline<640, 162, 11, 64, 51>;
         assert!(Wide::new(cfg).is_ok());
-        assert_eq!(Wide::RAM_BYTES, 136_408);
+        assert_eq!(Wide::RAM_BYTES, 136_424);
         cfg.detect = cfg.detect.without_outer();
         assert_eq!(cfg.detect.lines(), 7);
         assert_eq!(crate::grid::window_capacity(cfg.grid.window), 51);
@@ -901,7 +909,7 @@ mod tests {
         assert!(P::new(cfg).is_ok());
         // Ring 103,680, detector line buffers 640 * (4 * 7 + 4) = 20,480.
         assert_eq!(P::detector_ram(), 20_480);
-        assert_eq!(P::RAM_BYTES, 126_168);
+        assert_eq!(P::RAM_BYTES, 126_184);
         const { assert!(P::RAM_BYTES <= 131_072) };
     }
 
@@ -917,9 +925,9 @@ mod tests {
         type P = crate::selftest::VgaPipeline64;
         assert!(P::new(cfg).is_ok());
         // Ring 71,680, detector line buffers 640 * (4 * 11 + 4) = 30,720;
-        // 8 bytes more than on the 32-bit target.
+        // 16 bytes more than on the 32-bit target (104,408 there).
         assert_eq!(P::detector_ram(), 30_720);
-        assert_eq!(P::RAM_BYTES, 104_408);
-        const { assert!(P::RAM_BYTES - 8 + 23_092 <= 131_072) };
+        assert_eq!(P::RAM_BYTES, 104_424);
+        const { assert!(P::RAM_BYTES - 16 + 23_092 <= 131_072) };
     }
 }

@@ -1712,6 +1712,24 @@ pub(crate) fn system_step<const K: usize>(
     Some(step)
 }
 
+/// `b^T M^-1 b` of a scaled system, factored with the covariance's ridge
+/// (`2^-20`): `2^50 g^T A^-1 g` in the raw units of the unscaled sums,
+/// the decrease of the sum of squares a full Gauss–Newton step predicts
+/// (with `a`, `g` sums of [`prod_acc`] products of raw [`Level`]
+/// residuals, `g^T A^-1 g` is that decrease in raw
+/// [`crate::format::SumSq`] times `2^8`: shift the result right by 58).
+/// A parameter no pixel sees adds nothing; `None` when the factor fails.
+///
+/// # Work bound
+/// One factorisation and one solve.
+pub(crate) fn system_explained<const K: usize>(sc: &Scaled<K>) -> Option<i128> {
+    let f = ldl_factor(&sc.m, RIDGE)?;
+    let y = ldl_solve(&f, &sc.b);
+    Some(sc.b.iter().zip(&y).fold(0i128, |acc, (b, y)| {
+        acc.saturating_add(i128::from(*b).saturating_mul(i128::from(*y)))
+    }))
+}
+
 /// The covariance of the parameters in their Jacobian units, 32 fraction
 /// bits: `V = s2 * D^-1 (M + ridge)^-1 D^-1`, `s2` the noise variance in raw
 /// [`crate::format::SumSq`] (grey levels squared); the rows and columns of

@@ -46,16 +46,18 @@ pub const VECTOR_HEIGHT: u16 = 96;
 pub const VECTOR: &[u8] = include_bytes!("../vectors/marker96.raw");
 
 /// The same generator's frame with a Gaussian lens blur of 1.5 px (seed
-/// 97): its marker runs the blur stage's every pass and is refitted.
+/// 97): its marker runs the blur stage's gain-free passes and is refitted
+/// (its light is even: the gains' score test keeps them at 0).
 pub const VECTOR_BLUR: &[u8] = include_bytes!("../vectors/marker96_blur.raw");
 
 /// Side of [`VECTOR_LARGE`].
 pub const LARGE_SIDE: u16 = 192;
 /// A 192x192 synthetic frame with one marker of 88–92 px under a Gaussian
-/// lens blur of 1.5 px (sigma 0.05, seed 98), by the same generator: the
-/// largest marker the 16–96 px configuration measures, through every pass
-/// of the blur stage, the measured worst case of one candidate there
-/// ([`large_digest`]).
+/// lens blur of 1.5 px, the light falling off by 0.3 from corner to corner
+/// (sigma 0.05, seed 98), by the same generator: the largest marker the
+/// 16–96 px configuration measures, through every pass of the blur stage
+/// (its light-plane trials included), the measured worst case of one
+/// candidate there ([`large_digest`]).
 pub const VECTOR_LARGE: &[u8] = include_bytes!("../vectors/marker192_blur.raw");
 
 /// The pipeline type of the self-test: 96 wide, a 136-row ring, 15 detector
@@ -349,7 +351,7 @@ fn frame_digest<const H: usize, const L: usize>(
 
 /// [`large_digest`] of [`VgaPipeline`] as computed on x86-64 (pinned by a
 /// test).
-pub const LARGE_DIGEST: u32 = 0x1b4d_59e0;
+pub const LARGE_DIGEST: u32 = 0x92eb_ae73;
 
 /// [`vga_digest`] of [`VgaPipeline`] as computed on x86-64 (pinned by a
 /// test).

@@ -197,7 +197,7 @@ fn accepted_fits_count_the_whole_work() {
         junction_work(&JunctionConfig::for_s_max(r.s_max)),
         blur_work(&BlurConfig::for_s_max(r.s_max)),
     );
-    assert_eq!(b.model_evals, 7);
+    assert_eq!(b.model_evals, 9);
     // The junction twice: the exact lines' and the blurred lines' (run
     // where the blur stage's fit wins, counted on every accepted fit).
     let evals = want.model_evals + 2 * j.model_evals + b.model_evals;
@@ -297,4 +297,79 @@ fn a_strong_blur_over_a_dark_surround_keeps_the_ring_size() {
     assert!(mean(&scale) < 0.4, "{scale:?}");
     assert!(max(&scale) < 1.0, "{scale:?}");
     assert!((mean(&scale) - mean(&scale_fl)).abs() < 0.1);
+}
+
+/// Light falling off across the frame (by 0.8 from corner to corner, up to
+/// 10 % across one of these markers) under a 1.5 px lens blur: a blurred
+/// edge's half-level point moves toward the darker side, which the
+/// gain-free model takes for a shift. The gains' score test frees the
+/// light plane on most markers (measured: all 24), and both engines' mean
+/// position errors fall below 0.4 times the gain-free ones (measured: fixed
+/// 0.0442 -> 0.0112 px, f64 0.0427 -> 0.0106 px); the engines stay within
+/// 0.02 px of each other (measured: 0.0097 px). Under an even light the
+/// test leaves the gains at 0 (measured: on none of 16 blurred fits).
+#[test]
+fn a_light_gradient_under_blur_is_fitted_with_the_light_plane() {
+    let (mut fx, mut fl) = ([vec![], vec![]], [vec![], vec![]]);
+    let (mut gains, mut fits, mut dpos) = (0u16, 0u16, vec![]);
+    for seed in 0..3 {
+        let cfg = SceneConfig {
+            light_gradient: 0.8,
+            ..scene(1.5, 0.02, seed)
+        };
+        let img = render(&cfg);
+        for (k, free) in [false, true].into_iter().enumerate() {
+            let (est, st) = estimate_frame_fixed_with(&img.image, D.0, D.1, 64, |c| {
+                if !free {
+                    c.blur.gain_iters = 0;
+                }
+            })
+            .expect("a 640x480 frame");
+            fx[k].extend(errors(&est, &img.truth));
+            let mut ec = EstimatorConfig::for_diameters(D.0, D.1);
+            if !free {
+                ec.blur.gain_iters = 0;
+            }
+            let efl = estimate_frame(&img.image, &ec);
+            fl[k].extend(errors(&efl, &img.truth));
+            if free {
+                gains += st.blur_gains;
+                fits += st.blur_fits;
+                for f in &est {
+                    let p = &f.params.pose;
+                    if let Some(r) = efl
+                        .iter()
+                        .find(|r| (r.params.pose.x - p.x).hypot(r.params.pose.y - p.y) < 1.0)
+                    {
+                        dpos.push((r.params.pose.x - p.x).hypot(r.params.pose.y - p.y));
+                    }
+                }
+            }
+        }
+    }
+    let pos = |v: &[(f64, f64)]| mean(&v.iter().map(|e| e.0).collect::<Vec<_>>());
+    let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "light 0.8, blur 1.5: fixed {:.4} -> {:.4} px, f64 {:.4} -> {:.4} px; \
+         gains freed on {gains} of {fits} blurred fits; max |dc| {:.4} px over {}",
+        pos(&fx[0]),
+        pos(&fx[1]),
+        pos(&fl[0]),
+        pos(&fl[1]),
+        max(&dpos),
+        dpos.len()
+    );
+    assert!(fx[1].len() >= 22 && fl[1].len() >= 22);
+    assert!(4 * gains >= 3 * fits && fits >= 20, "{gains} of {fits}");
+    assert!(pos(&fx[1]) < 0.4 * pos(&fx[0]));
+    assert!(pos(&fl[1]) < 0.4 * pos(&fl[0]));
+    assert!(max(&dpos) < 0.02, "{dpos:?}");
+    let (mut even, mut blurred) = (0u16, 0u16);
+    for seed in 0..2 {
+        let img = render(&scene(1.5, 0.02, seed));
+        let (_, st) = estimate_frame_fixed_with(&img.image, D.0, D.1, 64, |_| {}).expect("a frame");
+        even += st.blur_gains;
+        blurred += st.blur_fits;
+    }
+    assert!(blurred >= 14 && even <= 1, "{even} of {blurred}");
 }

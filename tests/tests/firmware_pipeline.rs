@@ -780,19 +780,18 @@ proptest::proptest! {
     /// the pose from the renderer's seed): both engines find the one marker
     /// within 0.2 px of the truth. Sharp, the fixed-point pose lies within
     /// 0.75 of the float reference's own standard error of the float one;
-    /// blurred, within 0.2 px and 0.3 degrees: there the junction stage's
-    /// move and the blur stage's acceptance are threshold decisions that
-    /// can fall apart between the engines (PARITY.md, FD-11 and FD-12), and
-    /// the blur stage's four trials leave some low-noise fits short of
-    /// convergence, each engine at its own point. Measured on 400 cases of
-    /// this seed when the test was written: sharp, at most 0.46 / 0.40 /
-    /// 0.40 std in position / angle / diameter (0.007 px); blurred, at
-    /// most 0.14 px, 0.13 degrees and 0.12 px in diameter (8.4 / 0.41 /
-    /// 4.9 std: noise of 0.011–0.05 with a blur of 1–1.7 px and light
-    /// fall-off of 0.1–0.5, where the std is small; the junction stage moved
-    /// in one engine only in the largest four), and in 1 case the blur
-    /// stage's fit was kept by one engine only. The fixed seed keeps the
-    /// cases the same from run to run.
+    /// blurred, within 0.1 px (centre and diameter) and 0.3 degrees: there
+    /// the junction stage's move, the blur stage's acceptance and its
+    /// gains' score test are threshold decisions that can fall apart
+    /// between the engines (PARITY.md, FD-11 and FD-12), and the blur
+    /// stage's trials leave some low-noise fits short of convergence, each
+    /// engine at its own point. Measured on 400 cases of this seed: sharp,
+    /// at most 0.46 / 0.40 / 0.40 std in position / angle / diameter (0.007
+    /// px); blurred, at most 0.055 px, 0.13 degrees and 0.056 px in diameter
+    /// (2.5 / 0.41 / 1.4 std; before the light plane of the blur stage 0.14
+    /// px, 0.13 degrees and 0.12 px, 8.4 / 0.41 / 4.9 std, where the light
+    /// fell off by 0.1–0.5 under a blur of 1–1.7 px). The fixed seed keeps
+    /// the cases the same from run to run.
     #[test]
     fn random_markers_agree_with_the_float_reference(
         seed in 0u64..1 << 32,
@@ -837,7 +836,7 @@ proptest::proptest! {
             proptest::prop_assert!(dth <= 0.75 * std.theta_deg + 0.01, "angle {} {:?}", dth, std);
             proptest::prop_assert!(dd <= 0.75 * std.d + 1e-3, "diameter {} {:?}", dd, std);
         } else {
-            proptest::prop_assert!(dc <= 0.2 && dd <= 0.2 && dth <= 0.3, "{} px {} px {} deg", dc, dd, dth);
+            proptest::prop_assert!(dc <= 0.1 && dd <= 0.1 && dth <= 0.3, "{} px {} px {} deg", dc, dd, dth);
         }
     }
 }

@@ -18,11 +18,12 @@ const VECTOR_BLUR: &str = concat!(
 
 /// The generator's scene of a vector: one marker of 28–40 px, sigma 0.05.
 fn scene(blur: f64, seed: u64) -> Scene {
-    one_marker(selftest::VECTOR_WIDTH, (28.0, 40.0), blur, seed)
+    one_marker(selftest::VECTOR_WIDTH, (28.0, 40.0), (blur, 0.0), seed)
 }
 
-/// One marker of diameter `d.0..d.1` in a `side x side` frame, sigma 0.05.
-fn one_marker(side: u16, d: (f64, f64), blur: f64, seed: u64) -> Scene {
+/// One marker of diameter `d.0..d.1` in a `side x side` frame, sigma 0.05,
+/// the light falling off by `light` from corner to corner.
+fn one_marker(side: u16, d: (f64, f64), (blur, light): (f64, f64), seed: u64) -> Scene {
     let s = render(&SceneConfig {
         width: usize::from(side),
         height: usize::from(side),
@@ -31,6 +32,7 @@ fn one_marker(side: u16, d: (f64, f64), blur: f64, seed: u64) -> Scene {
         d_max: d.1,
         sigma: 0.05,
         blur,
+        light_gradient: light,
         seed,
         ..SceneConfig::default()
     });
@@ -48,9 +50,10 @@ const VECTOR_LARGE: &str = concat!(
 );
 
 /// The generator's scene of the large vector: one marker of 88–92 px,
-/// sigma 0.05, a Gaussian lens blur of 1.5 px.
+/// sigma 0.05, a Gaussian lens blur of 1.5 px, the light falling off by 0.3
+/// across the frame (the blur stage's gain trials run).
 fn large_scene() -> Scene {
-    one_marker(selftest::LARGE_SIDE, (88.0, 92.0), 1.5, 98)
+    one_marker(selftest::LARGE_SIDE, (88.0, 92.0), (1.5, 0.3), 98)
 }
 
 #[test]
@@ -92,7 +95,7 @@ fn the_large_blurred_marker_is_measured() {
     }
     assert_eq!(found.len(), 1, "{:?}", p.stats());
     let m = &found[0];
-    assert!(m.blur.accepted);
+    assert!(m.blur.accepted && m.blur.gains, "{:?}", m.blur);
     let q = &m.fit.params.pose;
     let (x0, y0) = selftest::LARGE_AT;
     let (tx, ty) = (t.pose.x + f64::from(x0), t.pose.y + f64::from(y0));

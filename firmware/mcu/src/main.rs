@@ -17,7 +17,8 @@
 //! on the VGA self-test frame), and the one for 16–64 px
 //! (`selftest::VgaPipeline64`, whose RAM fits 128 KiB), and the 16–96 px
 //! configuration's measured worst case (`selftest::large_digest`: its
-//! largest marker, blurred, alone in the frame), checks their
+//! largest marker, blurred under a light fall-off, alone in the frame),
+//! checks their
 //! digests, and measures the
 //! stack they take: the free stack is painted with a pattern before the
 //! frame and scanned for the deepest overwritten word after it. The state
@@ -352,7 +353,7 @@ fn main() -> ! {
             let pass = digest == selftest::LARGE_DIGEST;
             vga_ok &= pass;
             hprintln!(
-                "worst-case frame (640x480, d 16-96, one marker of 88-92 px blurred 1.5 px): {} marker(s) ({} refitted with the blur), {} Cortex-M4 instructions (the detector's share as on the generated frame above); stack {} B; digest {:#010x} (x86-64 {:#010x}) {}",
+                "worst-case frame (640x480, d 16-96, one marker of 88-92 px blurred 1.5 px, light falling off 0.3): {} marker(s) ({} refitted with the blur), {} Cortex-M4 instructions (the detector's share as on the generated frame above); stack {} B; digest {:#010x} (x86-64 {:#010x}) {}",
                 markers,
                 blurred,
                 insns,

@@ -37,15 +37,24 @@
 //! when a likelihood-ratio test says it explains the pixels better:
 //! `(SS_exact - SS_blur) / s^2 > chi2_lr`. The estimator then weighs it
 //! against the junction stage's move (`estimator::estimate_at`).
+//!
+//! The white share is multiplied by a plane of light, `1 + gx u + gy v`
+//! about the start's centre (`(u, v)` over its larger semi-axis), whose
+//! two gains the first trials hold at 0; a score test at that gain-free
+//! fit frees them for two more trials where a light gradient shows
+//! ([`deblur`]; the firmware's module docs, *The light plane*, carry the
+//! reasoning and the measurements).
 
 use super::crlb::PoseStd;
 use super::model::{idx, MarkerFrame, Params, Pose, R_MASK, R_RING, R_SECTOR};
 use super::refine::{FitSet, ImageView};
 use nalgebra::{SMatrix, SVector};
 
-/// Number of parameters: the nine of MARKER.md §4, the footprint width and
-/// the background's reflectance.
-pub const N: usize = idx::N + 2;
+/// Number of parameters: the nine of MARKER.md §4, the footprint width,
+/// the background's reflectance and the two gains of the light's plane.
+pub const N: usize = idx::N + 4;
+/// Parameters of the gain-free fit (the gains held at 0).
+pub const N_FLAT: usize = idx::N + 2;
 /// Index of the footprint width `w`, px.
 pub const W: usize = idx::N;
 /// Index of the reflectance `beta` beyond the quiet zone (local radius
@@ -53,6 +62,14 @@ pub const W: usize = idx::N;
 pub const B: usize = idx::N + 1;
 /// Largest `beta`.
 const B_MAX: f64 = 1.25;
+/// Index of the light's gain along image `x`: the white share is
+/// multiplied by `1 + gx u + gy v`, `(u, v)` the pixel's offset from the
+/// stage's start centre over the start's larger semi-axis.
+pub const GX: usize = idx::N + 2;
+/// Index of the gain along image `y`.
+pub const GY: usize = idx::N + 3;
+/// Largest gain magnitude (per larger semi-axis).
+const G_MAX: f64 = 0.25;
 /// The footprint of an unblurred pixel, `sqrt(1/12)` px: the smallest `w`.
 pub const W_MIN: f64 = 0.288_675_134_594_812_9;
 
@@ -70,6 +87,15 @@ pub struct BlurConfig {
     pub w_max: f64,
     /// Likelihood-ratio threshold (one degree of freedom).
     pub chi2_lr: f64,
+    /// The gains' score test runs after this many gain-free trials (at
+    /// most `iters`)...
+    pub gain_at: usize,
+    /// ... and where it passes `chi2_gain`, this many trials follow with
+    /// the light's gains free (0: the gains stay at 0), in place of the
+    /// `iters - gain_at` gain-free ones left.
+    pub gain_iters: usize,
+    /// The gains' score-test threshold (two degrees of freedom).
+    pub chi2_gain: f64,
 }
 
 impl Default for BlurConfig {
@@ -79,6 +105,9 @@ impl Default for BlurConfig {
             w_start: 0.7,
             w_max: 4.0,
             chi2_lr: 25.0,
+            gain_at: 4,
+            gain_iters: 2,
+            chi2_gain: 13.8,
         }
     }
 }
@@ -94,6 +123,10 @@ pub struct BlurOutcome {
     pub sigma_lens: f64,
     /// The likelihood-ratio statistic.
     pub lr: f64,
+    /// The gains' score statistic (0 where the stage stopped before it).
+    pub score: f64,
+    /// The gains were freed (the score test passed).
+    pub gains: bool,
 }
 
 /// Standard normal density.
@@ -107,8 +140,11 @@ pub fn cdf(z: f64) -> f64 {
 }
 
 /// Per-step caps: x, y (px), theta (rad), sx, sy (px), contrast, w (px),
-/// beta.
-const CAP: [f64; N] = [0.5, 0.5, 0.05, 0.5, 0.5, 0.1, 0.1, 0.1, 0.1, 1.0, 0.1];
+/// beta,
+/// the gains.
+const CAP: [f64; N] = [
+    0.5, 0.5, 0.05, 0.5, 0.5, 0.1, 0.1, 0.1, 0.1, 1.0, 0.1, 0.05, 0.05,
+];
 
 /// Blurred white share and its derivatives with respect to
 /// `[x, y, theta, sx, sy]`, `w` and `beta`, at pixel centre `(px, py)`: the
@@ -227,44 +263,109 @@ fn params_of(v: &[f64; N]) -> (Params, f64, f64) {
     (Params::from_array(&a), v[W], v[B])
 }
 
+/// The light plane's origin and scale: the stage's start centre and larger
+/// semi-axis, fixed for the stage.
+#[derive(Debug, Clone, Copy)]
+struct Plane {
+    x0: f64,
+    y0: f64,
+    inv_s: f64,
+}
+
+impl Plane {
+    fn of(p: &Pose) -> Self {
+        Plane {
+            x0: p.x,
+            y0: p.y,
+            inv_s: 1.0 / p.sx.max(p.sy),
+        }
+    }
+
+    /// The pixel's plane coordinates `(u, v)`.
+    fn at(&self, i: f64, j: f64) -> (f64, f64) {
+        ((i - self.x0) * self.inv_s, (j - self.y0) * self.inv_s)
+    }
+}
+
 /// Normal equations, gradient and cost of `v` over `set`.
-fn pass(v: &[f64; N], set: &FitSet) -> (Mat, Vector, f64) {
+fn pass(v: &[f64; N], set: &FitSet, plane: &Plane) -> (Mat, Vector, f64) {
     let (params, w, beta) = params_of(v);
     let c = &params.contrast;
     let mut a = Mat::zeros();
     let mut g = Vector::zeros();
     let mut ss = 0.0;
     for &(i, j, o) in &set.pixels {
-        let (m, dm, dm_w, dm_b) = white_blurred(&params.pose, w, beta, i as f64, j as f64);
+        let (fi, fj) = (i as f64, j as f64);
+        let (m0, dm, dm_w, dm_b) = white_blurred(&params.pose, w, beta, fi, fj);
+        let (pu, pv) = plane.at(fi, fj);
+        let gain = 1.0 + v[GX] * pu + v[GY] * pv;
+        let m = m0 * gain;
         let r = c.apply(m) - o;
         ss += r * r;
         let slope = c.dapply_dt(m);
+        let sg = slope * gain;
         let mut e = Vector::zeros();
         for k in 0..5 {
-            e[k] = slope * dm[k];
+            e[k] = sg * dm[k];
         }
         let cg = c.gradient(m);
         for k in 0..4 {
             e[idx::XB + k] = cg[k];
         }
-        e[W] = slope * dm_w;
-        e[B] = slope * dm_b;
+        e[W] = sg * dm_w;
+        e[B] = sg * dm_b;
+        e[GX] = slope * m0 * pu;
+        e[GY] = slope * m0 * pv;
         a += e * e.transpose();
         g += e * r;
     }
     (a, g, ss)
 }
 
-fn cost(v: &[f64; N], set: &FitSet) -> f64 {
+fn cost(v: &[f64; N], set: &FitSet, plane: &Plane) -> f64 {
     let (params, w, beta) = params_of(v);
     set.pixels
         .iter()
         .map(|&(i, j, o)| {
-            let (m, ..) = white_blurred(&params.pose, w, beta, i as f64, j as f64);
-            let r = params.contrast.apply(m) - o;
+            let (fi, fj) = (i as f64, j as f64);
+            let (m, ..) = white_blurred(&params.pose, w, beta, fi, fj);
+            let (pu, pv) = plane.at(fi, fj);
+            let r = params.contrast.apply(m * (1.0 + v[GX] * pu + v[GY] * pv)) - o;
             r * r
         })
         .sum()
+}
+
+/// `(a, g)` with the gains' rows and columns zeroed: the solve then holds
+/// them (a parameter no pixel sees).
+fn hold_gains(a: &Mat, g: &Vector) -> (Mat, Vector) {
+    let (mut a, mut g) = (*a, *g);
+    for k in [GX, GY] {
+        a.row_mut(k).fill(0.0);
+        a.column_mut(k).fill(0.0);
+        g[k] = 0.0;
+    }
+    (a, g)
+}
+
+/// `g^T A^-1 g`: the decrease of the sum of squares that a full
+/// Gauss–Newton step predicts, on the scaled system with the firmware's
+/// ridge (`2^-20`), parameters no pixel sees held; 0 where the factor
+/// fails.
+fn explained(a: &Mat, g: &Vector) -> f64 {
+    let d = Vector::from_fn(|k, _| a[(k, k)].max(0.0).sqrt());
+    let seen = |k: usize| d[k] > 0.0;
+    let m = Mat::from_fn(|p, q| {
+        if seen(p) && seen(q) {
+            a[(p, q)] / (d[p] * d[q])
+        } else if p == q {
+            1.0
+        } else {
+            0.0
+        }
+    }) + Mat::identity() * 2f64.powi(-20);
+    let b = Vector::from_fn(|k, _| if seen(k) { -g[k] / d[k] } else { 0.0 });
+    m.cholesky().map_or(0.0, |c| b.dot(&c.solve(&b)))
 }
 
 /// The damped step on the scaled system; a parameter no pixel sees (a zero
@@ -305,12 +406,53 @@ fn project(v: &mut [f64; N], start: &Params, w_max: f64) {
     v[idx::YW] = v[idx::YW].clamp(0.0, 1.0);
     v[W] = v[W].clamp(W_MIN, w_max);
     v[B] = v[B].clamp(0.0, B_MAX);
+    v[GX] = v[GX].clamp(-G_MAX, G_MAX);
+    v[GY] = v[GY].clamp(-G_MAX, G_MAX);
+}
+
+/// One damped trial from `v` with the sums `(a, g, ss)` of its pass,
+/// kept where it lowers the cost; the gains held where `gains` is false.
+fn trial(
+    v: &mut [f64; N],
+    sums: &mut (Mat, Vector, f64),
+    lambda: &mut f64,
+    gains: bool,
+    (set, plane, start, w_max): (&FitSet, &Plane, &Params, f64),
+) {
+    let st = if gains {
+        step(&sums.0, &sums.1, *lambda)
+    } else {
+        let (a, g) = hold_gains(&sums.0, &sums.1);
+        step(&a, &g, *lambda)
+    };
+    let mut t = *v;
+    if let Some(st) = st {
+        for (x, d) in t.iter_mut().zip(st.iter()) {
+            *x += d;
+        }
+        project(&mut t, start, w_max);
+    }
+    let c1 = cost(&t, set, plane);
+    if st.is_some() && c1 < sums.2 {
+        *v = t;
+        *sums = pass(v, set, plane);
+        *lambda = (*lambda * 5.0 / 16.0).max(2f64.powi(-20));
+    } else {
+        *lambda = (*lambda * 10.0).min(2f64.powi(16));
+    }
 }
 
 /// Refit `params` (the accepted, refined fit) with the blurred model and
 /// replace it where the likelihood-ratio test says so; returns the
 /// parameters, their `std` and what the stage did. Unchanged where the stage
 /// is off or the fit has too few pixels.
+///
+/// The gains of the light's plane are held at 0 for the first
+/// `cfg.gain_at` trials; then a score test of the two (`(g^T A^-1 g -
+/// g_0^T A_0^-1 g_0) / s^2`, the full and the gain-free system at the
+/// gain-free fit) above `cfg.chi2_gain` frees them for `cfg.gain_iters`
+/// more trials, in place of the gain-free ones left (the firmware's
+/// `blur` module docs, *The light plane*).
 pub fn deblur(
     img: &ImageView,
     params: &Params,
@@ -323,9 +465,10 @@ pub fn deblur(
     }
     let set = blur_set(img, &params.pose);
     let n = set.pixels.len();
-    if n <= 2 * N {
+    if n <= 2 * N_FLAT {
         return none;
     }
+    let plane = Plane::of(&params.pose);
     let ss_exact = super::refine::cost(params, &set);
     let mut v = [0.0; N];
     v[..idx::N].copy_from_slice(&params.to_array());
@@ -346,34 +489,38 @@ pub fn deblur(
         total: 0,
     };
     let exact_half = super::refine::cost(params, &half);
-    if cost(&v, &half) >= exact_half {
+    if cost(&v, &half, &plane) >= exact_half {
         let outcome = BlurOutcome {
             w: cfg.w_start,
             ..BlurOutcome::default()
         };
         return (*params, std, outcome);
     }
-    let (mut a, mut g, mut ss) = pass(&v, &set);
+    let mut sums = pass(&v, &set, &plane);
     let mut lambda = 2f64.powi(-10);
-    for _ in 0..cfg.iters {
-        let st = step(&a, &g, lambda);
-        let mut trial = v;
-        if let Some(st) = st {
-            for (t, d) in trial.iter_mut().zip(st.iter()) {
-                *t += d;
-            }
-            project(&mut trial, params, cfg.w_max);
-        }
-        let c1 = cost(&trial, &set);
-        if st.is_some() && c1 < ss {
-            v = trial;
-            (a, g, ss) = pass(&v, &set);
-            lambda = (lambda * 5.0 / 16.0).max(2f64.powi(-20));
-        } else {
-            lambda = (lambda * 10.0).min(2f64.powi(16));
-        }
+    let ctx = (&set, &plane, params, cfg.w_max);
+    let at = cfg.gain_at.min(cfg.iters);
+    for _ in 0..at {
+        trial(&mut v, &mut sums, &mut lambda, false, ctx);
     }
-    let s2 = ss / (n - N) as f64;
+    let s2_flat = sums.2 / (n - N_FLAT) as f64;
+    let (a0, g0) = hold_gains(&sums.0, &sums.1);
+    let score = if s2_flat > 0.0 {
+        ((explained(&sums.0, &sums.1) - explained(&a0, &g0)) / s2_flat).max(0.0)
+    } else {
+        0.0
+    };
+    let gains = cfg.gain_iters > 0 && score > cfg.chi2_gain;
+    let rest = if gains {
+        cfg.gain_iters
+    } else {
+        cfg.iters - at
+    };
+    for _ in 0..rest {
+        trial(&mut v, &mut sums, &mut lambda, gains, ctx);
+    }
+    let (a, _, ss) = sums;
+    let s2 = ss / (n - if gains { N } else { N_FLAT }) as f64;
     let lr = if s2 > 0.0 { (ss_exact - ss) / s2 } else { 0.0 };
     let w = v[W];
     let outcome = BlurOutcome {
@@ -381,18 +528,23 @@ pub fn deblur(
         w,
         sigma_lens: (w * w - W_MIN * W_MIN).max(0.0).sqrt(),
         lr,
+        score,
+        gains,
     };
     if !outcome.accepted {
         return (*params, std, outcome);
     }
     let (mut out, ..) = params_of(&v);
     out.pose.theta = out.pose.theta.rem_euclid(std::f64::consts::PI);
-    let std = pose_std(&a, s2).or(std);
+    // Gains never freed carry no uncertainty into the pose's.
+    let info = if gains { a } else { hold_gains(&a, &sums.1).0 };
+    let std = pose_std(&info, s2).or(std);
     (out, std, outcome)
 }
 
-/// The pose `std` from the eleven-parameter information: the Schur
-/// complement of the nuisance block (contrast, `w` and `beta`), pseudo-inverted as in
+/// The pose `std` from the stage's information: the Schur complement of
+/// the nuisance block (contrast, `w`, `beta` and the gains; a held gain's
+/// zero rows drop out), pseudo-inverted as in
 /// `refine::pose_covariance`.
 fn pose_std(info: &Mat, s2: f64) -> Option<PoseStd> {
     const P: usize = idx::N_POSE;
@@ -561,6 +713,19 @@ mod tests {
     /// of reflectance `surround` beyond the quiet zone and blurred by a
     /// sampled Gaussian of `sigma` px, no noise, started from the truth.
     fn deblur_blurred(truth: &Params, sigma: f64, surround: f64) -> (Params, BlurOutcome) {
+        deblur_lit(truth, sigma, surround, (0.0, 0.0), &BlurConfig::default())
+    }
+
+    /// [`deblur_blurred`] with the blurred reflectance lit by the plane `1
+    /// + gx u + gy v` about the true centre (`(u, v)` the offset over the
+    /// larger semi-axis), the stage set by `cfg`.
+    fn deblur_lit(
+        truth: &Params,
+        sigma: f64,
+        surround: f64,
+        (gx, gy): (f64, f64),
+        cfg: &BlurConfig,
+    ) -> (Params, BlurOutcome) {
         let f = MarkerFrame::new(&truth.pose);
         let (wd, ht) = (80usize, 80usize);
         let sharp: Vec<f64> = (0..wd * ht)
@@ -569,16 +734,21 @@ mod tests {
                 c.white + surround * (1.0 - c.mask)
             })
             .collect();
+        let plane = Plane::of(&truth.pose);
         let pix: Vec<f64> = crate::synth::gaussian_blur(&sharp, wd, ht, sigma)
             .iter()
-            .map(|&m| truth.contrast.apply(m))
+            .enumerate()
+            .map(|(k, &m)| {
+                let (u, v) = plane.at((k % wd) as f64, (k / wd) as f64);
+                truth.contrast.apply(m * (1.0 + gx * u + gy * v))
+            })
             .collect();
         let img = ImageView {
             pix: &pix,
             width: wd,
             height: ht,
         };
-        let (p, _, out) = deblur(&img, truth, None, &BlurConfig::default());
+        let (p, _, out) = deblur(&img, truth, None, cfg);
         eprintln!("{out:?}\n{:?}", p.pose);
         (p, out)
     }
@@ -638,5 +808,42 @@ mod tests {
     fn recovers_the_background_beyond_the_quiet_zone() {
         let truth = recovery_marker(14.0, (0.0, 1.0));
         assert_recovers(&truth, (2.0, 0.4), (0.1, 0.01, 0.03));
+    }
+
+    /// A marker lit by a plane of light (gains 0.06 and -0.04 per larger
+    /// semi-axis: 16 % across the marker's mask) under a 1.5 px lens blur,
+    /// no noise: the score test frees the gains and the fit finds the
+    /// centre within 0.005 px (measured: 0.0022); with the gains held it is
+    /// off by more than 0.05 px (0.094).
+    #[test]
+    fn recovers_the_pose_under_a_plane_of_light() {
+        let truth = recovery_marker(15.0, (0.0, 1.0));
+        let lit = (0.06, -0.04);
+        let off = |p: &Params| (p.pose.x - truth.pose.x).hypot(p.pose.y - truth.pose.y);
+        let (p, out) = deblur_lit(&truth, 1.5, 1.0, lit, &BlurConfig::default());
+        assert!(out.accepted && out.gains, "{out:?}");
+        assert!(out.score > 100.0, "{}", out.score);
+        assert!((out.sigma_lens - 1.5).abs() < 0.05, "{}", out.sigma_lens);
+        let held = BlurConfig {
+            gain_iters: 0,
+            ..BlurConfig::default()
+        };
+        let (q, qo) = deblur_lit(&truth, 1.5, 1.0, lit, &held);
+        assert!(qo.accepted && !qo.gains);
+        eprintln!(
+            "centre off {:.4} px with the gains, {:.4} px without",
+            off(&p),
+            off(&q)
+        );
+        assert!(off(&p) < 0.005, "{}", off(&p));
+        assert!(off(&q) > 0.05, "{}", off(&q));
+    }
+
+    /// Under an even light the score test leaves the gains at 0.
+    #[test]
+    fn an_even_light_keeps_the_gains_at_zero() {
+        let truth = recovery_marker(15.0, (0.05, 0.95));
+        let (_, out) = deblur_lit(&truth, 1.2, 0.0, (0.0, 0.0), &BlurConfig::default());
+        assert!(out.accepted && !out.gains, "{out:?}");
     }
 }
