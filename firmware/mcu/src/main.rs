@@ -382,7 +382,7 @@ fn main() -> ! {
     let blur = selftest::pipeline_blur_digest();
     let t4 = ticks();
     hprintln!(
-        "pipeline on the blurred 96x96 vector (the blur stage's every pass): {} Cortex-M4 instructions",
+        "pipeline on the blurred 96x96 vector (the blur stage's gain-free passes): {} Cortex-M4 instructions",
         t4.saturating_sub(t3) * cal_insns / cal_ticks
     );
     let blur = match blur {
