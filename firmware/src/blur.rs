@@ -68,11 +68,11 @@
 //! perspective misfits the affine model in a way a wider footprint partly
 //! absorbs (that test passes on tilted markers that get past the gate, at
 //! 100–480); where the junction stage would also move the marker, the
-//! pipeline keeps the blurred fit only with a likelihood ratio above 8
-//! times the junction's ([`crate::pipeline`]). The reported `std` of a
-//! replaced fit is the stage's own (the contrast, `w`, `beta` and, where
-//! freed, the gains below marginalised); `l2` and `r2` stay the exact
-//! model's.
+//! pipeline keeps the blurred fit only with a likelihood ratio above
+//! [`crate::pipeline::BLUR_OVER_JUNCTION`] (3) times the junction's. The
+//! reported `std` of a replaced fit is the stage's own (the contrast, `w`,
+//! `beta` and, where freed, the gains below marginalised); `l2` and `r2`
+//! stay the exact model's.
 //!
 //! # The light plane
 //! The models hold each level constant over the marker. Under a light

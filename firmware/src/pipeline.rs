@@ -181,6 +181,19 @@ use crate::refine::{refine, refine_work, Fit, RefineConfig, WorkCount};
 use crate::scale::{scale_work, search_scale, ScaleConfig, ScaleSeed, Start};
 use heapless::Vec;
 
+/// Where the junction stage would move a fit that the blur stage would
+/// replace, the blurred fit wins only with a likelihood ratio above this
+/// many times the junction's (the reference's rule,
+/// `host::reference::estimator`). On sharp markers in perspective a wider
+/// footprint absorbs part of the affine model's misfit: the ratio reached
+/// 0.65 at 55 degrees of tilt and 1.79 at 35 degrees with a highlight, in
+/// the robustness scenes. Under a lens blur the blurred model explains the
+/// marker far better: 30 to 365 times the lines' ratio untilted, 5 to 7 at
+/// 35 degrees of tilt, where the rule's earlier 8 kept the sharp lines on
+/// 4 of 80 blurred markers, 0.19–0.26 px off (the scene's mean 0.059 ->
+/// 0.050 px with 3, its max 0.257 -> 0.140; every other scene the same).
+pub const BLUR_OVER_JUNCTION: u32 = 3;
+
 /// The sector disk's radius in semi-axes (MARKER.md §1): an accepted fit
 /// whose centre lies within it of a reported marker's (either one's) is a
 /// repeat.
@@ -704,17 +717,16 @@ impl<const W: usize, const H: usize, const L: usize, const CAP: usize, const N: 
         let before = fit.work.model_evals;
         // Both stages run on every accepted fit (their work is counted
         // whole); where both would change it, the blurred fit wins only
-        // with a likelihood ratio above 8 times the junction's (the
-        // reference's rule and measurements, `host::reference::estimator`):
-        // under blur the blurred model's wins, in perspective the lines';
-        // where the blurred model's wins, its crossing is fitted again with
-        // blurred lines.
+        // with a likelihood ratio above [`BLUR_OVER_JUNCTION`] times the
+        // junction's: under blur the blurred model's wins, in perspective
+        // the lines'; where the blurred model's wins, its crossing is
+        // fitted again with blurred lines.
         let (jfit, junction_outcome) = junction(&self.ring, &fit, &self.cfg.junction);
         let (bfit, blur) = deblur(&self.ring, &fit, &self.cfg.blur);
         let extra = bfit.work.model_evals.wrapping_sub(before);
         let moved = junction_outcome.moved_centre || junction_outcome.moved_theta;
-        let blur_wins =
-            blur.accepted && !(moved && blur.lr <= junction_outcome.lr.saturating_mul(8));
+        let blur_wins = blur.accepted
+            && !(moved && blur.lr <= junction_outcome.lr.saturating_mul(BLUR_OVER_JUNCTION));
         let (mut out, outcome, blur) = if blur_wins {
             // The blurred fit's crossing: the blur stage's lines
             // ([`junction_blurred`]), so that a tilted marker under a lens

@@ -3,6 +3,7 @@
 //! sector lines' crossing, the junction's image MARKER.md §2 asks for; on
 //! markers that fit the affine model it moves nothing; the two engines agree.
 
+use quadmark_firmware::pipeline::BLUR_OVER_JUNCTION;
 use quadmark_host::fixed_engine::estimate_frame_fixed_with;
 use quadmark_host::reference::estimator::{estimate_frame, Estimate, EstimatorConfig};
 use quadmark_host::reference::model::Params;
@@ -200,4 +201,50 @@ fn fixed_and_float_crossings_agree() {
     }
     eprintln!("{close} of {n} centres within 0.05 px");
     assert!(n >= 20 && 10 * close >= 9 * n, "{close} of {n}");
+}
+
+/// The robustness scene `perspective 35 deg and blur 1.5 px` (sigma 0.05, 20
+/// clutter objects and 8 look-alikes a frame), its frames 0, 2, 3 and 8:
+/// there the junction stage moved four blurred markers' angle while the
+/// blurred fit explained them 5 to 7 times better than the lines did. A
+/// rule that asked for 8 times kept the sharp lines' fit, 0.19–0.26 px off;
+/// with [`BLUR_OVER_JUNCTION`] (3) the blurred fit and its blurred lines
+/// win, and every marker of those frames is within 0.15 px in both engines
+/// (measured: 0.132 px; 0.257 px with 8).
+#[test]
+fn a_tilted_blurred_marker_is_not_left_to_the_sharp_lines() {
+    assert_eq!(BLUR_OVER_JUNCTION, 3);
+    let (mut fx, mut fl) = (vec![], vec![]);
+    for seed in [0, 2, 3, 8] {
+        let s = render(&SceneConfig {
+            markers: 8,
+            clutter: 20,
+            lookalikes: 8,
+            sigma: 0.05,
+            tilt_deg: 35.0,
+            focal_px: 600.0,
+            blur: 1.5,
+            seed,
+            ..SceneConfig::default()
+        });
+        fx.extend(errors(&fixed(&s.image, true).0, &s.truth));
+        fl.extend(errors(&float(&s.image, true), &s.truth));
+    }
+    let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "tilt 35, blur 1.5, sigma 0.05: max {:.4} / {:.4} px, mean {:.4} / {:.4} px over {} / {}",
+        max(&fx),
+        max(&fl),
+        mean(&fx),
+        mean(&fl),
+        fx.len(),
+        fl.len()
+    );
+    assert!(
+        fx.len() == 32 && fl.len() == 32,
+        "{} {}",
+        fx.len(),
+        fl.len()
+    );
+    assert!(max(&fx) < 0.15 && max(&fl) < 0.15);
 }

@@ -200,18 +200,21 @@ pub fn estimate_at(
         return None;
     }
     // Both stages on the accepted fit; where both would change it, the
-    // blurred fit wins only with a likelihood ratio above 8 times the
-    // junction's. Under blur the junction's lines can explain their pixels
-    // a little better than the sharp model (ratio 20–80) while the blurred
-    // model explains the marker far better (30 to 365 times that, in the
-    // robustness scenes); in perspective the lines win (their ratio 130 to
-    // 4,000) and a wider footprint absorbs part of the misfit (at most 1.7
-    // times the lines' ratio, at 55 degrees of tilt). The blur stage's gate
-    // turns most sharp markers away before its fit.
+    // blurred fit wins only with a likelihood ratio above 3 times the
+    // junction's (the firmware's `pipeline::BLUR_OVER_JUNCTION`, whose docs
+    // carry the measurements). Under blur the junction's lines can explain
+    // their pixels a little better than the sharp model (ratio 20–80)
+    // while the blurred model explains the marker far better (30 to 365
+    // times that untilted, 5 to 7 at 35 degrees of tilt); in perspective
+    // the lines win (their ratio 130 to 4,000) and a wider footprint
+    // absorbs part of the misfit (at most 1.79 times the lines' ratio, in
+    // the robustness scenes). The blur stage's gate turns most sharp
+    // markers away before its fit.
     let (jparams, jstd, jo) = junction::junction(&img, &fit.params, std, &cfg.junction);
     let (bparams, bstd, b) = blur::deblur(&img, &fit.params, std, &cfg.blur);
     let moved = jo.moved_centre || jo.moved_theta;
-    let (params, std, blur_px) = if b.accepted && !(moved && b.lr <= 8.0 * jo.lr) {
+    let over = f64::from(quadmark_firmware::pipeline::BLUR_OVER_JUNCTION);
+    let (params, std, blur_px) = if b.accepted && !(moved && b.lr <= over * jo.lr) {
         // The blurred fit's crossing, with the blur stage's lines: a tilted
         // marker under a lens blur keeps the junction's position.
         let (bj, bjs, _) = junction::junction_blurred(&img, &bparams, bstd, &cfg.junction, b.w);
