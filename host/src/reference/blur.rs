@@ -348,11 +348,11 @@ fn hold_gains(a: &Mat, g: &Vector) -> (Mat, Vector) {
     (a, g)
 }
 
-/// `g^T A^-1 g`: the decrease of the sum of squares that a full
-/// Gauss–Newton step predicts, on the scaled system with the firmware's
-/// ridge (`2^-20`), parameters no pixel sees held; 0 where the factor
-/// fails.
-fn explained(a: &Mat, g: &Vector) -> f64 {
+/// The scaled system `D^-1 (A + ...) D^-1`, `-D^-1 g` and `D = sqrt(diag
+/// A)`, with `ridge` on the diagonal; a parameter no pixel sees (a zero
+/// diagonal) gets a unit row and a zero right-hand side, so a solve holds
+/// it, as in the firmware's `scale_system`.
+fn scaled(a: &Mat, g: &Vector, ridge: f64) -> (Mat, Vector, Vector) {
     let d = Vector::from_fn(|k, _| a[(k, k)].max(0.0).sqrt());
     let seen = |k: usize| d[k] > 0.0;
     let m = Mat::from_fn(|p, q| {
@@ -363,8 +363,17 @@ fn explained(a: &Mat, g: &Vector) -> f64 {
         } else {
             0.0
         }
-    }) + Mat::identity() * 2f64.powi(-20);
+    }) + Mat::identity() * ridge;
     let b = Vector::from_fn(|k, _| if seen(k) { -g[k] / d[k] } else { 0.0 });
+    (m, b, d)
+}
+
+/// `g^T A^-1 g`: the decrease of the sum of squares that a full
+/// Gauss–Newton step predicts, on the scaled system with the firmware's
+/// ridge (`2^-20`), parameters no pixel sees held; 0 where the factor
+/// fails.
+fn explained(a: &Mat, g: &Vector) -> f64 {
+    let (m, b, _) = scaled(a, g, 2f64.powi(-20));
     m.cholesky().map_or(0.0, |c| b.dot(&c.solve(&b)))
 }
 
@@ -372,18 +381,8 @@ fn explained(a: &Mat, g: &Vector) -> f64 {
 /// diagonal: the background where the footprint does not reach it) is held,
 /// as in the firmware's `scale_system`.
 fn step(a: &Mat, g: &Vector, lambda: f64) -> Option<Vector> {
-    let d = Vector::from_fn(|k, _| a[(k, k)].max(0.0).sqrt());
+    let (m, b, d) = scaled(a, g, lambda);
     let seen = |k: usize| d[k] > 0.0;
-    let m = Mat::from_fn(|p, q| {
-        if seen(p) && seen(q) {
-            a[(p, q)] / (d[p] * d[q])
-        } else if p == q {
-            1.0
-        } else {
-            0.0
-        }
-    }) + Mat::identity() * lambda;
-    let b = Vector::from_fn(|k, _| if seen(k) { -g[k] / d[k] } else { 0.0 });
     let y = m.cholesky()?.solve(&b);
     Some(Vector::from_fn(|k, _| {
         if seen(k) {
