@@ -147,7 +147,8 @@ use crate::model::{
 use crate::normal_table::{normal, Z_MAX};
 use crate::refine::{
     idx, params_of, pose_std, prod_acc, scale_system, stat8, symmetrize, system_covariance,
-    system_explained, system_step, to_vec, wrap_upper, Fit, WorkCount, WrapSums, WRAP_PIXELS,
+    system_explained, system_step, to_vec, wrap_upper, Fit, Scaled, WorkCount, WrapSums,
+    WRAP_PIXELS,
 };
 
 /// Parameters of the blurred fit: the nine of the refinement, `w`, the
@@ -884,7 +885,13 @@ fn pass<W: Window>(
                 s.ss_exact = s.ss_exact.saturating_add(sq(r));
             }
             let (m0, dmw) = white(&geom, i, j, grad);
-            let pu = set.plane.at(i, set.plane.x0);
+            // The plane's coordinate: for the gain, and for the gains'
+            // derivatives where there are any.
+            let pu = if lit || grad {
+                set.plane.at(i, set.plane.x0)
+            } else {
+                0
+            };
             let gain = if lit { gain_at(&geom, pu, pv) } else { ONE_Q30 };
             let m = if lit { m30(m0, gain) } else { m0 }.clamp(0, ONE_Q30);
             let (value, cg) = curve.value_and_gradient(m);
@@ -1148,13 +1155,7 @@ pub fn deblur<W: Window>(win: &W, fit: &Fit, cfg: &BlurConfig) -> (Fit, BlurOutc
     }
     out.params = params_of(&v9);
     // Gains never freed carry no uncertainty into the pose's.
-    let info = if gains {
-        scale_system(&cur.a, &cur.g)
-    } else {
-        let (a, g) = hold_gains(&cur.a, &cur.g);
-        scale_system(&a, &g)
-    };
-    if let Some(std) = system_covariance(&info, s2, idx::N_POSE)
+    if let Some(std) = system_covariance(&system_of(&cur, gains), s2, idx::N_POSE)
         .as_ref()
         .and_then(pose_std)
     {
@@ -1182,9 +1183,8 @@ fn gain_score(cur: &Sums) -> u32 {
         .checked_div(i64::from(cur.n.saturating_sub(K_FLAT_U32)))
         .unwrap_or(0);
     // `system_explained` is `2^58` times the decrease in raw `SumSq`.
-    let full = system_explained(&scale_system(&cur.a, &cur.g)).map_or(0, |x| x >> 58);
-    let (a0, g0) = hold_gains(&cur.a, &cur.g);
-    let flat = system_explained(&scale_system(&a0, &g0)).map_or(0, |x| x >> 58);
+    let full = system_explained(&system_of(cur, true)).map_or(0, |x| x >> 58);
+    let flat = system_explained(&system_of(cur, false)).map_or(0, |x| x >> 58);
     stat8(full.saturating_sub(flat), i128::from(s2_flat))
 }
 
@@ -1196,13 +1196,20 @@ fn gain_score(cur: &Sums) -> u32 {
 /// One scaling, one factorisation and one solve.
 #[inline(never)]
 fn damped_step(cur: &Sums, lambda: i64, gains: bool) -> Option<[i64; K]> {
-    let sc = if gains {
-        scale_system(&cur.a, &cur.g)
-    } else {
-        let (a, g) = hold_gains(&cur.a, &cur.g);
-        scale_system(&a, &g)
-    };
-    system_step(&sc, lambda, &UNIT, &CAP)
+    system_step(&system_of(cur, gains), lambda, &UNIT, &CAP)
+}
+
+/// The scaled system of the pass `cur`, the gains held (their rows and
+/// columns zeroed) where `gains` is false.
+///
+/// # Work bound
+/// One scaling.
+fn system_of(cur: &Sums, gains: bool) -> Scaled<K> {
+    if gains {
+        return scale_system(&cur.a, &cur.g);
+    }
+    let (a, g) = hold_gains(&cur.a, &cur.g);
+    scale_system(&a, &g)
 }
 
 /// `(a, g)` with the gains' rows and columns zeroed: a solve then holds
