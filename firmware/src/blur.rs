@@ -1369,10 +1369,17 @@ mod tests {
     /// set and with the exact model beside it.
     #[test]
     fn a_pass_over_runs_with_wrapping_sums_is_the_per_pixel_pass() {
+        // Gains of 0.03 and -0.02 per semi-axis, and both at their bounds
+        // (the gain then spans about 0.3 to 1.7 over the box).
+        for gains in [(32_212_255, -21_474_836), (G_MAX, -G_MAX), (-G_MAX, G_MAX)] {
+            pass_matches_per_pixel(gains);
+        }
+    }
+
+    fn pass_matches_per_pixel((gx, gy): (i64, i64)) {
         let win = Tex { w: 64, h: 60 };
         let mut v = start();
-        // Gains of 0.03 and -0.02 per semi-axis.
-        (v[GX_IDX], v[GY_IDX]) = (32_212_255, -21_474_836);
+        (v[GX_IDX], v[GY_IDX]) = (gx, gy);
         let mut t9 = [0i64; idx::N];
         t9.copy_from_slice(&v[..idx::N]);
         let curve = Curve::new(&params_of(&t9).contrast).unwrap();
