@@ -242,6 +242,58 @@ fn border_cut_and_clipped_markers_match_the_reference_behaviour() {
     );
 }
 
+/// A dim marker (a corner of the frame where the light falls off, a print
+/// in shadow) is reported by both engines while its fitted contrast `yw -
+/// yb` reaches the floor of 0.08 of full scale (20.4 grey levels); below
+/// it neither reports it, however well it fits (the one at 0.075 of full
+/// scale fits with `r2` 0.997 at 18.8 levels; the detector's threshold
+/// sees nothing below about 0.07). Before the floor was lowered from 0.15,
+/// the 33-level marker here was lost.
+#[test]
+fn dim_markers_are_reported_down_to_the_contrast_floor() {
+    use quadmark_host::reference::model::Contrast;
+    for (span, expect) in [(0.13, true), (0.09, true), (0.075, false)] {
+        let c = Contrast {
+            xb: 0.05,
+            yb: 0.05,
+            xw: 0.95,
+            yw: 0.05 + span,
+        };
+        let (t, img) = one_marker(40.4, 39.7, c, 0.05);
+        let (fixed, _) = estimate_frame_fixed(&img, 24.0, 48.0, 8).unwrap();
+        let float = estimate_frame(&img, &EstimatorConfig::for_diameters(24.0, 48.0));
+        for (name, found) in [("fixed", &fixed), ("float", &float)] {
+            let hit = nearest(&t, found);
+            if expect {
+                let (_, pos, rot, scale) = hit.unwrap_or_else(|| panic!("{name}: {span} lost"));
+                // Noise sigma 0.05 on a step of `span`: the position CRLB
+                // grows as 1 / span, about 0.01 px at 0.13 here.
+                assert!(
+                    pos < 0.06 && rot < 1.0 && scale < 0.01,
+                    "{name} {span}: {pos} {rot} {scale}"
+                );
+            } else {
+                assert!(hit.is_none(), "{name}: {span} reported");
+            }
+        }
+        // The floor is what decides: without it the faintest one is found
+        // too, and with the old 0.15 the 33-level one is not.
+        let with_floor = |levels: f64| {
+            estimate_frame_fixed_with(&img, 24.0, 48.0, 8, |cfg| {
+                cfg.accept.min_contrast = quadmark_firmware::format::Level::from_num(levels);
+            })
+            .unwrap()
+            .0
+        };
+        assert!(nearest(&t, &with_floor(0.0)).is_some(), "{span}");
+        assert_eq!(
+            nearest(&t, &with_floor(38.25)).is_some(),
+            span > 0.15,
+            "{span}"
+        );
+    }
+}
+
 /// A frame of heavy noise (sigma 0.2) with clutter. With the fixed
 /// threshold (0.6) the noise makes dozens of detector candidates; the grid
 /// screen turns them away before they spend the estimate budget, so the

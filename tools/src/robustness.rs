@@ -133,6 +133,7 @@ pub fn standard() -> Vec<Scenario> {
         }),
         with("light fall-off 0.5", |s| s.light_gradient = 0.5),
         with("light fall-off 0.8", |s| s.light_gradient = 0.8),
+        with("light fall-off 0.9", |s| s.light_gradient = 0.9),
         with("light fall-off 0.8 and blur 1.5 px", |s| {
             s.light_gradient = 0.8;
             s.blur = 1.5;

@@ -58,7 +58,8 @@ impl EstimatorConfig {
 /// What a fit must show to be reported as a marker.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AcceptConfig {
-    /// Smallest fitted contrast `Yw - Yb`.
+    /// Smallest fitted contrast `Yw - Yb`: 0.08, the firmware's
+    /// `AcceptConfig::min_contrast` (which says why not 0.15).
     pub min_contrast: f64,
     /// Smallest share of the mask pixels' variance the model explains (R^2).
     pub min_r2: f64,
@@ -77,7 +78,7 @@ pub struct AcceptConfig {
 impl Default for AcceptConfig {
     fn default() -> Self {
         AcceptConfig {
-            min_contrast: 0.15,
+            min_contrast: 0.08,
             min_r2: 0.5,
             min_start_r2: 0.2,
             min_visible: 0.6,
