@@ -3,7 +3,9 @@
 //! `host::reference::grid::search_scale`.
 //!
 //! The full model (ring and quiet zone included) is scored on a geometric
-//! ladder of diameters from `0.9 d_min` to `1.1 d_max`, with the contrast
+//! ladder of diameters from `0.9 d_min` to `1.1 d_max`, extended by
+//! [`LADDER_BELOW`] coarse rungs below `0.9 d_min` (to about `0.59 d_min`
+//! at the default ratio, see there), with the contrast
 //! fitted by linear least squares per rung. The ladder is searched twice: on
 //! the pixels of a wedge of half-angle 25 degrees around the marker `u` axis
 //! (where the ring edge lies at `sx`) and around the `v` axis (`sy`), so
@@ -97,8 +99,22 @@ pub const MAX_SIDE: usize = 160;
 pub const MIN_RUNG_PIXELS: i128 = 20;
 /// `tan(25 deg)` with 30 fraction bits: the half-angle of the wedges.
 const TAN_WEDGE_Q30_I64: i64 = 500_694_035;
-/// `0.9` and `1.1` with 30 fraction bits (the ladder's ends).
+/// `0.9` and `1.1` with 30 fraction bits (the ladder's ends before its
+/// extension below).
 const LADDER_LO_Q30: i64 = 966_367_642;
+/// Coarse rungs the ladder reaches below `0.9 d_min` (while at least twice
+/// [`S_MIN`]): 7, `0.9 / 1.02^21 = 0.594 d_min` at the default ratio, so
+/// that a wedge along the minor axis of a foreshortened marker near
+/// `d_min` finds its rung down to the refinement's `s_min` (`0.3 d_min`,
+/// a diameter of `0.6 d_min`). A marker of `d = sx + sy = 22.3` px at `sy /
+/// sx = 0.46` (`sy` 7.0 px, tilted by up to 55 degrees in perspective,
+/// engines of 20–56 px) started round at 13.9 / 14.2 px from a ladder
+/// that began at 18 px, and its fit failed (`r2` 0.08); the same scene
+/// lost 2 of 80 markers, 1 with the extension. The rungs above are those
+/// of the ladder from `0.9 d_min`, to a few LSB (the extension divides
+/// down, the ladder multiplies up); every other robustness scene found
+/// the same markers.
+pub const LADDER_BELOW: usize = 7;
 const LADDER_HI_Q30: i64 = 1_181_116_006;
 /// Smallest contrast `Yw - Yb` of a start: `1e-3` of full scale, grey levels
 /// with 22 fraction bits (the reference's threshold).
@@ -162,19 +178,28 @@ impl Ladder {
     /// rungs are needed or the box is wider than [`MAX_SIDE`].
     ///
     /// # Work bound
-    /// At most [`MAX_RUNGS`] multiplications.
+    /// At most [`LADDER_BELOW`] divisions and [`MAX_RUNGS`] multiplications.
     pub fn new(cfg: &ScaleConfig) -> Result<Self, Error> {
         let r = i64::from(cfg.ratio.to_bits());
         if r <= ONE_Q30 || r > ONE_Q30 + (ONE_Q30 >> 1) || cfg.d_max < cfg.d_min {
             return Err(Error::BadConfig);
         }
-        let d0 = times(i64::from(cfg.d_min.to_bits()), LADDER_LO_Q30);
+        let mut d0 = times(i64::from(cfg.d_min.to_bits()), LADDER_LO_Q30);
         let d1 = times(i64::from(cfg.d_max.to_bits()), LADDER_HI_Q30);
-        if d0 < i64::from(S_MIN.to_bits()) << 1 {
+        let floor = i64::from(S_MIN.to_bits()) << 1;
+        if d0 < floor {
             return Err(Error::BadConfig);
         }
         let r2 = times(r, r);
         let coarse = times(r2, r);
+        // d0 < 2^31 (a Length), coarse > 2^30: the quotient stays below d0.
+        for _ in 0..LADDER_BELOW {
+            let down = sat64(div_round(i128::from(d0) << 30, i128::from(coarse)));
+            if down < floor {
+                break;
+            }
+            d0 = down;
+        }
         let inv = sat64(div_round(1i128 << 60, i128::from(r)));
         let fine = [times(inv, inv), inv, ONE_Q30, r, r2];
         // Rungs d0 coarse^k, k = 0..rungs, the last the first at or above d1.
@@ -1233,8 +1258,12 @@ mod tests {
     fn ladder_of_the_protocol() {
         let cfg = ScaleConfig::for_diameters(Length::lit("24"), Length::lit("48"));
         let l = Ladder::new(&cfg).unwrap();
-        // The reference: ceil(ln(52.8 / 21.6) / (3 ln 1.02)) + 1 = 17.
-        assert_eq!(l.rungs(), 17);
+        // The reference: ceil(ln(52.8 / 21.6) / (3 ln 1.02)) + 1 = 17 from
+        // 0.9 d_min, and 7 below it.
+        assert_eq!(l.rungs(), 24);
+        // The lowest rung: 0.9 d_min / 1.02^21, to a few LSB.
+        let lo = Length::from_bits(i32::try_from(l.d0).unwrap()).to_num::<f64>();
+        assert!((lo - 21.6 / 1.02f64.powi(21)).abs() < 1e-4, "{lo}");
         assert_eq!(l.evaluations(), 3);
         let w = scale_work(&cfg).unwrap();
         assert_eq!(w.model_evals, 3);
@@ -1403,7 +1432,9 @@ mod tests {
                         want.swo += w * o;
                         want.soo += o * o;
                     });
-                    assert!(want.n > 100, "case {case}: {want:?}");
+                    // The smallest rungs (0.59 d_min) hold some 60 wedge
+                    // pixels, the others more than 100.
+                    assert!(want.n > 50, "case {case}: {want:?}");
                     assert_eq!(prof.sums(s), want, "case {case} {wedge:?} rung {d}");
                     d = times(d, l.coarse);
                 }

@@ -305,7 +305,8 @@ const BINS_PER_PX: f64 = 4.0;
 /// wedge of a marker foreshortened to `sy = 0.6 sx` stays within 12 % of `sx`.
 const WEDGE_DEG: f64 = 25.0;
 
-/// The scale ladder from `0.9 d_min` to `1.1 d_max` with the grid's position and
+/// The scale ladder from `0.9 d_min` (extended by 7 coarse rungs below, as the
+/// firmware's `scale::LADDER_BELOW`) to `1.1 d_max` with the grid's position and
 /// angle, searched twice: on the pixels of a wedge around the marker `u` axis
 /// (which fixes `sx`) and around the `v` axis (which fixes `sy`), so that a
 /// foreshortened marker (`sx != sy`) starts near its true shape. Each search is
@@ -321,7 +322,7 @@ const WEDGE_DEG: f64 = 25.0;
 /// # Work bound
 /// Three passes over at most the largest rung's mask (the two profiles and
 /// the last fit), and per wedge `ceil(ln(1.1 d_max / 0.9 d_min) / (3
-/// ln(scale_ratio))) + 1 + 5` rungs, each a pass over the profile's bins.
+/// ln(scale_ratio))) + 1 + 7 + 5` rungs, each a pass over the profile's bins.
 pub fn search_scale(
     img: &ImageView,
     g: &GridResult,
@@ -329,8 +330,20 @@ pub fn search_scale(
     d_max: f64,
     cfg: &GridConfig,
 ) -> Option<Start> {
-    let (d0, d1) = (0.9 * d_min, 1.1 * d_max);
+    let (mut d0, d1) = (0.9 * d_min, 1.1 * d_max);
     let coarse = cfg.scale_ratio.powi(3);
+    // The firmware's extension below 0.9 d_min (`scale::LADDER_BELOW`
+    // coarse rungs, while at least twice its `S_MIN` of 2 px). Here the
+    // rungs above move by the rounding of f64 against the firmware's
+    // LSBs: on the robustness scenes this engine found 79 of 80 markers
+    // tilted up to 55 degrees (78 before) and 108 of 120 small blurred
+    // ones (109).
+    for _ in 0..quadmark_firmware::scale::LADDER_BELOW {
+        if d0 / coarse < 4.0 {
+            break;
+        }
+        d0 /= coarse;
+    }
     let rungs = ((d1 / d0).ln() / coarse.ln()).ceil() as i32 + 1;
     // The largest rung: the top coarse one times scale_ratio^2.
     let top = 0.5 * d0 * coarse.powi(rungs - 1) * cfg.scale_ratio.powi(2);
