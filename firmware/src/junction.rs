@@ -59,6 +59,37 @@
 //! an edge crosses (where the curve is linear: the flat pixels' noise is
 //! clipped by the contrast curve and would understate it).
 //!
+//! # How far perspective moves it
+//! A circle of image radius `s` tilted by `tau` from the line of sight
+//! images as an ellipse of axes `s` and `s cos(tau)` whose centre lies
+//! about `(s^2 / f) sin(tau) cos(tau)` from the image of the circle's
+//! centre (`f` the focal length in pixels): at most `(s / f) s sin(tau)`,
+//! and `s sin(tau) = sqrt(s_max^2 - s_min^2)` from the refined semi-axes.
+//! So the centre moves only within [`JunctionConfig::tilt_move`] times
+//! that ([`TILT_MOVE`], 0.2, by default: a marker's semi-axis up to 0.2
+//! `f`, 120 px at `f` = 600 px, 60 px for a wide-angle VGA lens of `f` =
+//! 300). A round marker has no perspective offset to correct, and what
+//! moves its crossing is something else: a specular highlight on the
+//! sectors (the lines lean toward it), a shadow edge across the centre, or
+//! heavy noise. Measured on the robustness scenes (fixed engine, 10
+//! frames), the move over `sqrt(s_max^2 - s_min^2)` of the moves that pass
+//! the tests: under a tilt up to 35 degrees median 0.015, p90 0.032,
+//! largest 0.115 (more than the first-order `s / f` of about 0.04 there:
+//! the affine fit's centre is not only the ellipse's); under a highlight of
+//! 0.3 on untilted markers median 0.116, 0.044–0.48. With the bound (both
+//! engines): the highlight scene's mean position error 0.0644 -> 0.0558 px
+//! (f64 0.0638 -> 0.0544), noise sigma 0.3 0.0491 -> 0.0463 px and its
+//! largest error 0.296 -> 0.140 px (a move of the lines in the noise), a
+//! shadow edge through the centres (a scratch scene: the light halved
+//! beyond it) 0.244 -> 0.13 px; every tilted scene keeps its moves (the f64
+//! engine loses one under a tilt and a highlight: 0.0807 -> 0.0818 px).
+//! With 0.15 the highlight falls to 0.048 px, but the f64 engine refuses
+//! one needed move in each of the two 35-degree scenes (largest error
+//! 0.045 -> 0.165 px); with 0.08 to 0.028 px, with 2 of 62 moves at 35
+//! degrees refused in the fixed engine (0.0189 -> 0.0220 px). The angle's
+//! move is not bounded (the lines' shear under perspective is not a centre
+//! offset).
+//!
 //! # Under a lens blur
 //! Where the blur stage's fit wins ([`crate::pipeline`]), its centre is
 //! the blurred affine model's, as far off the junction's image under a
@@ -110,6 +141,10 @@ const CAP: [i64; K] = [1 << 16, 1 << 16, 136_719_316, 136_719_316];
 const PSI_MAX: i64 = 715_827_883;
 /// Fewest edge pixels for a result.
 const MIN_EDGE: u32 = 16;
+/// The default [`JunctionConfig::tilt_move`]: the farthest the centre may
+/// move, per pixel of `sqrt(s_max^2 - s_min^2)` of the refined pose (module
+/// docs, *How far perspective moves it*), 0.2.
+pub const TILT_MOVE: Length = Length::lit("0.2");
 /// Damping: start, after an accepted step (times 5/16), after a rejected
 /// one (times 10), raw [`crate::format::NormMat`] (`2^40` is one).
 const LAMBDA_START: i64 = 1 << 30;
@@ -143,12 +178,18 @@ pub struct JunctionConfig {
     /// offset stays below a pixel for markers up to 100 px at a tilt of 60
     /// degrees and f = 600 px).
     pub max_move: Length,
+    /// The farthest the centre may move per pixel of `sqrt(s_max^2 -
+    /// s_min^2)` of the refined pose: at least the largest `s / f` of the
+    /// camera (module docs, *How far perspective moves it*; [`TILT_MOVE`]
+    /// by default, for semi-axes up to 0.2 of the focal length in pixels).
+    pub tilt_move: Length,
 }
 
 impl JunctionConfig {
     /// Defaults for markers whose semi-axes reach `s_max` px (the
     /// refinement's box): 6 trials, disk 0.55, thresholds 13.8, 10.8 and
-    /// 18.5 (0.1 % each), moves up to 1.5 px.
+    /// 18.5 (0.1 % each), moves up to 1.5 px and to [`TILT_MOVE`] of
+    /// `sqrt(s_max^2 - s_min^2)`.
     ///
     /// The trials: from the refined pose the crossing under a strong tilt
     /// lies a few tenths of a pixel away with a shear `psi` to find too, and
@@ -177,6 +218,7 @@ impl JunctionConfig {
             chi2_theta: Length::lit("10.8"),
             chi2_lr: Length::lit("18.5"),
             max_move: Length::lit("1.5"),
+            tilt_move: TILT_MOVE,
         }
     }
 }
@@ -591,8 +633,19 @@ fn junction_with<W: Window>(
     );
     let h_theta = stat8(ut.saturating_mul(ut), floor(vl(2, 2), va.2));
     let thr = |c: Length| u32::try_from(i64::from(c.to_bits()) >> 8).unwrap_or(u32::MAX);
+    // The tilt's bound (module docs): |d|^2 <= (TILT_MOVE^2)(s_max^2 -
+    // s_min^2), all in Q.32 px^2 (semi-axes below 2^15 px, moves below
+    // max_move: no saturation).
+    let (sa, sb) = (i64::from(p.sx.to_bits()), i64::from(p.sy.to_bits()));
+    let tilt2 = sa
+        .saturating_mul(sa)
+        .abs_diff(sb.saturating_mul(sb))
+        .min(i64::MAX as u64) as i64;
+    let k = i64::from(cfg.tilt_move.to_bits());
+    let bound2 = mul_shr(tilt2, k.saturating_mul(k), 32);
+    let within_tilt = dx.saturating_mul(dx).saturating_add(dy.saturating_mul(dy)) <= bound2;
     let outcome = JunctionOutcome {
-        moved_centre: h_pos > thr(cfg.chi2_pos) && lr > thr(cfg.chi2_lr),
+        moved_centre: h_pos > thr(cfg.chi2_pos) && lr > thr(cfg.chi2_lr) && within_tilt,
         moved_theta: h_theta > thr(cfg.chi2_theta) && lr > thr(cfg.chi2_lr),
         h_pos,
         h_theta,

@@ -132,16 +132,16 @@
 //! (`Pipeline::grid_search`). For 640x480 frames and
 //! diameters 16–96 px without the detector's outer circle
 //! ([`DetectConfig::without_outer`], `Pipeline<640, 162, 7, 64, 51>`):
-//! 126,184 bytes (ring 103,688; detector about 21,500, of which line
+//! 126,192 bytes (ring 103,688; detector about 21,500, of which line
 //! buffers 20,480, candidates 768 and the noise histogram of the adaptive
 //! threshold 132; accepted centres, counters and
-//! configuration), at most 128 KiB (tested: 4,888 bytes to spare; the
+//! configuration), at most 128 KiB (tested: 4,880 bytes to spare; the
 //! stages' normal equations live on the stack, the blur stage's two 13 x 13
 //! systems about 2.7 KiB); it was 143,584 with the detector's own raw
 //! rows, box-sum rows and a second scratch line, and 130,936 with the grid's
 //! buffers in the state. The default configuration
 //! adds the outer circle (radius 5 at `d_min` 16): 11 detector lines,
-//! `Pipeline<640, 162, 11, 64, 51>`, 136,424 bytes, 5,352 over 128 KiB.
+//! `Pipeline<640, 162, 11, 64, 51>`, 136,432 bytes, 5,360 over 128 KiB.
 //!
 //! The stack comes on top. Measured on the emulated Cortex-M4
 //! (`firmware/mcu`: the free stack painted, the VGA self-test frame
@@ -153,8 +153,8 @@
 //! coverage's polygons) and the grid search's (its buffers and its table
 //! of partial sums, about 18 KiB for `N` = 51); the detector alone takes
 //! 3,700. On the 32-bit target the state is 16 bytes smaller:
-//! 136,408 + 24,620 = 161,028 bytes in all for the
-//! default configuration, 126,168 + 24,620 = 150,788 for the 7-line
+//! 136,416 + 24,620 = 161,036 bytes in all for the
+//! default configuration, 126,176 + 24,620 = 150,796 for the 7-line
 //! detector (about 165,800 and 155,500 with the grid's buffers in the
 //! state).
 //!
@@ -165,10 +165,10 @@
 //! detector, 20–31 KB, and the stack, 24.6 KB, do not fit beside it. At
 //! `d_max` 64, 112 rows (71,680 bytes): the default detector's build
 //! [`crate::selftest::VgaPipeline64`] (`Pipeline<640, 112, 11, 64, 51>`)
-//! has 104,408 bytes of state on the 32-bit target and took 23,092 bytes
-//! of stack on the VGA frame: 127,500 bytes, within 128 KiB (the emulated
+//! has 104,416 bytes of state on the 32-bit target and took 23,092 bytes
+//! of stack on the VGA frame: 127,508 bytes, within 128 KiB (the emulated
 //! Cortex-M4 checks it on every run). With the inner circle alone the
-//! ring may reach `d_max` 72 (126 rows: 103,128 + the stack).
+//! ring may reach `d_max` 72 (126 rows: 103,136 + the stack).
 
 use crate::blur::{blur_work, deblur, BlurConfig, BlurOutcome};
 use crate::capture::RowRing;
@@ -923,7 +923,7 @@ mod tests {
         assert_eq!(cfg.detect.lines(), 11);
         type Wide = Pipeline<640, 162, 11, 64, 51>;
         assert!(Wide::new(cfg).is_ok());
-        assert_eq!(Wide::RAM_BYTES, 136_424);
+        assert_eq!(Wide::RAM_BYTES, 136_432);
         cfg.detect = cfg.detect.without_outer();
         assert_eq!(cfg.detect.lines(), 7);
         assert_eq!(crate::grid::window_capacity(cfg.grid.window), 51);
@@ -931,7 +931,7 @@ mod tests {
         assert!(P::new(cfg).is_ok());
         // Ring 103,680, detector line buffers 640 * (4 * 7 + 4) = 20,480.
         assert_eq!(P::detector_ram(), 20_480);
-        assert_eq!(P::RAM_BYTES, 126_184);
+        assert_eq!(P::RAM_BYTES, 126_192);
         const { assert!(P::RAM_BYTES <= 131_072) };
     }
 
@@ -947,9 +947,9 @@ mod tests {
         type P = crate::selftest::VgaPipeline64;
         assert!(P::new(cfg).is_ok());
         // Ring 71,680, detector line buffers 640 * (4 * 11 + 4) = 30,720;
-        // 16 bytes more than on the 32-bit target (104,408 there).
+        // 16 bytes more than on the 32-bit target (104,416 there).
         assert_eq!(P::detector_ram(), 30_720);
-        assert_eq!(P::RAM_BYTES, 104_424);
+        assert_eq!(P::RAM_BYTES, 104_432);
         const { assert!(P::RAM_BYTES - 16 + 23_092 <= 131_072) };
     }
 }

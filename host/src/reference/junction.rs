@@ -36,6 +36,9 @@ pub struct JunctionConfig {
     pub chi2_lr: f64,
     /// Largest move of the centre, px.
     pub max_move: f64,
+    /// Largest move of the centre per pixel of `sqrt(s_max^2 - s_min^2)`
+    /// (the firmware's `JunctionConfig::tilt_move`).
+    pub tilt_move: f64,
 }
 
 impl JunctionConfig {
@@ -50,6 +53,7 @@ impl JunctionConfig {
             chi2_theta: 10.8,
             chi2_lr: 18.5,
             max_move: 1.5,
+            tilt_move: quadmark_firmware::junction::TILT_MOVE.to_num::<f64>(),
         }
     }
 }
@@ -278,8 +282,12 @@ pub fn junction_blurred(
     // The larger of the edge pixels' and the disk's residual variance at
     // the crossing (the firmware's): an F statistic's denominator.
     let lr = (ss_start - cur.ss) / s2.max(cur.ss / (pixels.len() as f64 - 4.0));
+    // The firmware's bound on the move by the tilt (`tilt_move` times
+    // sqrt(s_max^2 - s_min^2): perspective moves a round marker's crossing
+    // nowhere).
+    let within_tilt = dx.hypot(dy) <= cfg.tilt_move * (p.sx * p.sx - p.sy * p.sy).abs().sqrt();
     let outcome = JunctionOutcome {
-        moved_centre: h_pos > cfg.chi2_pos && lr > cfg.chi2_lr,
+        moved_centre: h_pos > cfg.chi2_pos && lr > cfg.chi2_lr && within_tilt,
         moved_theta: h_theta > cfg.chi2_theta && lr > cfg.chi2_lr,
         h_pos,
         h_theta,
