@@ -633,9 +633,10 @@ fn junction_with<W: Window>(
     );
     let h_theta = stat8(ut.saturating_mul(ut), floor(vl(2, 2), va.2));
     let thr = |c: Length| u32::try_from(i64::from(c.to_bits()) >> 8).unwrap_or(u32::MAX);
-    // The tilt's bound (module docs): |d|^2 <= (TILT_MOVE^2)(s_max^2 -
+    // The tilt's bound (module docs): |d|^2 <= tilt_move^2 (s_max^2 -
     // s_min^2), all in Q.32 px^2 (semi-axes below 2^15 px, moves below
-    // max_move: no saturation).
+    // max_move; a huge tilt_move saturates the bound, which then holds
+    // every move).
     let (sa, sb) = (i64::from(p.sx.to_bits()), i64::from(p.sy.to_bits()));
     let tilt2 = sa
         .saturating_mul(sa)
