@@ -81,7 +81,7 @@
 //! (f64 0.0638 -> 0.0544), noise sigma 0.3 0.0491 -> 0.0463 px and its
 //! largest error 0.296 -> 0.140 px (a move of the lines in the noise), a
 //! shadow edge through the centres (a scratch scene: the light halved
-//! beyond it) 0.244 -> 0.13 px; every tilted scene keeps its moves (the f64
+//! beyond it) 0.244 -> 0.146 px; every tilted scene keeps its moves (the f64
 //! engine loses one under a tilt and a highlight: 0.0807 -> 0.0818 px).
 //! With 0.15 the highlight falls to 0.048 px, but the f64 engine refuses
 //! one needed move in each of the two 35-degree scenes (largest error
